@@ -1,0 +1,31 @@
+# Two entry points that set everything up themselves: `make test` and `make demo`.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: test demo lint bench clean
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+
+$(STAMP): $(BIN)/python pyproject.toml
+	$(BIN)/python -m pip install --quiet -e ".[test]"
+	touch $(STAMP)
+
+test: $(STAMP)
+	$(BIN)/ruff check gpc viz teachers tests benchmarks
+	$(BIN)/python -m pytest -q
+
+demo: $(STAMP)
+	$(BIN)/python -m gpc.demo
+
+lint: $(STAMP)
+	$(BIN)/ruff check gpc viz teachers tests benchmarks
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/gp_update.py --quick
+
+clean:
+	rm -rf $(VENV) build *.egg-info

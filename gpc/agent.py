@@ -1,0 +1,372 @@
+"""Gaussian Process Coach: a GP policy taught by corrective feedback (Wout et al., Alg. 2 and Alg. 3).
+
+Per action dimension j there is a policy GP P_j(s) (Matérn kernel) over the dictionary N_p of (state,
+corrected action) pairs, and a human model H_j(z) (squared-exponential kernel) over z = (s, a_j) with the
+feedback h_j as target. Only σ_h enters the algorithm: it sets the adaptive learning rate (ALR) and the
+active-learning query probability.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gpc.gp import OnlineGP
+from gpc.kernels import Matern, SquaredExponential
+from gpc.learner import Action, PolicyFileError, Update, read_policy_file, write_policy_file
+from gpc.scaling import CustomScaling, NormalizedScaling, Scaling
+
+__all__ = ["GPC", "GPCConfig"]
+
+
+@dataclass(frozen=True)
+class GPCConfig:
+    """Hyper-parameters of GPC; the paper's Table II gives them per task (see ``gpc.envs``).
+
+    Attributes:
+        policy_variance: c_p, the signal variance σ²_m of the policy's Matérn kernel.
+        policy_lengthscale: l_p, the policy's length-scale (on inputs scaled by the weights).
+        policy_nu: ν_p, the Matérn smoothness.
+        policy_noise: σ_n of the policy GP; small, so that the policy passes through its dictionary.
+        human_variance: c_h, the signal variance of the human model's SE kernel.
+        human_lengthscale: l_h, the human model's length-scale.
+        human_noise: σ_n of the human model: how much one correction at z lowers σ_h there.
+        constant_rate: c_r, the constant part of the learning rate (eq. 8).
+        adaptive_rate: use the ALR r = σ_p + σ_h + c_r; False uses ``fixed_rate`` (the paper's ablation).
+        fixed_rate: r_c, the learning rate when the ALR is off.
+        scaling: "custom" (GPC-CS, fixed weights) or "normalized" (GPC-NS, running standard deviations).
+        policy_weights: GPC-CS weights w per state dimension (None: all ones).
+        human_weights: GPC-CS weights per dimension of z = (state..., action_j) (None: all ones).
+        sparsify: apply Alg. 3 (replace the nearest entry when σ_p is below the threshold).
+        threshold: σ_thres as a fraction of the policy's prior σ (the paper: ½·√σ²_m).
+        query_gain: c_a, the active-learning gain on σ_h (eq. 9).
+        query_floor: γ_c, the smallest query probability.
+        max_policy_points: dictionary budget per action dimension; when full, every correction replaces.
+        max_human_points: the human model's budget per action dimension; when full, the nearest is replaced.
+        rebuild_tolerance: GPC-NS only: refactorise a GP when a weight has drifted by more than this relative
+            amount since its kernel was last set (0 follows Alg. 2, line 12 to the letter: every correction).
+    """
+
+    policy_variance: float = 0.01
+    policy_lengthscale: float = 0.7
+    policy_nu: float = 1.5
+    policy_noise: float = 1e-3
+    human_variance: float = 0.7
+    human_lengthscale: float = 0.1
+    human_noise: float = 0.1
+    constant_rate: float = 0.01
+    adaptive_rate: bool = True
+    fixed_rate: float = 0.4
+    scaling: str = "custom"
+    policy_weights: tuple[float, ...] | None = None
+    human_weights: tuple[float, ...] | None = None
+    sparsify: bool = True
+    threshold: float = 0.5
+    query_gain: float = 1.0
+    query_floor: float = 0.01
+    max_policy_points: int = 3000
+    max_human_points: int = 5000
+    rebuild_tolerance: float = 0.05
+
+    def __post_init__(self) -> None:
+        positive = (
+            "policy_variance", "policy_lengthscale", "policy_nu", "policy_noise",
+            "human_variance", "human_lengthscale", "human_noise",
+        )
+        for name in positive:
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"GPCConfig.{name} must be a positive number, got {value!r}")
+        for name in ("constant_rate", "fixed_rate", "threshold", "query_gain", "query_floor", "rebuild_tolerance"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"GPCConfig.{name} must be a non-negative number, got {value!r}")
+        if self.scaling not in ("custom", "normalized"):
+            raise ValueError(f"GPCConfig.scaling must be 'custom' or 'normalized', got {self.scaling!r}")
+        for name in ("max_policy_points", "max_human_points"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"GPCConfig.{name} must be at least 1, got {getattr(self, name)!r}")
+        for name in ("policy_weights", "human_weights"):
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, tuple(float(v) for v in value))
+
+    def replace(self, **changes: Any) -> GPCConfig:
+        """A copy with some fields changed (unknown names are an error that lists the known ones)."""
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            known = ", ".join(f.name for f in dataclasses.fields(self))
+            raise ValueError(f"unknown GPC setting(s) {sorted(unknown)}; known: {known}")
+        return dataclasses.replace(self, **changes)
+
+
+class GPC:
+    """The GPC learner for any number of action dimensions.
+
+    Args:
+        config: the hyper-parameters.
+        observation_dim: the state dimension d.
+        action_low: lower action bounds ``(k,)``.
+        action_high: upper action bounds ``(k,)``.
+        env_id: the environment the learner is for (stored in its policy file, checked when loaded).
+
+    Attributes:
+        policies: one ``OnlineGP`` per action dimension over states: the policy P_j (read-only use).
+        human_models: one ``OnlineGP`` per action dimension over (state, action_j): the human model H_j.
+        last_update: the ``Update`` of the latest correction, or None.
+        corrections: how many corrections (steps with any h ≠ 0) the learner has taken.
+    """
+
+    def __init__(
+        self,
+        config: GPCConfig,
+        observation_dim: int,
+        action_low: np.ndarray,
+        action_high: np.ndarray,
+        env_id: str = "",
+    ) -> None:
+        self.config = config
+        self.env_id = env_id
+        self.observation_dim = int(observation_dim)
+        self.action_low = np.asarray(action_low, dtype=np.float64).reshape(-1)
+        self.action_high = np.asarray(action_high, dtype=np.float64).reshape(-1)
+        if self.action_low.shape != self.action_high.shape or np.any(self.action_low >= self.action_high):
+            raise ValueError(f"action bounds must satisfy low < high, got {self.action_low} and {self.action_high}")
+        k, d = self.action_dim, self.observation_dim
+        policy_w = self._weights(config.policy_weights, d, "policy_weights")
+        human_w = self._weights(config.human_weights, d + 1, "human_weights")
+        if config.scaling == "custom":
+            self._policy_scaling: Scaling = CustomScaling(policy_w)
+            self._human_scalings: list[Scaling] = [CustomScaling(human_w) for _ in range(k)]
+        else:
+            self._policy_scaling = NormalizedScaling(d, policy_w)
+            self._human_scalings = [NormalizedScaling(d + 1, human_w) for _ in range(k)]
+        self._policy_weights_used = self._policy_scaling.weights()
+        self._human_weights_used = [s.weights() for s in self._human_scalings]
+        self.policies = tuple(OnlineGP(self._policy_kernel(), config.policy_noise) for _ in range(k))
+        self.human_models = tuple(OnlineGP(self._human_kernel(j), config.human_noise) for j in range(k))
+        self.name = "gpc-ns" if config.scaling == "normalized" else "gpc"
+        self.last_update: Update | None = None
+        self.corrections = 0
+
+    @property
+    def action_dim(self) -> int:
+        """k, the number of action dimensions."""
+        return self.action_low.size
+
+    @property
+    def threshold(self) -> float:
+        """σ_thres = ½·√σ²_m (Alg. 3, with the fraction from the config)."""
+        return self.config.threshold * float(np.sqrt(self.config.policy_variance))
+
+    def dictionary_size(self) -> int:
+        """Points in the policy dictionaries, summed over action dimensions."""
+        return sum(len(p) for p in self.policies)
+
+    # ------------------------------------------------------------------ the algorithm
+    def act(self, state: np.ndarray) -> Action:
+        """Alg. 2, line 3: a = P(s) with σ_p(s), and σ_h at z = (s, a)."""
+        s = self._state(state)
+        k = self.action_dim
+        action, policy_std, human_std = np.empty(k), np.empty(k), np.empty(k)
+        for j in range(k):
+            mean, std = self.policies[j].predict(s[None, :])
+            action[j] = np.clip(mean[0], self.action_low[j], self.action_high[j])
+            policy_std[j] = std[0]
+            human_std[j] = self.human_models[j].predict(self._z(s, action[j])[None, :])[1][0]
+        query = np.clip(self.config.query_gain * human_std + self.config.query_floor, 0.0, 1.0)  # eq. 9
+        return Action(action=action, policy_std=policy_std, human_std=human_std, query_probability=query)
+
+    def correct(self, state: np.ndarray, action: np.ndarray, h: np.ndarray) -> Update:
+        """Alg. 2, lines 5–13, with Alg. 3 for the policy's dictionary, for each dimension with h_j ≠ 0."""
+        s = self._state(state)
+        a = np.asarray(getattr(action, "action", action), dtype=np.float64).reshape(-1)
+        h = np.asarray(h).reshape(-1)
+        if a.size != self.action_dim or h.size != self.action_dim:
+            raise ValueError(
+                f"expected an action and feedback of {self.action_dim} dimension(s), got {a.size} and {h.size}"
+            )
+        if not np.all(np.isin(h, (-1, 0, 1))):
+            raise ValueError(f"feedback must be -1, 0 or +1 per action dimension, got {h}")
+        cfg = self.config
+        k = self.action_dim
+        rate, target = np.full(k, np.nan), np.full(k, np.nan)
+        replaced, index = np.zeros(k, dtype=bool), np.full(k, -1)
+        corrected = np.flatnonzero(h)
+        for j in corrected:
+            policy, human = self.policies[j], self.human_models[j]
+            z = self._z(s, a[j])  # line 6
+            sigma_p = policy.predict(s[None, :])[1][0]
+            sigma_h = human.predict(z[None, :])[1][0]  # line 7: only σ_h is used
+            rate[j] = sigma_p + sigma_h + cfg.constant_rate if cfg.adaptive_rate else cfg.fixed_rate  # line 8
+            target[j] = np.clip(a[j] + rate[j] * h[j], self.action_low[j], self.action_high[j])  # line 9
+            # Line 10 with Alg. 3: where the policy is already sure (σ_p < σ_thres), the new action
+            # supersedes the most similar entry instead of being averaged with it; a full budget always replaces.
+            full = len(policy) >= cfg.max_policy_points
+            if len(policy) and ((cfg.sparsify and sigma_p < self.threshold) or full):
+                index[j] = policy.replace(policy.nearest(s), s, target[j])
+                replaced[j] = True
+            else:
+                index[j] = policy.add(s, target[j])
+            # Line 11: the human model keeps every correction up to its budget.
+            if len(human) >= cfg.max_human_points:
+                human.replace(human.nearest(z), z, float(h[j]))
+            else:
+                human.add(z, float(h[j]))
+        if corrected.size:
+            self._update_scaling(s, a, corrected)  # line 12 (GPC-NS only)
+            self.corrections += 1
+        update = Update(rate=rate, replaced=replaced, index=index, target=target)
+        self.last_update = update
+        return update
+
+    # ------------------------------------------------------------------ batched queries for observers
+    def predict_policy(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """P(s) clipped to the bounds, and σ_p(s), at states ``(M, d)``: two ``(M, k)`` arrays."""
+        S = np.atleast_2d(np.asarray(states, dtype=np.float64))
+        means, stds = zip(*(p.predict(S) for p in self.policies), strict=True)
+        mean = np.clip(np.stack(means, axis=1), self.action_low, self.action_high)
+        return mean, np.stack(stds, axis=1)
+
+    def predict_human_std(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """σ_h at z = (s, a_j) for states ``(M, d)`` and actions ``(M, k)``: ``(M, k)``."""
+        S = np.atleast_2d(np.asarray(states, dtype=np.float64))
+        A = np.asarray(actions, dtype=np.float64).reshape(S.shape[0], self.action_dim)
+        return np.stack(
+            [self.human_models[j].predict(np.column_stack([S, A[:, j]]))[1] for j in range(self.action_dim)],
+            axis=1,
+        )
+
+    def human_input(self, states: np.ndarray, action_values: np.ndarray) -> np.ndarray:
+        """The human model's inputs z = (s, a) for states ``(M, d)`` and scalar actions ``(M,)``."""
+        return np.column_stack([np.atleast_2d(states), np.asarray(action_values).reshape(-1)])
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path: str | Path) -> Path:
+        """Write config, both GPs of every dimension (data and factor) and the scaling state to ``.npz``."""
+        arrays: dict[str, np.ndarray] = {
+            "action_low": self.action_low,
+            "action_high": self.action_high,
+            "policy_weights_used": self._policy_weights_used,
+        }
+        for name, value in self._policy_scaling.state().items():
+            arrays[f"policy_scaling_{name}"] = np.asarray(value)
+        for j in range(self.action_dim):
+            for prefix, gp in ((f"policy{j}", self.policies[j]), (f"human{j}", self.human_models[j])):
+                n = len(gp)
+                arrays[f"{prefix}_X"] = gp.inputs.reshape(n, -1) if n else np.empty((0, 0))
+                arrays[f"{prefix}_y"] = np.array(gp.targets)
+                arrays[f"{prefix}_L"] = gp.factor[np.tril_indices(n)]
+            for name, value in self._human_scalings[j].state().items():
+                arrays[f"human{j}_scaling_{name}"] = np.asarray(value)
+            arrays[f"human{j}_weights_used"] = self._human_weights_used[j]
+        meta = {
+            "config": dataclasses.asdict(self.config),
+            "env_id": self.env_id,
+            "observation_dim": self.observation_dim,
+            "corrections": self.corrections,
+        }
+        return write_policy_file(path, self.name, meta, arrays)
+
+    @classmethod
+    def load(cls, path: str | Path) -> GPC:
+        """Read a learner written by ``save``; predictions are bit-for-bit those of the saved learner."""
+        header, arrays = read_policy_file(path)
+        if header.get("learner") not in ("gpc", "gpc-ns"):
+            raise PolicyFileError(f"{path}: a {header.get('learner')!r} policy, not a GPC one")
+        try:
+            config = GPCConfig(**header["config"])
+            learner = cls(
+                config, int(header["observation_dim"]), arrays["action_low"], arrays["action_high"],
+                env_id=str(header.get("env_id", "")),
+            )
+            learner.corrections = int(header.get("corrections", 0))
+            scaling_cls = CustomScaling if config.scaling == "custom" else NormalizedScaling
+            learner._policy_scaling = scaling_cls.from_state(_prefixed(arrays, "policy_scaling_"))
+            learner._policy_weights_used = arrays["policy_weights_used"]
+            policies, humans = [], []
+            for j in range(learner.action_dim):
+                learner._human_scalings[j] = scaling_cls.from_state(_prefixed(arrays, f"human{j}_scaling_"))
+                learner._human_weights_used[j] = arrays[f"human{j}_weights_used"]
+                policies.append(_gp_from(arrays, f"policy{j}", learner._policy_kernel(), config.policy_noise))
+                humans.append(_gp_from(arrays, f"human{j}", learner._human_kernel(j), config.human_noise))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise PolicyFileError(f"{path}: the GPC policy is incomplete or inconsistent ({exc})") from exc
+        learner.policies, learner.human_models = tuple(policies), tuple(humans)
+        return learner
+
+    # ------------------------------------------------------------------ internals
+    def _policy_kernel(self) -> Matern:
+        cfg = self.config
+        return Matern(cfg.policy_variance, cfg.policy_lengthscale * self._policy_weights_used, nu=cfg.policy_nu)
+
+    def _human_kernel(self, j: int) -> SquaredExponential:
+        cfg = self.config
+        return SquaredExponential(cfg.human_variance, cfg.human_lengthscale * self._human_weights_used[j])
+
+    def _update_scaling(self, s: np.ndarray, a: np.ndarray, corrected: np.ndarray) -> None:
+        """GPC-NS (Alg. 2, line 12): update the running variances, and the kernels when they have drifted.
+
+        A new length-scale changes every entry of K, so no O(N²) update exists: the GP is refactorised
+        (O(N³)). Doing that on every correction, as the algorithm is written, would cost what the online GP
+        saves; the running variances settle as 1/n, so rebuilding only when a weight has moved by more than
+        ``rebuild_tolerance`` makes the rebuilds rare (about logarithmic in the number of corrections) while
+        the kernels stay within that tolerance of Alg. 2.
+        """
+        if self.config.scaling != "normalized":
+            return
+        tol = self.config.rebuild_tolerance
+        self._policy_scaling.observe(s)
+        if _drifted(self._policy_scaling.weights(), self._policy_weights_used, tol):
+            self._policy_weights_used = self._policy_scaling.weights()
+            for policy in self.policies:
+                policy.set_kernel(self._policy_kernel())
+        for j in corrected:
+            scaling = self._human_scalings[j]
+            scaling.observe(self._z(s, a[j]))
+            if _drifted(scaling.weights(), self._human_weights_used[j], tol):
+                self._human_weights_used[j] = scaling.weights()
+                self.human_models[j].set_kernel(self._human_kernel(j))
+
+    def _state(self, state: np.ndarray) -> np.ndarray:
+        s = np.asarray(state, dtype=np.float64).reshape(-1)
+        if s.size != self.observation_dim:
+            raise ValueError(f"expected a state of dimension {self.observation_dim}, got one of dimension {s.size}")
+        return s
+
+    @staticmethod
+    def _z(s: np.ndarray, a_j: float) -> np.ndarray:
+        return np.append(s, a_j)
+
+    @staticmethod
+    def _weights(weights: tuple[float, ...] | None, size: int, name: str) -> np.ndarray:
+        if weights is None:
+            return np.ones(size)
+        w = np.asarray(weights, dtype=np.float64)
+        if w.shape != (size,):
+            raise ValueError(f"GPCConfig.{name} needs {size} values, got {len(weights)}: {weights}")
+        return w
+
+
+def _drifted(weights: np.ndarray, used: np.ndarray, tolerance: float) -> bool:
+    return bool(np.any(np.abs(weights / used - 1.0) > tolerance))
+
+
+def _prefixed(arrays: dict[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
+    return {key[len(prefix):]: value for key, value in arrays.items() if key.startswith(prefix)}
+
+
+def _gp_from(arrays: dict[str, np.ndarray], prefix: str, kernel: Any, noise: float) -> OnlineGP:
+    X, y, packed = arrays[f"{prefix}_X"], arrays[f"{prefix}_y"], arrays[f"{prefix}_L"]
+    n = y.size
+    if n == 0:
+        return OnlineGP(kernel, noise)
+    if packed.size != n * (n + 1) // 2:
+        raise ValueError(f"{prefix}: a factor of {packed.size} entries does not fit {n} points")
+    factor = np.zeros((n, n))
+    factor[np.tril_indices(n)] = packed
+    return OnlineGP.from_data(kernel, noise, X, y, factor=factor)

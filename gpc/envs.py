@@ -1,0 +1,282 @@
+"""The benchmark environments and a preset per (environment, learner): the paper's Table II in code.
+
+``pendulum`` is gymnasium's ``Pendulum-v1``, ``cartpole`` the continuous Cart-Pole of the COACH code
+(registered here as ``gpc/ContinuousCartPole-v0``), ``lunarlander`` gymnasium's ``LunarLander-v3`` with
+``continuous=True``. Any other gymnasium id with a ``Box`` action space works with default settings.
+
+Each ``EnvSpec`` also names the 2-D slice of the state space that the dashboard draws (in "view"
+coordinates: the pendulum is drawn over angle × angular velocity, not over its cos/sin observation).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+
+from gpc.agent import GPC, GPCConfig
+
+__all__ = [
+    "CARTPOLE_ID",
+    "ENVS",
+    "EnvSpec",
+    "UnknownEnvironment",
+    "UnsupportedEnvironment",
+    "make_env",
+    "make_learner",
+    "resolve",
+]
+
+CARTPOLE_ID = "gpc/ContinuousCartPole-v0"
+
+if CARTPOLE_ID not in gym.registry:
+    # 200-step episodes as in the paper's Cart-Pole-v0.
+    gym.register(id=CARTPOLE_ID, entry_point="gpc.cartpole:ContinuousCartPoleEnv", max_episode_steps=200)
+
+
+class UnknownEnvironment(ValueError):
+    """An environment name that is neither ours nor a registered gymnasium id."""
+
+
+class UnsupportedEnvironment(ValueError):
+    """A gymnasium environment whose action space is not a ``Box``."""
+
+
+def _identity(x: np.ndarray) -> np.ndarray:
+    return np.asarray(x, dtype=np.float64)
+
+
+def _pendulum_to_view(obs: np.ndarray) -> np.ndarray:
+    obs = np.atleast_2d(obs)
+    return np.column_stack([np.arctan2(obs[:, 1], obs[:, 0]), obs[:, 2]])
+
+
+def _pendulum_from_view(view: np.ndarray) -> np.ndarray:
+    view = np.atleast_2d(view)
+    return np.column_stack([np.cos(view[:, 0]), np.sin(view[:, 0]), view[:, 1]])
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """One benchmark task: how to make it, how to teach it and how to draw it.
+
+    Attributes:
+        name: the short name used on the command line.
+        gym_id: the gymnasium id.
+        make_kwargs: keyword arguments for ``gymnasium.make``.
+        presets: learner name → ``GPCConfig`` (the tuned defaults).
+        paper_presets: learner name → ``GPCConfig`` with the paper's Table II values and unit weights.
+        view_labels: names (with units) of the view coordinates the maps are drawn in.
+        slice_dims: the two view coordinates the maps span.
+        slice_range: ((lo, hi), (lo, hi)) of the maps along those coordinates.
+        to_view: observations ``(M, d)`` → view coordinates ``(M, v)``.
+        from_view: view coordinates → observations.
+        reference_return: the reference controller's measured return over 20 seeds, for ``gpc envs``.
+        description: one line for ``gpc envs``.
+    """
+
+    name: str
+    gym_id: str
+    make_kwargs: dict = field(default_factory=dict)
+    presets: dict[str, GPCConfig] = field(default_factory=dict)
+    paper_presets: dict[str, GPCConfig] = field(default_factory=dict)
+    view_labels: tuple[str, ...] = ()
+    slice_dims: tuple[int, int] = (0, 1)
+    slice_range: tuple[tuple[float, float], tuple[float, float]] = ((-1.0, 1.0), (-1.0, 1.0))
+    to_view: Callable[[np.ndarray], np.ndarray] = _identity
+    from_view: Callable[[np.ndarray], np.ndarray] = _identity
+    reference_return: str = ""
+    description: str = ""
+
+    def config(self, learner: str, variant: str = "tuned") -> GPCConfig:
+        """The preset for ``learner`` ("gpc" or "gpc-ns"), tuned or as in the paper."""
+        table = self.presets if variant == "tuned" else self.paper_presets
+        if learner not in table:
+            raise ValueError(f"no {variant} preset for learner {learner!r} on {self.name}; have {sorted(table)}")
+        return table[learner]
+
+
+# Table II of the paper: (c_h, l_h, c_p, l_p, ν_p, c_r) per task and scaling.
+_TABLE_II = {
+    ("pendulum", "gpc"): (0.7, 0.1, 0.01, 0.7, 0.5, 0.01),
+    ("pendulum", "gpc-ns"): (0.45, 0.1, 0.03, 0.5, 1.5, 0.02),
+    ("cartpole", "gpc"): (0.01, 0.2, 0.01, 0.2, 1.5, 0.02),
+    ("cartpole", "gpc-ns"): (0.08, 0.5, 1e-3, 0.7, 1.5, 0.05),
+    ("lunarlander", "gpc"): (0.01, 0.2, 0.01, 0.4, 1.5, 0.02),
+    ("lunarlander", "gpc-ns"): (0.08, 0.2, 1e-3, 0.6, 1.5, 0.05),
+}
+
+
+def _paper(env: str, learner: str, **extra: object) -> GPCConfig:
+    c_h, l_h, c_p, l_p, nu, c_r = _TABLE_II[(env, learner)]
+    return GPCConfig(
+        human_variance=c_h,
+        human_lengthscale=l_h,
+        policy_variance=c_p,
+        policy_lengthscale=l_p,
+        policy_nu=nu,
+        constant_rate=c_r,
+        policy_noise=0.01 * math.sqrt(c_p),
+        human_noise=0.1 * math.sqrt(c_h),
+        scaling="normalized" if learner == "gpc-ns" else "custom",
+        **extra,
+    )
+
+
+def _both(env: str) -> dict[str, GPCConfig]:
+    return {learner: _paper(env, learner) for learner in ("gpc", "gpc-ns")}
+
+
+# Typical magnitudes of each observation during a good episode: the GPC-CS weights. Dividing by these,
+# rather than by the observation space's range, keeps the kernel about as wide as the region the states
+# really visit; a kernel far wider makes σ_p small everywhere, so sparsification replaces nearly every
+# correction and the dictionary (and learning) stalls.
+_LUNAR_WEIGHTS = (0.5, 1.0, 0.5, 0.5, 0.3, 0.3, 1.0, 1.0)
+_CARTPOLE_WEIGHTS = (1.0, 1.0, 0.2, 1.0)
+
+ENVS: dict[str, EnvSpec] = {
+    "pendulum": EnvSpec(
+        name="pendulum",
+        gym_id="Pendulum-v1",
+        presets={
+            "gpc": _paper("pendulum", "gpc"),
+            "gpc-ns": _paper("pendulum", "gpc-ns"),
+        },
+        paper_presets=_both("pendulum"),
+        view_labels=("angle θ [rad]", "angular velocity θ̇ [rad/s]"),
+        slice_dims=(0, 1),
+        slice_range=((-math.pi, math.pi), (-8.0, 8.0)),
+        to_view=_pendulum_to_view,
+        from_view=_pendulum_from_view,
+        reference_return="-137.4 ± 91.0 (energy pumping + LQR, 20 seeds)",
+        description="swing a pendulum up and hold it (Pendulum-v1, torque in [-2, 2])",
+    ),
+    "cartpole": EnvSpec(
+        name="cartpole",
+        gym_id=CARTPOLE_ID,
+        presets={
+            "gpc": _paper("cartpole", "gpc", policy_weights=_CARTPOLE_WEIGHTS,
+                          human_weights=(*_CARTPOLE_WEIGHTS, 1.0)),
+            "gpc-ns": _paper("cartpole", "gpc-ns"),
+        },
+        paper_presets=_both("cartpole"),
+        view_labels=("cart position x [m]", "cart velocity ẋ [m/s]", "pole angle θ [rad]",
+                     "pole angular velocity θ̇ [rad/s]"),
+        slice_dims=(2, 3),
+        slice_range=((-0.7, 0.7), (-2.0, 2.0)),
+        reference_return="200 ± 0 (LQR, every one of 20 seeds)",
+        description="balance a pole on a cart (continuous Cart-Pole, force = 10·a, a in [-1, 1], 200 steps)",
+    ),
+    "lunarlander": EnvSpec(
+        name="lunarlander",
+        gym_id="LunarLander-v3",
+        make_kwargs={"continuous": True},
+        presets={
+            "gpc": _paper("lunarlander", "gpc", policy_weights=_LUNAR_WEIGHTS,
+                          human_weights=(*_LUNAR_WEIGHTS, 1.0)),
+            "gpc-ns": _paper("lunarlander", "gpc-ns"),
+        },
+        paper_presets=_both("lunarlander"),
+        view_labels=("x position", "y position", "x velocity", "y velocity", "angle [rad]",
+                     "angular velocity", "left leg contact", "right leg contact"),
+        slice_dims=(0, 1),
+        slice_range=((-1.0, 1.0), (0.0, 1.5)),
+        reference_return="282.6 ± 18.7 (gymnasium's heuristic, 20 seeds)",
+        description="land between the flags (LunarLander-v3, continuous: main and lateral engines)",
+    ),
+}
+
+
+def resolve(name: str) -> EnvSpec:
+    """The spec for one of our names or any gymnasium id with a Box action space."""
+    if name in ENVS:
+        return ENVS[name]
+    if name not in gym.registry:
+        known = ", ".join(ENVS)
+        raise UnknownEnvironment(
+            f"unknown environment {name!r}: use one of {known}, or any registered gymnasium id "
+            "(for example Pendulum-v1 or MountainCarContinuous-v0)"
+        )
+    for spec in ENVS.values():
+        if spec.gym_id == name:
+            return spec
+    return EnvSpec(name=name, gym_id=name, description="a gymnasium environment with default settings")
+
+
+def make_env(spec: EnvSpec | str, render_mode: str | None = None) -> gym.Env:
+    """``gymnasium.make`` for a spec, refusing environments whose actions are not a Box."""
+    spec = resolve(spec) if isinstance(spec, str) else spec
+    env = gym.make(spec.gym_id, render_mode=render_mode, **spec.make_kwargs)
+    if not isinstance(env.action_space, gym.spaces.Box):
+        env.close()
+        raise UnsupportedEnvironment(
+            f"{spec.gym_id} has a {type(env.action_space).__name__} action space; GPC corrects continuous "
+            "actions and needs a Box (for Cart-Pole use 'cartpole', our continuous version)"
+        )
+    if not isinstance(env.observation_space, gym.spaces.Box) or len(env.observation_space.shape) != 1:
+        env.close()
+        raise UnsupportedEnvironment(
+            f"{spec.gym_id} has observations of type {env.observation_space}; GPC needs a flat Box of states"
+        )
+    return env
+
+
+def make_learner(
+    name: str, env: gym.Env | str, variant: str = "tuned", **overrides: object
+) -> GPC:
+    """Build ``gpc``, ``gpc-ns`` or ``coach`` for an environment, from its preset or from defaults.
+
+    Args:
+        name: the learner: "gpc" (custom scaling), "gpc-ns" (normalized scaling) or "coach".
+        env: a gymnasium env (or our name / a gymnasium id, made and closed here).
+        variant: "tuned" (our presets) or "paper" (Table II with unit weights).
+        **overrides: fields of the learner's config to change.
+    """
+    if isinstance(env, str):
+        made = make_env(env)
+        try:
+            return make_learner(name, made, variant, **overrides)
+        finally:
+            made.close()
+    if not isinstance(env.action_space, gym.spaces.Box):
+        raise UnsupportedEnvironment(
+            f"this environment has a {type(env.action_space).__name__} action space; GPC needs a Box"
+        )
+    gym_id = env.spec.id if env.spec is not None else ""
+    spec = resolve(gym_id) if gym_id else EnvSpec(name="custom", gym_id="")
+    env_name = spec.name
+    if name == "coach":
+        from gpc.coach import make_coach
+
+        return make_coach(spec, env, **overrides)  # type: ignore[return-value]
+    if name not in ("gpc", "gpc-ns"):
+        raise ValueError(f"unknown learner {name!r}: use gpc, gpc-ns or coach")
+    table = spec.presets if variant == "tuned" else spec.paper_presets
+    if variant not in ("tuned", "paper"):
+        raise ValueError(f"unknown preset variant {variant!r}: use tuned or paper")
+    if name in table:
+        config = table[name]
+    else:
+        # No preset: GPC-NS needs no per-task tuning; GPC-CS falls back to unit weights.
+        config = GPCConfig(scaling="normalized" if name == "gpc-ns" else "custom")
+    config = config.replace(**overrides) if overrides else config
+    space = env.action_space
+    obs_dim = int(np.prod(env.observation_space.shape))
+    if config.policy_weights is not None and len(config.policy_weights) != obs_dim:
+        raise ValueError(f"policy_weights has {len(config.policy_weights)} values, {env_name} has {obs_dim} states")
+    return GPC(config, obs_dim, space.low, space.high, env_id=env_name)
+
+
+def preset_rows() -> list[dict[str, object]]:
+    """The presets as table rows (for ``gpc envs`` and the README)."""
+    rows = []
+    for spec in ENVS.values():
+        for learner, cfg in spec.presets.items():
+            row = {"env": spec.name, "learner": learner}
+            row.update({f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)})
+            rows.append(row)
+    return rows

@@ -1,0 +1,352 @@
+"""An exact Gaussian-process posterior that changes one point at a time.
+
+``OnlineGP`` keeps the Cholesky factor L of K + σ_n²I and the whitened targets β = L⁻¹y. Then, for test
+inputs X* with W = L⁻¹K(X, X*) (Rasmussen & Williams, Alg. 2.1):
+
+    mean(X*) = Wᵀβ,    var(X*) = k(X*, X*) − Σ_rows W².
+
+Appending a point adds one row to L (one triangular solve, O(N²)); replacing a point deletes its row and
+column with a rank-one update of the trailing block (O(N²), see ``gpc._linalg``) and appends the new one.
+Nothing is refactorised from scratch except when the kernel itself changes (``set_kernel``).
+
+A ``TrackedGrid`` keeps W, the mean and the variance for a fixed set of test inputs up to date through every
+change in O(N·M), instead of O(N²·M) for a fresh prediction: this is what keeps live maps cheap.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.linalg import cholesky, solve_triangular
+
+from gpc._linalg import cholesky_delete, forward_solve, rotate_rows, rotate_vector
+from gpc.kernels import Kernel
+
+__all__ = ["OnlineGP", "TrackedGrid"]
+
+# The smallest noise variance, relative to the signal variance: it bounds the condition number of
+# K + σ_n²I by about N·1e10, which keeps near-duplicate inputs (frequent in corrective feedback) finite.
+NOISE_FLOOR = 1e-10
+# Single-point predictions solve with a compiled loop; larger batches copy L once and call LAPACK.
+_SMALL_BATCH = 8
+# Tracked grids accumulate their mean and variance incrementally; refresh them exactly this often.
+_GRID_REFRESH_EVERY = 256
+
+
+class OnlineGP:
+    """Exact GP regression with O(N²) appends and replacements.
+
+    Args:
+        kernel: the covariance function (zero prior mean).
+        noise: σ_n, the standard deviation of the observation noise (> 0).
+        capacity: initial room for points; grows by doubling.
+
+    Attributes:
+        kernel: the covariance function.
+        noise: σ_n.
+    """
+
+    def __init__(self, kernel: Kernel, noise: float, capacity: int = 64) -> None:
+        if not (np.isfinite(noise) and noise > 0):
+            raise ValueError(f"GP noise must be a positive standard deviation, got {noise!r}")
+        self.kernel = kernel
+        self.noise = float(noise)
+        self._noise_var = max(self.noise**2, NOISE_FLOOR * kernel.variance)
+        self._n = 0
+        self._dim: int | None = None
+        self._cap = max(int(capacity), 1)
+        self._X = np.empty((0, 0))
+        self._y = np.empty(self._cap)
+        self._L = np.zeros((self._cap, self._cap))
+        self._beta = np.zeros(self._cap)
+        self._grids: list[TrackedGrid] = []
+        self._version = 0
+        self._cache: tuple[int, bytes, np.ndarray] | None = None
+
+    # ------------------------------------------------------------------ data access
+    def __len__(self) -> int:
+        return self._n
+
+    @property
+    def inputs(self) -> np.ndarray:
+        """The training inputs ``(N, d)`` (a read-only view)."""
+        view = self._X[: self._n]
+        view.flags.writeable = False
+        return view
+
+    @property
+    def targets(self) -> np.ndarray:
+        """The training targets ``(N,)`` (a read-only view)."""
+        view = self._y[: self._n]
+        view.flags.writeable = False
+        return view
+
+    @property
+    def factor(self) -> np.ndarray:
+        """The lower Cholesky factor ``(N, N)`` of K + σ_n²I (a copy)."""
+        return self._L[: self._n, : self._n].copy()
+
+    @property
+    def input_dim(self) -> int | None:
+        """The input dimension, known once the first point is added."""
+        return self._dim
+
+    # ------------------------------------------------------------------ changes
+    def add(self, x: np.ndarray, y: float) -> int:
+        """Append the observation (x, y); O(N²). Returns its index (the last one)."""
+        x = self._check_input(x)
+        n = self._n
+        self._ensure_capacity(n + 1)
+        l_vec = self._solve_cached(x)
+        kxx = self.kernel.variance
+        # The Schur complement of K + σ_n²I is at least σ_n² in exact arithmetic; clamp rounding below it.
+        d = math.sqrt(max(kxx + self._noise_var - float(l_vec @ l_vec), self._noise_var))
+        self._L[n, :n] = l_vec
+        self._L[n, n] = d
+        self._beta[n] = (float(y) - float(l_vec @ self._beta[:n])) / d
+        self._X[n] = x
+        self._y[n] = float(y)
+        for grid in self._grids:
+            grid._append(x, l_vec, d, self._beta[n], n)
+        self._n = n + 1
+        self._changed()
+        return n
+
+    def remove(self, index: int) -> None:
+        """Delete observation ``index``; O(N²). Later points move down by one."""
+        n = self._n
+        i = self._check_index(index)
+        cc, ss = cholesky_delete(self._L, n, i)
+        rotate_vector(self._beta, n, i, cc, ss)
+        dropped_beta = self._beta[n - 1]
+        for grid in self._grids:
+            grid._delete(n, i, cc, ss, dropped_beta)
+        self._beta[n - 1] = 0.0
+        self._X[i : n - 1] = self._X[i + 1 : n]
+        self._y[i : n - 1] = self._y[i + 1 : n]
+        self._n = n - 1
+        self._changed()
+
+    def replace(self, index: int, x: np.ndarray, y: float) -> int:
+        """Replace observation ``index`` by (x, y); O(N²).
+
+        The new point goes to the end of the data (the order is the order of the last change), so the
+        returned index is N − 1.
+        """
+        x = self._check_input(x)
+        self.remove(index)
+        return self.add(x, y)
+
+    def set_kernel(self, kernel: Kernel) -> None:
+        """Change the kernel and refactorise: O(N³), the one change that cannot be done in O(N²)."""
+        self.kernel = kernel
+        self._noise_var = max(self.noise**2, NOISE_FLOOR * kernel.variance)
+        self._refactor()
+        for grid in self._grids:
+            grid.refresh()
+
+    @classmethod
+    def from_data(
+        cls, kernel: Kernel, noise: float, X: np.ndarray, y: np.ndarray, factor: np.ndarray | None = None
+    ) -> OnlineGP:
+        """A GP conditioned on (X, y) in one batch; ``factor`` reuses a stored Cholesky factor."""
+        X = np.asarray(X, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        if X.ndim != 2 or y.shape != (X.shape[0],):
+            raise ValueError(f"expected X of shape (N, d) and y of shape (N,), got {X.shape} and {y.shape}")
+        gp = cls(kernel, noise, capacity=max(2 * X.shape[0], 64))
+        n = X.shape[0]
+        if n:
+            gp._dim = X.shape[1]
+            gp._X = np.empty((gp._cap, gp._dim))
+            gp._X[:n] = X
+            gp._y[:n] = y
+            gp._n = n
+            if factor is not None:
+                if factor.shape != (n, n):
+                    raise ValueError(f"the stored factor has shape {factor.shape}, expected {(n, n)}")
+                gp._L[:n, :n] = np.tril(factor)
+                gp._beta[:n] = solve_triangular(gp._L[:n, :n], y, lower=True, check_finite=False)
+            else:
+                gp._refactor()
+        return gp
+
+    # ------------------------------------------------------------------ queries
+    def predict(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior mean and standard deviation of f at the rows of X ``(M, d)``: two ``(M,)`` arrays.
+
+        With no data this is the prior: mean 0 and σ = √σ². σ always lies in [0, prior σ].
+        """
+        X = np.atleast_2d(np.asarray(X, dtype=np.float64))
+        M = X.shape[0]
+        prior_var = self.kernel.diag(X)
+        if self._n == 0:
+            return np.zeros(M), np.sqrt(prior_var)
+        self._check_input(X[0])
+        n = self._n
+        if M <= _SMALL_BATCH:
+            W = np.empty((n, M))
+            for j in range(M):
+                W[:, j] = self._solve_cached(X[j])
+        else:
+            Ks = self.kernel(self._X[:n], X)
+            W = solve_triangular(self._L[:n, :n], Ks, lower=True, check_finite=False)
+        mean = W.T @ self._beta[:n]
+        var = np.clip(prior_var - np.einsum("ij,ij->j", W, W), 0.0, prior_var)
+        return mean, np.sqrt(var)
+
+    def nearest(self, x: np.ndarray) -> int:
+        """The index of the training input with the largest kernel value k(x_i, x) (Alg. 3, line 3)."""
+        if self._n == 0:
+            raise ValueError("nearest() needs at least one training point; the GP is empty")
+        x = self._check_input(x)
+        return int(np.argmax(self.kernel(self._X[: self._n], x[None, :])[:, 0]))
+
+    def track(self, X: np.ndarray) -> TrackedGrid:
+        """Keep the posterior at the fixed inputs X ``(M, d)`` up to date through every change."""
+        grid = TrackedGrid(self, X)
+        self._grids.append(grid)
+        return grid
+
+    def untrack(self, grid: TrackedGrid) -> None:
+        """Stop maintaining ``grid``."""
+        self._grids = [g for g in self._grids if g is not grid]
+
+    # ------------------------------------------------------------------ internals
+    def _check_input(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=np.float64).reshape(-1)
+        if self._dim is None:
+            self._dim = x.size
+            self._X = np.empty((self._cap, self._dim))
+        elif x.size != self._dim:
+            raise ValueError(f"expected an input of dimension {self._dim}, got one of dimension {x.size}")
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"GP inputs must be finite, got {x}")
+        return x
+
+    def _check_index(self, index: int) -> int:
+        i = int(index)
+        if not 0 <= i < self._n:
+            raise IndexError(f"index {index} is out of range for a GP with {self._n} points")
+        return i
+
+    def _solve_cached(self, x: np.ndarray) -> np.ndarray:
+        """L⁻¹k(X, x); reused when the same x is queried again before the data change (Alg. 2 predicts at
+        the very state it then appends)."""
+        key = x.tobytes()
+        if self._cache is not None and self._cache[0] == self._version and self._cache[1] == key:
+            return self._cache[2]
+        n = self._n
+        if n == 0:
+            l_vec = np.empty(0)
+        else:
+            k = self.kernel(self._X[:n], x[None, :])[:, 0]
+            l_vec = forward_solve(self._L, n, k)
+        self._cache = (self._version, key, l_vec)
+        return l_vec
+
+    def _changed(self) -> None:
+        self._version += 1
+        self._cache = None
+
+    def _ensure_capacity(self, size: int) -> None:
+        if size <= self._cap:
+            return
+        cap = max(2 * self._cap, size)
+        L = np.zeros((cap, cap))
+        L[: self._n, : self._n] = self._L[: self._n, : self._n]
+        self._L = L
+        for name in ("_y", "_beta"):
+            grown = np.zeros(cap)
+            grown[: self._n] = getattr(self, name)[: self._n]
+            setattr(self, name, grown)
+        X = np.empty((cap, self._X.shape[1]))
+        X[: self._n] = self._X[: self._n]
+        self._X = X
+        for grid in self._grids:
+            grid._grow(cap)
+        self._cap = cap
+
+    def _refactor(self) -> None:
+        n = self._n
+        self._changed()
+        if n == 0:
+            return
+        K = self.kernel(self._X[:n]) + self._noise_var * np.eye(n)
+        self._L[:n, :n] = cholesky(K, lower=True, check_finite=False)
+        self._beta[:n] = solve_triangular(self._L[:n, :n], self._y[:n], lower=True, check_finite=False)
+
+
+class TrackedGrid:
+    """The posterior of an ``OnlineGP`` at fixed inputs, kept current in O(N·M) per change.
+
+    Create it with ``OnlineGP.track(X)``; read ``mean`` and ``std`` at any time.
+    """
+
+    def __init__(self, gp: OnlineGP, X: np.ndarray) -> None:
+        self._gp = gp
+        self.inputs = np.atleast_2d(np.asarray(X, dtype=np.float64)).copy()
+        self.inputs.flags.writeable = False
+        self._prior_var = gp.kernel.diag(self.inputs)
+        self._W = np.zeros((gp._cap, self.inputs.shape[0]))
+        self._mean = np.zeros(self.inputs.shape[0])
+        self._sumsq = np.zeros(self.inputs.shape[0])
+        self._changes = 0
+        self.refresh()
+
+    @property
+    def mean(self) -> np.ndarray:
+        """Posterior mean at the grid inputs ``(M,)``."""
+        return self._mean.copy()
+
+    @property
+    def std(self) -> np.ndarray:
+        """Posterior standard deviation at the grid inputs ``(M,)``, in [0, prior σ]."""
+        return np.sqrt(np.clip(self._prior_var - self._sumsq, 0.0, self._prior_var))
+
+    def refresh(self) -> None:
+        """Recompute everything from the GP's factor: O(N²·M)."""
+        gp = self._gp
+        n = gp._n
+        self._prior_var = gp.kernel.diag(self.inputs)
+        if self._W.shape[0] < gp._cap:
+            self._grow(gp._cap)
+        self._W[:] = 0.0
+        if n:
+            Ks = gp.kernel(gp._X[:n], self.inputs)
+            self._W[:n] = solve_triangular(gp._L[:n, :n], Ks, lower=True, check_finite=False)
+        self._recompute_moments(n)
+
+    def _recompute_moments(self, n: int) -> None:
+        W = self._W[:n]
+        self._mean = W.T @ self._gp._beta[:n]
+        self._sumsq = np.einsum("ij,ij->j", W, W)
+        self._changes = 0
+
+    def _append(self, x: np.ndarray, l_vec: np.ndarray, d: float, beta_new: float, n: int) -> None:
+        k = self._gp.kernel(self.inputs, x[None, :])[:, 0]
+        w = (k - l_vec @ self._W[:n]) / d if n else k / d
+        self._W[n] = w
+        self._mean += beta_new * w
+        self._sumsq += w * w
+        self._tick(n + 1)
+
+    def _delete(self, n: int, i: int, cc: np.ndarray, ss: np.ndarray, dropped_beta: float) -> None:
+        rotate_rows(self._W, n, i, cc, ss)
+        # The rotations are orthogonal over rows i..n-1, so the sums only lose the row that falls off.
+        dropped = self._W[n - 1]
+        self._mean -= dropped_beta * dropped
+        self._sumsq -= dropped * dropped
+        self._W[n - 1] = 0.0
+        self._tick(n - 1)
+
+    def _tick(self, n: int) -> None:
+        self._changes += 1
+        if self._changes >= _GRID_REFRESH_EVERY:
+            self._recompute_moments(n)
+
+    def _grow(self, cap: int) -> None:
+        W = np.zeros((cap, self._W.shape[1]))
+        W[: self._W.shape[0]] = self._W
+        self._W = W

@@ -1,0 +1,249 @@
+"""The teaching loop: env → learner.act → teacher.advise → learner.correct, with observers watching.
+
+``teach`` is the only place that steps an environment. Observers (the dashboard, the progress bar, result
+writers) receive events and never change what happens: the same seed gives the same ``History``, bit for
+bit, with or without them.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+
+from gpc.learner import Action, Learner, Update
+
+__all__ = [
+    "CorrectionRecord",
+    "EpisodeRecord",
+    "History",
+    "Observer",
+    "SessionInfo",
+    "StepEvent",
+    "episode_seed",
+    "evaluate",
+    "teach",
+]
+
+
+def episode_seed(seed: int, episode: int, role: int = 0) -> int:
+    """A reproducible 32-bit seed for one episode and role (0: env, 1: teacher, 2: evaluation)."""
+    return int(np.random.SeedSequence([int(seed), int(episode), int(role)]).generate_state(1)[0])
+
+
+@dataclass(frozen=True)
+class SessionInfo:
+    """What observers learn at the start of a session."""
+
+    env: gym.Env
+    learner: Learner
+    teacher: object
+    episodes: int
+    seed: int
+
+
+@dataclass(frozen=True)
+class StepEvent:
+    """One step of the loop.
+
+    Attributes:
+        episode: the episode index (0-based).
+        step: the global step index over the whole session.
+        t: the step index within the episode.
+        state: the state the action was taken in ``(d,)``.
+        action: what the learner did (with its uncertainties).
+        h: the teacher's feedback ``(k,)``.
+        update: what the correction changed, or None when h is all zeros.
+        reward: the reward the env returned.
+        next_state: the state after the step.
+        done: whether the episode ended with this step.
+    """
+
+    episode: int
+    step: int
+    t: int
+    state: np.ndarray
+    action: Action
+    h: np.ndarray
+    update: Update | None
+    reward: float
+    next_state: np.ndarray
+    done: bool
+
+
+@dataclass(frozen=True)
+class CorrectionRecord:
+    """One correction: where and how the teacher corrected, and the learning rate it caused."""
+
+    episode: int
+    step: int
+    state: np.ndarray
+    action: np.ndarray
+    h: np.ndarray
+    rate: np.ndarray
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """The summary of one episode.
+
+    Attributes:
+        episode: its index.
+        ret: the return (sum of rewards).
+        steps: its length.
+        corrections: corrections per action dimension ``(k,)``.
+        feedback_steps: steps with any feedback.
+        dictionary_size: the policy's dictionary size at the end.
+        mean_rate: the mean learning rate over its corrections (NaN without corrections).
+        wall_time: seconds it took.
+        interrupted: True when the session was stopped during this episode.
+    """
+
+    episode: int
+    ret: float
+    steps: int
+    corrections: np.ndarray
+    feedback_steps: int
+    dictionary_size: int
+    mean_rate: float
+    wall_time: float
+    interrupted: bool = False
+
+    @property
+    def feedback_rate(self) -> float:
+        """The fraction of steps that received feedback."""
+        return self.feedback_steps / self.steps if self.steps else 0.0
+
+
+@dataclass
+class History:
+    """Everything a session produced, in order."""
+
+    episodes: list[EpisodeRecord] = field(default_factory=list)
+    corrections: list[CorrectionRecord] = field(default_factory=list)
+    interrupted: bool = False
+
+    @property
+    def returns(self) -> np.ndarray:
+        """The return of every episode."""
+        return np.array([e.ret for e in self.episodes])
+
+
+class Observer:
+    """Base class for observers; override the events you need. Observers must not change the learner."""
+
+    def on_session_start(self, info: SessionInfo) -> None:
+        """Before the first episode."""
+
+    def on_episode_start(self, episode: int, state: np.ndarray) -> None:
+        """After the env is reset."""
+
+    def on_step(self, event: StepEvent) -> None:
+        """After every step (and after the learner's update, if any)."""
+
+    def on_episode_end(self, record: EpisodeRecord) -> None:
+        """When an episode ends (or is interrupted)."""
+
+    def on_session_end(self, history: History) -> None:
+        """After the last episode, however the session ended."""
+
+
+def teach(
+    env: gym.Env,
+    learner: Learner,
+    teacher: object,
+    episodes: int,
+    seed: int = 0,
+    observers: Sequence[Observer] = (),
+    stop: Callable[[], bool] | None = None,
+    max_steps: int | None = None,
+) -> History:
+    """Run a teaching session.
+
+    Args:
+        env: a gymnasium environment with a Box action space.
+        learner: the learner (GPC, GPC-NS or COACH).
+        teacher: anything with the ``Teacher`` methods (``reset``, ``advise``).
+        episodes: how many episodes (≥ 0).
+        seed: seeds every episode's reset and the teacher's generator.
+        observers: receive the session's events.
+        stop: polled after every step; when it returns True the session ends after that step.
+        max_steps: an optional cap on each episode's length (beyond the env's own time limit).
+
+    Returns:
+        The ``History`` of the session; ``history.interrupted`` tells whether ``stop`` ended it.
+    """
+    if episodes < 0:
+        raise ValueError(f"the number of episodes must be zero or more, got {episodes}")
+    history = History()
+    info = SessionInfo(env=env, learner=learner, teacher=teacher, episodes=episodes, seed=seed)
+    _emit(observers, "on_session_start", info)
+    global_step = 0
+    try:
+        for episode in range(episodes):
+            state, _ = env.reset(seed=episode_seed(seed, episode, 0))
+            teacher.reset(episode_seed(seed, episode, 1))
+            _emit(observers, "on_episode_start", episode, state)
+            started = time.perf_counter()
+            ret, t, feedback_steps = 0.0, 0, 0
+            corrections = np.zeros(learner.action_low.size, dtype=int)
+            rates: list[float] = []
+            done = stopped = False
+            while not done:
+                action = learner.act(state)
+                h = np.asarray(teacher.advise(state, action), dtype=int).reshape(-1)
+                update = None
+                if h.any():
+                    update = learner.correct(state, action.action, h)
+                    feedback_steps += 1
+                    corrections += h != 0
+                    rates.extend(update.rate[h != 0].tolist())
+                    history.corrections.append(
+                        CorrectionRecord(episode, global_step, np.array(state), action.action.copy(), h.copy(),
+                                         update.rate.copy())
+                    )
+                next_state, reward, terminated, truncated, _ = env.step(action.action.astype(env.action_space.dtype))
+                ret += float(reward)
+                t += 1
+                stopped = bool(stop and stop())
+                done = terminated or truncated or stopped or (max_steps is not None and t >= max_steps)
+                _emit(observers, "on_step", StepEvent(episode, global_step, t - 1, np.asarray(state), action, h,
+                                                      update, float(reward), np.asarray(next_state), done))
+                state = next_state
+                global_step += 1
+            record = EpisodeRecord(
+                episode=episode, ret=ret, steps=t, corrections=corrections, feedback_steps=feedback_steps,
+                dictionary_size=learner.dictionary_size(), mean_rate=float(np.mean(rates)) if rates else float("nan"),
+                wall_time=time.perf_counter() - started, interrupted=stopped,
+            )
+            history.episodes.append(record)
+            _emit(observers, "on_episode_end", record)
+            if stopped:
+                history.interrupted = True
+                break
+    finally:
+        _emit(observers, "on_session_end", history)
+    return history
+
+
+def evaluate(env: gym.Env, learner: Learner, episodes: int = 10, seed: int = 10_000) -> np.ndarray:
+    """Returns of the learner's policy without feedback, on episodes seeded apart from training's."""
+    returns = np.empty(episodes)
+    for episode in range(episodes):
+        state, _ = env.reset(seed=episode_seed(seed, episode, 2))
+        ret, done = 0.0, False
+        while not done:
+            action = learner.act(state).action
+            state, reward, terminated, truncated, _ = env.step(action.astype(env.action_space.dtype))
+            ret += float(reward)
+            done = terminated or truncated
+        returns[episode] = ret
+    return returns
+
+
+def _emit(observers: Iterable[Observer], name: str, *args: object) -> None:
+    for observer in observers:
+        getattr(observer, name)(*args)

@@ -1,0 +1,142 @@
+"""Simulated teachers ("oracles"): corrective feedback from a reference controller.
+
+The protocol (the paper, Sec. IV-A, with the COACH-family conventions of Celemin et al. 2018 explicit):
+per action dimension, if |a − a*(s)| > δ the oracle corrects with probability γ (or, with active learning,
+with the learner's query probability c_a·σ_h + γ_c); the feedback is h = sign(a* − a), flipped with
+probability e (erroneous feedback). Everything is drawn from one seeded generator.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from gpc.learner import Action
+
+__all__ = ["FeedbackSchedule", "OracleTeacher", "parse_schedule"]
+
+
+@dataclass(frozen=True)
+class FeedbackSchedule:
+    """The feedback rate γ as a function of the episode index t.
+
+    Attributes:
+        kind: "constant" (γ), "exponential" (γ·e^(−τ·t), as in D-COACH) or "linear" (γ·max(0, 1 − t/T), the
+            linear decay of PPMP).
+        rate: γ, the rate at t = 0.
+        tau: τ for the exponential decay (per episode).
+        horizon: T for the linear decay (episodes until the rate reaches 0).
+    """
+
+    kind: str = "constant"
+    rate: float = 0.05
+    tau: float = 0.0
+    horizon: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("constant", "exponential", "linear"):
+            raise ValueError(f"feedback schedule must be constant, exponential or linear, got {self.kind!r}")
+        if not 0.0 <= self.rate <= 1.0:
+            raise ValueError(f"a feedback rate must lie in [0, 1], got {self.rate}")
+        if self.tau < 0 or self.horizon <= 0:
+            raise ValueError(f"decay parameters must be tau >= 0 and horizon > 0, got {self.tau}, {self.horizon}")
+
+    def at(self, episode: int) -> float:
+        """γ in episode ``episode`` (0-based)."""
+        if self.kind == "exponential":
+            return self.rate * math.exp(-self.tau * episode)
+        if self.kind == "linear":
+            return self.rate * max(0.0, 1.0 - episode / self.horizon)
+        return self.rate
+
+
+def parse_schedule(text: str, rate: float) -> FeedbackSchedule:
+    """Read ``constant``, ``exp:TAU`` or ``linear:EPISODES`` (the CLI's ``--feedback-schedule``)."""
+    kind, _, arg = text.partition(":")
+    try:
+        if kind == "constant" and not arg:
+            return FeedbackSchedule("constant", rate)
+        if kind in ("exp", "exponential"):
+            return FeedbackSchedule("exponential", rate, tau=float(arg))
+        if kind == "linear":
+            return FeedbackSchedule("linear", rate, horizon=float(arg))
+    except ValueError as exc:
+        raise ValueError(f"bad feedback schedule {text!r}: {exc}") from exc
+    raise ValueError(f"bad feedback schedule {text!r}: expected constant, exp:TAU or linear:EPISODES")
+
+
+class OracleTeacher:
+    """A simulated teacher that knows a reference controller.
+
+    Args:
+        reference: any callable state → action, the controller the teacher has in mind.
+        action_low: lower action bounds ``(k,)`` (for the default dead-zone).
+        action_high: upper action bounds ``(k,)``.
+        feedback_rate: γ, the probability of correcting a wrong action (or a ``FeedbackSchedule``).
+        error_rate: e, the probability that a given correction points the wrong way.
+        delta: the dead-zone δ per dimension: a scalar fraction of each dimension's range (default 5%),
+            or an array of absolute values ``(k,)``.
+        seed: seeds the generator; ``reset(seed)`` reseeds it per episode.
+        active_learning: ask with the learner's query probability instead of γ.
+
+    Attributes:
+        episode: the index of the current episode (counted by ``reset``).
+    """
+
+    def __init__(
+        self,
+        reference: Callable[[np.ndarray], np.ndarray],
+        action_low: np.ndarray,
+        action_high: np.ndarray,
+        feedback_rate: float | FeedbackSchedule = 0.05,
+        error_rate: float = 0.0,
+        delta: float | np.ndarray = 0.05,
+        seed: int | None = 0,
+        active_learning: bool = False,
+    ) -> None:
+        if not callable(reference):
+            raise TypeError(f"the reference must be a callable state -> action, got {reference!r}")
+        self.reference = reference
+        low = np.asarray(action_low, dtype=np.float64).reshape(-1)
+        high = np.asarray(action_high, dtype=np.float64).reshape(-1)
+        self.schedule = (
+            feedback_rate if isinstance(feedback_rate, FeedbackSchedule) else FeedbackSchedule("constant", float(feedback_rate))
+        )
+        if not 0.0 <= error_rate <= 1.0:
+            raise ValueError(f"the error rate must lie in [0, 1], got {error_rate}")
+        self.error_rate = float(error_rate)
+        delta_arr = np.asarray(delta, dtype=np.float64)
+        self.delta = delta_arr * (high - low) if delta_arr.ndim == 0 else delta_arr.reshape(-1)
+        if self.delta.shape != low.shape or np.any(self.delta < 0):
+            raise ValueError(f"delta must be a fraction or one non-negative value per action dimension, got {delta}")
+        self.active_learning = bool(active_learning)
+        self.episode = -1
+        self._rng = np.random.default_rng(seed)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start an episode: advance the schedule and, given a seed, reseed the generator."""
+        self.episode += 1
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+
+    def advise(self, state: np.ndarray, action: Action) -> np.ndarray:
+        """h = sign(a* − a) where |a − a*| > δ, given with probability γ (or q), flipped with probability e."""
+        a = np.asarray(action.action, dtype=np.float64).reshape(-1)
+        target = np.asarray(self.reference(state), dtype=np.float64).reshape(-1)
+        if target.shape != a.shape:
+            raise ValueError(f"the reference returned an action of shape {target.shape}, expected {a.shape}")
+        # Draw both numbers for every dimension every step, so the stream does not depend on the learner.
+        ask, flip = self._rng.random(a.size), self._rng.random(a.size)
+        if self.active_learning:
+            probability = np.nan_to_num(np.asarray(action.query_probability, dtype=np.float64), nan=0.0)
+        else:
+            probability = np.full(a.size, self.schedule.at(max(self.episode, 0)))
+        wrong = np.abs(target - a) > self.delta
+        h = np.where(wrong & (ask < probability), np.sign(target - a), 0.0).astype(int)
+        return np.where(flip < self.error_rate, -h, h)
+
+    def close(self) -> None:
+        """Nothing to release."""

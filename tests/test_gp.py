@@ -1,0 +1,146 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.gaussian_process import kernels as sk
+
+from gpc.gp import OnlineGP
+from gpc.kernels import Matern, SquaredExponential
+
+
+def dense_posterior(kernel, noise, X, y, Xs):
+    K = kernel(X) + noise**2 * np.eye(len(X))
+    Ks = kernel(X, Xs)
+    mean = Ks.T @ np.linalg.solve(K, y)
+    var = kernel.diag(Xs) - np.einsum("ij,ij->j", Ks, np.linalg.solve(K, Ks))
+    return mean, np.sqrt(np.clip(var, 0, None))
+
+
+def random_session(gp, rng, steps, d, replace_prob=0.4, duplicate_prob=0.1):
+    for _ in range(steps):
+        x = rng.normal(size=d)
+        if len(gp) and rng.random() < duplicate_prob:
+            x = gp.inputs[rng.integers(len(gp))] + rng.normal(scale=1e-9, size=d)
+        y = rng.normal()
+        if len(gp) > 3 and rng.random() < replace_prob:
+            gp.replace(int(rng.integers(len(gp))), x, y)
+        else:
+            gp.add(x, y)
+
+
+def rel_err(a, b):
+    return np.max(np.abs(a - b)) / max(np.max(np.abs(b)), 1e-12)
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), steps=st.integers(50, 300), replace_prob=st.floats(0.0, 0.8))
+def test_online_posterior_equals_batch_after_adds_and_replaces(seed, steps, replace_prob):
+    rng = np.random.default_rng(seed)
+    kernel = Matern(0.5, (0.7, 0.4, 1.2), nu=1.5)
+    gp = OnlineGP(kernel, noise=0.05, capacity=8)
+    random_session(gp, rng, steps, 3, replace_prob, duplicate_prob=0.0)
+    Xs = rng.normal(size=(40, 3))
+    mean, std = gp.predict(Xs)
+    ref_mean, ref_std = dense_posterior(kernel, 0.05, gp.inputs, gp.targets, Xs)
+    assert rel_err(mean, ref_mean) < 1e-8
+    assert np.max(np.abs(std - ref_std)) < 1e-8 * kernel.prior_std
+
+
+@pytest.mark.parametrize("kernel", [SquaredExponential(0.7, (0.3, 1.0)), Matern(0.2, (0.5, 2.0), nu=2.5)])
+def test_online_posterior_equals_scikit_learn(kernel):
+    rng = np.random.default_rng(7)
+    gp = OnlineGP(kernel, noise=0.03)
+    random_session(gp, rng, 400, 2, 0.3, 0.0)
+    if isinstance(kernel, SquaredExponential):
+        sk_kernel = sk.ConstantKernel(kernel.variance, "fixed") * sk.RBF(kernel.lengthscale, "fixed")
+    else:
+        sk_kernel = sk.ConstantKernel(kernel.variance, "fixed") * sk.Matern(kernel.lengthscale, "fixed", nu=2.5)
+    ref = GaussianProcessRegressor(sk_kernel, alpha=0.03**2, optimizer=None).fit(gp.inputs, gp.targets)
+    Xs = rng.normal(size=(50, 2))
+    ref_mean, ref_std = ref.predict(Xs, return_std=True)
+    mean, std = gp.predict(Xs)
+    assert rel_err(mean, ref_mean) < 1e-8
+    assert np.max(np.abs(std - ref_std)) < 1e-7 * kernel.prior_std
+
+
+def test_tracked_grid_follows_every_change():
+    rng = np.random.default_rng(3)
+    kernel = Matern(0.01, (0.7, 0.7, 0.7), nu=0.5)
+    gp = OnlineGP(kernel, noise=1e-3, capacity=4)
+    grid = gp.track(rng.normal(size=(64, 3)))
+    random_session(gp, rng, 600, 3, 0.5, 0.05)
+    ref_mean, ref_std = gp.predict(grid.inputs)
+    assert rel_err(grid.mean, ref_mean) < 1e-8
+    np.testing.assert_allclose(grid.std, ref_std, atol=1e-8 * kernel.prior_std)
+
+
+def test_ten_thousand_updates_with_duplicates_stay_finite_and_bounded():
+    rng = np.random.default_rng(11)
+    kernel = SquaredExponential(0.7, 0.1)
+    gp = OnlineGP(kernel, noise=1e-4, capacity=16)
+    points = rng.uniform(-1, 1, size=(25, 2))  # few distinct points: nearly everything is a duplicate
+    probe = np.vstack([points, rng.uniform(-1, 1, size=(20, 2))])
+    for step in range(10_000):
+        x = points[rng.integers(len(points))] + (rng.normal(scale=1e-12, size=2) if step % 2 else 0.0)
+        y = float(rng.choice([-1.0, 1.0]))
+        if len(gp) >= 200:
+            gp.replace(gp.nearest(x), x, y)
+        else:
+            gp.add(x, y)
+        if step % 500 == 0:
+            mean, std = gp.predict(probe)
+            assert np.all(np.isfinite(mean)) and np.all(np.isfinite(std))
+            assert np.all(std >= 0) and np.all(std <= kernel.prior_std + 1e-12)
+    mean, std = gp.predict(probe)
+    assert np.all(np.isfinite(mean)) and np.all((std >= 0) & (std <= kernel.prior_std))
+
+
+def test_empty_gp_predicts_the_prior():
+    kernel = Matern(0.04, 1.0)
+    mean, std = OnlineGP(kernel, 0.01).predict(np.zeros((5, 3)))
+    np.testing.assert_array_equal(mean, 0.0)
+    np.testing.assert_allclose(std, 0.2)
+
+
+def test_nearest_is_the_largest_kernel_value():
+    rng = np.random.default_rng(5)
+    kernel = SquaredExponential(1.0, (0.1, 10.0))  # dimension 0 matters far more
+    gp = OnlineGP(kernel, 0.01)
+    for x in ([0.0, 0.0], [0.05, 2.0], [1.0, 0.0]):
+        gp.add(np.array(x), rng.normal())
+    assert gp.nearest(np.array([0.04, 0.0])) == 1
+
+
+def test_replace_moves_the_point_to_the_end():
+    kernel = SquaredExponential(1.0, 1.0)
+    gp = OnlineGP(kernel, 0.01)
+    for i in range(4):
+        gp.add(np.array([float(i)]), float(i))
+    assert gp.replace(1, np.array([9.0]), 9.0) == 3
+    np.testing.assert_array_equal(gp.inputs[:, 0], [0.0, 2.0, 3.0, 9.0])
+
+
+def test_bad_inputs_are_explained():
+    gp = OnlineGP(SquaredExponential(1.0, 1.0), 0.01)
+    gp.add(np.zeros(2), 0.0)
+    with pytest.raises(ValueError, match="dimension 2"):
+        gp.add(np.zeros(3), 0.0)
+    with pytest.raises(ValueError, match="finite"):
+        gp.add(np.array([np.nan, 0.0]), 0.0)
+    with pytest.raises(IndexError, match="out of range"):
+        gp.replace(5, np.zeros(2), 0.0)
+    with pytest.raises(ValueError, match="positive"):
+        OnlineGP(SquaredExponential(1.0, 1.0), 0.0)
+
+
+def test_set_kernel_refactorises_to_the_new_posterior():
+    rng = np.random.default_rng(2)
+    gp = OnlineGP(SquaredExponential(1.0, 1.0), 0.05)
+    random_session(gp, rng, 100, 2, 0.3, 0.0)
+    new_kernel = SquaredExponential(1.0, (0.5, 2.0))
+    gp.set_kernel(new_kernel)
+    Xs = rng.normal(size=(10, 2))
+    ref_mean, ref_std = dense_posterior(new_kernel, 0.05, gp.inputs, gp.targets, Xs)
+    mean, std = gp.predict(Xs)
+    assert rel_err(mean, ref_mean) < 1e-8 and np.max(np.abs(std - ref_std)) < 1e-8
