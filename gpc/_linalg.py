@@ -21,7 +21,7 @@ from numba import njit
 __all__ = ["cholesky_delete", "forward_solve", "rotate_rows", "rotate_vector"]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=True)
 def forward_solve(L: np.ndarray, n: int, b: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     """Solve L[:n, :n] x = b[:n] for x by forward substitution (row-major: each row is contiguous)."""
     x = np.empty(n)

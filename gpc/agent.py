@@ -261,6 +261,7 @@ class GPC:
                 arrays[f"{prefix}_X"] = gp.inputs.reshape(n, -1) if n else np.empty((0, 0))
                 arrays[f"{prefix}_y"] = np.array(gp.targets)
                 arrays[f"{prefix}_L"] = gp.factor[np.tril_indices(n)]
+                arrays[f"{prefix}_beta"] = gp.whitened_targets
             for name, value in self._human_scalings[j].state().items():
                 arrays[f"human{j}_scaling_{name}"] = np.asarray(value)
             arrays[f"human{j}_weights_used"] = self._human_weights_used[j]
@@ -369,4 +370,4 @@ def _gp_from(arrays: dict[str, np.ndarray], prefix: str, kernel: Any, noise: flo
         raise ValueError(f"{prefix}: a factor of {packed.size} entries does not fit {n} points")
     factor = np.zeros((n, n))
     factor[np.tril_indices(n)] = packed
-    return OnlineGP.from_data(kernel, noise, X, y, factor=factor)
+    return OnlineGP.from_data(kernel, noise, X, y, factor=factor, whitened=arrays.get(f"{prefix}_beta"))

@@ -88,6 +88,11 @@ class OnlineGP:
         return self._L[: self._n, : self._n].copy()
 
     @property
+    def whitened_targets(self) -> np.ndarray:
+        """β = L⁻¹y ``(N,)`` (a copy)."""
+        return self._beta[: self._n].copy()
+
+    @property
     def input_dim(self) -> int | None:
         """The input dimension, known once the first point is added."""
         return self._dim
@@ -148,9 +153,19 @@ class OnlineGP:
 
     @classmethod
     def from_data(
-        cls, kernel: Kernel, noise: float, X: np.ndarray, y: np.ndarray, factor: np.ndarray | None = None
+        cls,
+        kernel: Kernel,
+        noise: float,
+        X: np.ndarray,
+        y: np.ndarray,
+        factor: np.ndarray | None = None,
+        whitened: np.ndarray | None = None,
     ) -> OnlineGP:
-        """A GP conditioned on (X, y) in one batch; ``factor`` reuses a stored Cholesky factor."""
+        """A GP conditioned on (X, y) in one batch.
+
+        ``factor`` and ``whitened`` (L and β = L⁻¹y, as ``factor`` and ``whitened_targets`` return them)
+        restore a stored GP exactly instead of refactorising.
+        """
         X = np.asarray(X, dtype=np.float64)
         y = np.asarray(y, dtype=np.float64)
         if X.ndim != 2 or y.shape != (X.shape[0],):
@@ -167,7 +182,10 @@ class OnlineGP:
                 if factor.shape != (n, n):
                     raise ValueError(f"the stored factor has shape {factor.shape}, expected {(n, n)}")
                 gp._L[:n, :n] = np.tril(factor)
-                gp._beta[:n] = solve_triangular(gp._L[:n, :n], y, lower=True, check_finite=False)
+                if whitened is not None and whitened.shape == (n,):
+                    gp._beta[:n] = whitened
+                else:
+                    gp._beta[:n] = solve_triangular(gp._L[:n, :n], y, lower=True, check_finite=False)
             else:
                 gp._refactor()
         return gp

@@ -1,0 +1,314 @@
+"""The ``gpc`` command: the one place that wires learners, teachers and observers together.
+
+    gpc teach ENV [--learner gpc|gpc-ns|coach] [--teacher oracle] [--episodes N] ...
+    gpc evaluate POLICY.npz [--episodes N] [--seed S] [--json]
+    gpc envs
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from types import FrameType
+
+import numpy as np
+
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+
+
+class CLIError(Exception):
+    """A problem with the user's input: printed as one line, exit code 2."""
+
+
+# ---------------------------------------------------------------------------------------------- parsing
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
+    if not 0.0 <= value <= 1.0 or math.isnan(value):
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text}")
+    return value
+
+
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number ≥ 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number ≥ 0, got {value}")
+    return value
+
+
+def _setting(text: str) -> tuple[str, object]:
+    key, sep, raw = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE (e.g. constant_rate=0.1), got {text!r}")
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw
+    return key.strip(), tuple(value) if isinstance(value, list) else value
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line and exit code 2, as for every other bad input
+        self.exit(EXIT_USAGE, f"gpc: error: {message} (see `{self.prog} --help`)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every subcommand."""
+    parser = _Parser(prog="gpc", description="Gaussian Process Coach: teach a controller with corrections.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    teach = sub.add_parser("teach", help="run a teaching session", description="Run a teaching session.")
+    teach.add_argument("env", metavar="ENV",
+                       help="pendulum, cartpole, lunarlander, or any gymnasium id with a Box action space")
+    teach.add_argument("--learner", default="gpc", choices=("gpc", "gpc-ns", "coach"),
+                       help="gpc (custom input scaling), gpc-ns (normalized scaling) or the coach baseline")
+    teach.add_argument("--teacher", default="oracle", choices=("oracle",),
+                       help="oracle: a simulated teacher that compares with a reference controller")
+    teach.add_argument("--episodes", type=_count, default=10, help="episodes to teach (default 10)")
+    teach.add_argument("--seed", type=int, default=0, help="seeds the env, the teacher and the learner (default 0)")
+    teach.add_argument("--feedback-rate", type=_probability, default=0.05,
+                       help="γ: the oracle's probability of correcting a wrong action (default 0.05, the paper's)")
+    teach.add_argument("--error-rate", type=_probability, default=0.0,
+                       help="e: the probability that a correction points the wrong way (default 0)")
+    teach.add_argument("--delta", type=_probability, default=0.05,
+                       help="the oracle's dead-zone as a fraction of each action's range (default 0.05)")
+    teach.add_argument("--feedback-schedule", default="constant", metavar="SCHEDULE",
+                       help="constant; exp:TAU for γ·exp(-TAU·episode) as in D-COACH; linear:EPISODES for a "
+                            "linear decay to 0 as in PPMP (default constant)")
+    teach.add_argument("--active-learning", action="store_true",
+                       help="the oracle corrects with the learner's query probability c_a·σ_h + γ_c instead of γ")
+    teach.add_argument("--no-alr", action="store_true",
+                       help="switch the adaptive learning rate off: use the constant rate r_c (fixed_rate)")
+    teach.add_argument("--preset", default="tuned", choices=("tuned", "paper"),
+                       help="tuned presets (default) or the paper's Table II values")
+    teach.add_argument("--set", dest="settings", type=_setting, action="append", default=[], metavar="KEY=VALUE",
+                       help="override a learner setting, e.g. --set constant_rate=0.1 (repeatable)")
+    teach.add_argument("--max-steps", type=_count, default=None, help="cap every episode at this many steps")
+    teach.add_argument("--eval-episodes", type=_count, default=0,
+                       help="after teaching, evaluate the policy without feedback on this many episodes")
+    teach.add_argument("--policy-out", type=Path, default=None, metavar="PATH.npz", help="save the learner here")
+    teach.add_argument("--policy-in", type=Path, default=None, metavar="PATH.npz",
+                       help="continue teaching a saved learner")
+    teach.add_argument("--quiet", action="store_true", help="no progress output")
+
+    ev = sub.add_parser("evaluate", help="run a saved policy without feedback",
+                        description="Run a saved policy without feedback and report its returns.")
+    ev.add_argument("policy", type=Path, metavar="POLICY.npz")
+    ev.add_argument("--episodes", type=_count, default=10, help="episodes (default 10)")
+    ev.add_argument("--seed", type=int, default=10_000, help="seed of the evaluation episodes (default 10000)")
+    ev.add_argument("--env", default=None, help="the environment (default: the one the policy was taught on)")
+    ev.add_argument("--json", action="store_true", help='print {"returns": [...], "mean": ..., "std": ...}')
+
+    envs = sub.add_parser("envs", help="list the environments, presets and reference controllers")
+    envs.add_argument("--json", action="store_true", help="print the list as JSON")
+    return parser
+
+
+# ---------------------------------------------------------------------------------------------- helpers
+class _StopFlag:
+    """SIGINT/SIGTERM end the session after the current step; a second Ctrl-C stops at once."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+        self._previous: dict[int, object] = {}
+
+    def __call__(self) -> bool:
+        return self.signal is not None
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        if self.signal is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.signal = signum
+        print("\ngpc: stopping after this step (saving what there is)…", file=sys.stderr)
+
+    def __enter__(self) -> _StopFlag:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+def _learner_for(args: argparse.Namespace, env: object, spec: object) -> object:
+    import gpc
+    from gpc.learner import PolicyFileError, load_learner
+
+    overrides = dict(args.settings)
+    if args.no_alr:
+        overrides["adaptive_rate"] = False
+    if args.policy_in is not None:
+        try:
+            learner = load_learner(args.policy_in)
+        except PolicyFileError as exc:
+            raise CLIError(str(exc)) from exc
+        if getattr(learner, "env_id", spec.name) != spec.name:
+            raise CLIError(
+                f"{args.policy_in} was taught on {learner.env_id!r}, not {spec.name!r}: "
+                f"use `gpc teach {learner.env_id} --policy-in {args.policy_in}`"
+            )
+        return learner
+    try:
+        return gpc.make_learner(args.learner, env, variant=args.preset, **overrides)
+    except (ValueError, TypeError) as exc:
+        raise CLIError(str(exc)) from exc
+
+
+def _teacher_for(args: argparse.Namespace, env: object, spec: object) -> object:
+    from teachers import REFERENCES, OracleTeacher, parse_schedule
+
+    if spec.name not in REFERENCES:
+        raise CLIError(
+            f"the oracle needs a reference controller and {spec.name} has none (have: {', '.join(REFERENCES)}); "
+            "pass one through the Python API: OracleTeacher(reference=...)"
+        )
+    try:
+        schedule = parse_schedule(args.feedback_schedule, args.feedback_rate)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from exc
+    return OracleTeacher(
+        REFERENCES[spec.name], env.action_space.low, env.action_space.high, feedback_rate=schedule,
+        error_rate=args.error_rate, delta=args.delta, seed=args.seed, active_learning=args.active_learning,
+    )
+
+
+def _resolve_env(name: str) -> tuple[object, object]:
+    from gpc.envs import UnknownEnvironment, UnsupportedEnvironment, make_env, resolve
+
+    try:
+        spec = resolve(name)
+        return spec, make_env(spec)
+    except (UnknownEnvironment, UnsupportedEnvironment) as exc:
+        raise CLIError(str(exc)) from exc
+
+
+# ---------------------------------------------------------------------------------------------- commands
+def cmd_teach(args: argparse.Namespace) -> int:
+    """``gpc teach``."""
+    import gpc
+    from gpc.progress import ProgressBar, summary_table
+
+    spec, env = _resolve_env(args.env)
+    try:
+        learner = _learner_for(args, env, spec)
+        teacher = _teacher_for(args, env, spec)
+        observers: list = [] if args.quiet else [ProgressBar()]
+        if not args.quiet:
+            print(f"teaching {spec.name} ({spec.gym_id}) with {learner.name}, {args.teacher} teacher, "
+                  f"{args.episodes} episodes, seed {args.seed}", file=sys.stderr)
+        with _StopFlag() as stop:
+            try:
+                history = gpc.teach(env, learner, teacher, args.episodes, seed=args.seed, observers=observers,
+                                    stop=stop, max_steps=args.max_steps)
+            finally:
+                teacher.close()
+                if args.policy_out is not None:
+                    path = learner.save(args.policy_out)
+                    print(f"policy saved to {path}", file=sys.stderr)
+        eval_returns = None
+        if args.eval_episodes and not history.interrupted:
+            eval_returns = gpc.evaluate(env, learner, args.eval_episodes)
+        print(summary_table(history, eval_returns))
+        return EXIT_INTERRUPTED if history.interrupted else 0
+    finally:
+        env.close()
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    """``gpc evaluate``."""
+    import gpc
+    from gpc.learner import PolicyFileError, load_learner
+
+    try:
+        learner = load_learner(args.policy)
+    except PolicyFileError as exc:
+        raise CLIError(str(exc)) from exc
+    env_name = args.env or getattr(learner, "env_id", "")
+    if not env_name:
+        raise CLIError(f"{args.policy} does not say which environment it is for: pass --env ENV")
+    spec, env = _resolve_env(env_name)
+    try:
+        obs_dim = int(np.prod(env.observation_space.shape))
+        if obs_dim != learner.observation_dim or env.action_space.shape != learner.action_low.shape:
+            raise CLIError(
+                f"{args.policy} expects {learner.observation_dim} states and {learner.action_low.size} actions; "
+                f"{spec.name} has {obs_dim} and {env.action_space.shape[0]}"
+            )
+        returns = gpc.evaluate(env, learner, args.episodes, seed=args.seed)
+    finally:
+        env.close()
+    if args.json:
+        print(json.dumps({"returns": returns.tolist(), "mean": float(returns.mean()), "std": float(returns.std())}))
+    else:
+        print(f"{spec.name}: {returns.mean():.1f} ± {returns.std():.1f} over {len(returns)} episodes "
+              f"(min {returns.min():.1f}, max {returns.max():.1f})")
+    return 0
+
+
+def cmd_envs(args: argparse.Namespace) -> int:
+    """``gpc envs``."""
+    from gpc.envs import ENVS, make_env
+
+    rows = []
+    for spec in ENVS.values():
+        env = make_env(spec)
+        cfg = spec.presets["gpc"]
+        rows.append({
+            "name": spec.name, "gym_id": spec.gym_id, "description": spec.description,
+            "states": int(np.prod(env.observation_space.shape)), "actions": int(env.action_space.shape[0]),
+            "reference": spec.reference_return,
+            "preset_gpc": {k: getattr(cfg, k) for k in (
+                "policy_variance", "policy_lengthscale", "policy_nu", "human_variance", "human_lengthscale",
+                "constant_rate", "policy_weights")},
+            "map": [spec.view_labels[i] for i in spec.slice_dims] if spec.view_labels else [],
+        })
+        env.close()
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    for r in rows:
+        p = r["preset_gpc"]
+        print(f"{r['name']:12s} {r['gym_id']}: {r['description']}")
+        print(f"{'':12s} {r['states']} states, {r['actions']} action(s); reference controller: {r['reference']}")
+        print(f"{'':12s} gpc preset: c_p={p['policy_variance']} l_p={p['policy_lengthscale']} ν={p['policy_nu']} "
+              f"c_h={p['human_variance']} l_h={p['human_lengthscale']} c_r={p['constant_rate']} "
+              f"weights={p['policy_weights']}")
+        print(f"{'':12s} maps over: {' × '.join(r['map'])}\n")
+    print("Any other gymnasium id with a Box action space works too (gpc-ns needs no tuning).")
+    return 0
+
+
+COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "teach": cmd_teach,
+    "evaluate": cmd_evaluate,
+    "envs": cmd_envs,
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``gpc`` console script."""
+    args = build_parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except CLIError as exc:
+        print(f"gpc: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("gpc: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,95 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from gpc.learner import load_learner
+
+
+def gpc_cli(*args, timeout=120, **kwargs):
+    return subprocess.run([sys.executable, "-m", "gpc", *args], capture_output=True, text=True,
+                          timeout=timeout, **kwargs)
+
+
+def test_teach_then_evaluate_end_to_end(tmp_path):
+    policy = tmp_path / "pendulum.npz"
+    run = gpc_cli("teach", "pendulum", "--episodes", "2", "--feedback-rate", "0.2", "--seed", "1",
+                  "--policy-out", str(policy))
+    assert run.returncode == 0, run.stderr
+    assert "episode   2/2" in run.stderr and "| episodes |" in run.stdout
+    learner = load_learner(policy)
+    assert learner.dictionary_size() > 10 and learner.env_id == "pendulum"
+    ev = gpc_cli("evaluate", str(policy), "--episodes", "2", "--json")
+    assert ev.returncode == 0, ev.stderr
+    result = json.loads(ev.stdout)
+    assert len(result["returns"]) == 2
+    assert result["mean"] == pytest.approx(np.mean(result["returns"]))
+    again = gpc_cli("teach", "pendulum", "--episodes", "1", "--policy-in", str(policy), "--policy-out",
+                    str(policy), "--quiet")
+    assert again.returncode == 0, again.stderr
+    assert load_learner(policy).corrections > learner.corrections
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["teach", "no-such-env"], "unknown environment 'no-such-env': use one of pendulum"),
+        (["teach", "pendulum", "--feedback-rate", "1.5"], "expected a number in [0, 1]"),
+        (["teach", "pendulum", "--error-rate", "-0.1"], "expected a number in [0, 1]"),
+        (["teach", "pendulum", "--episodes", "-3"], "expected a whole number ≥ 0"),
+        (["teach", "CartPole-v1"], "Discrete action space"),
+        (["teach", "MountainCarContinuous-v0"], "needs a reference controller"),
+        (["teach", "pendulum", "--set", "no_such_setting=1"], "unknown GPC setting"),
+        (["teach", "pendulum", "--feedback-schedule", "sometimes"], "bad feedback schedule"),
+        (["evaluate", "missing.npz"], "no such policy file"),
+    ],
+)
+def test_bad_input_is_one_clear_line_and_exit_code_2(args, message, tmp_path):
+    run = gpc_cli(*args, cwd=tmp_path)
+    assert run.returncode == 2
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("gpc: error:") and message in lines[0], run.stderr
+
+
+def test_a_policy_for_another_env_is_refused(tmp_path):
+    policy = tmp_path / "p.npz"
+    assert gpc_cli("teach", "pendulum", "--episodes", "1", "--quiet", "--policy-out", str(policy)).returncode == 0
+    run = gpc_cli("teach", "cartpole", "--policy-in", str(policy))
+    assert run.returncode == 2 and "taught on 'pendulum', not 'cartpole'" in run.stderr
+    run = gpc_cli("evaluate", str(policy), "--env", "cartpole")
+    assert run.returncode == 2 and "expects 3 states" in run.stderr
+
+
+def test_envs_lists_the_benchmarks():
+    run = gpc_cli("envs", "--json")
+    rows = json.loads(run.stdout)
+    assert [r["name"] for r in rows] == ["pendulum", "cartpole", "lunarlander"]
+    assert all(r["reference"] for r in rows)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_interrupt_saves_a_loadable_policy_and_exits_130(tmp_path, sig):
+    policy = tmp_path / "interrupted.npz"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gpc", "teach", "lunarlander", "--episodes", "500", "--feedback-rate", "0.3",
+         "--policy-out", str(policy)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    deadline = time.monotonic() + 60
+    lines = []
+    while time.monotonic() < deadline:  # wait until teaching is under way
+        line = proc.stderr.readline()
+        lines.append(line)
+        if "episode   1/500" in line:
+            break
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, "".join(lines) + err
+    assert "(interrupted)" in out
+    learner = load_learner(policy)
+    assert learner.dictionary_size() > 0
