@@ -54,7 +54,8 @@ def filled_learner(N: int, d: int, threshold: float, rng: np.random.Generator) -
 def sklearn_refit(learner: GPC, s: np.ndarray, a: float) -> None:
     cfg = learner.config
     policy, human = learner.policies[0], learner.human_models[0]
-    pk = sk.ConstantKernel(cfg.policy_variance, "fixed") * sk.Matern(policy.kernel.lengthscale, "fixed", nu=cfg.policy_nu)
+    matern = sk.Matern(policy.kernel.lengthscale, "fixed", nu=cfg.policy_nu)
+    pk = sk.ConstantKernel(cfg.policy_variance, "fixed") * matern
     hk = sk.ConstantKernel(cfg.human_variance, "fixed") * sk.RBF(human.kernel.lengthscale, "fixed")
     p = GaussianProcessRegressor(pk, alpha=cfg.policy_noise**2, optimizer=None).fit(policy.inputs, policy.targets)
     h = GaussianProcessRegressor(hk, alpha=cfg.human_noise**2, optimizer=None).fit(human.inputs, human.targets)

@@ -1,8 +1,8 @@
 """The ``gpc`` command: the one place that wires learners, teachers and observers together.
 
-    gpc teach ENV [--learner gpc|gpc-ns|coach] [--teacher oracle] [--episodes N] ...
-    gpc evaluate POLICY.npz [--episodes N] [--seed S] [--json]
-    gpc envs
+gpc teach ENV [--learner gpc|gpc-ns|coach] [--teacher oracle] [--episodes N] ...
+gpc evaluate POLICY.npz [--episodes N] [--seed S] [--json]
+gpc envs
 """
 
 from __future__ import annotations
@@ -100,6 +100,18 @@ def build_parser() -> argparse.ArgumentParser:
     teach.add_argument("--policy-out", type=Path, default=None, metavar="PATH.npz", help="save the learner here")
     teach.add_argument("--policy-in", type=Path, default=None, metavar="PATH.npz",
                        help="continue teaching a saved learner")
+    teach.add_argument("--save", type=Path, default=None, metavar="PATH.rrd",
+                       help="the recording to write (default: recordings/<env>-<learner>-<teacher>-<time>.rrd)")
+    teach.add_argument("--no-record", action="store_true", help="write no recording")
+    teach.add_argument("--viewer", default=None, choices=("spawn", "serve", "none"),
+                       help="spawn the native Rerun viewer, serve the web viewer on localhost, or none "
+                            "(default: spawn when a display is there, none otherwise)")
+    teach.add_argument("--map-size", type=_count, default=64, help="grid points per side of the maps (default 64)")
+    teach.add_argument("--map-hz", type=float, default=4.0,
+                       help="at most this many map refreshes per second (default 4)")
+    teach.add_argument("--frame-every", type=_count, default=1, help="log every K-th frame (default 1)")
+    teach.add_argument("--frame-hz", type=float, default=30.0,
+                       help="at most this many frames per second of wall time; 0 for every frame (default 30)")
     teach.add_argument("--quiet", action="store_true", help="no progress output")
 
     ev = sub.add_parser("evaluate", help="run a saved policy without feedback",
@@ -109,6 +121,11 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=10_000, help="seed of the evaluation episodes (default 10000)")
     ev.add_argument("--env", default=None, help="the environment (default: the one the policy was taught on)")
     ev.add_argument("--json", action="store_true", help='print {"returns": [...], "mean": ..., "std": ...}')
+
+    ins = sub.add_parser("inspect", help="summarise a recording",
+                         description="Summarise a recording: episodes, returns, corrections and entities.")
+    ins.add_argument("recording", type=Path, metavar="RECORDING.rrd")
+    ins.add_argument("--json", action="store_true", help="print the summary as JSON")
 
     envs = sub.add_parser("envs", help="list the environments, presets and reference controllers")
     envs.add_argument("--json", action="store_true", help="print the list as JSON")
@@ -184,14 +201,38 @@ def _teacher_for(args: argparse.Namespace, env: object, spec: object) -> object:
     )
 
 
-def _resolve_env(name: str) -> tuple[object, object]:
+def _resolve_env(name: str, render_mode: str | None = None) -> tuple[object, object]:
     from gpc.envs import UnknownEnvironment, UnsupportedEnvironment, make_env, resolve
 
     try:
         spec = resolve(name)
-        return spec, make_env(spec)
+        return spec, make_env(spec, render_mode=render_mode)
     except (UnknownEnvironment, UnsupportedEnvironment) as exc:
         raise CLIError(str(exc)) from exc
+
+
+def _has_display() -> bool:
+    import os
+
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _recording_path(args: argparse.Namespace, spec: object, learner: object) -> Path:
+    import time
+
+    if args.save is not None:
+        if args.save.suffix != ".rrd":
+            raise CLIError(f"--save expects a path ending in .rrd, got {args.save}")
+        return args.save
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path("recordings") / f"{spec.name.replace('/', '_')}-{learner.name}-{args.teacher}-{stamp}.rrd"
+
+
+def _dashboard(spec: object, save: Path | None, viewer: str, args: argparse.Namespace) -> object:
+    from viz import RerunDashboard
+
+    return RerunDashboard(spec, save, viewer=viewer, map_size=args.map_size, map_hz=args.map_hz,
+                          frame_every=args.frame_every, frame_hz=args.frame_hz, teacher_label=args.teacher)
 
 
 # ---------------------------------------------------------------------------------------------- commands
@@ -200,11 +241,21 @@ def cmd_teach(args: argparse.Namespace) -> int:
     import gpc
     from gpc.progress import ProgressBar, summary_table
 
-    spec, env = _resolve_env(args.env)
+    viewer = args.viewer or ("spawn" if _has_display() else "none")
+    if args.map_size < 4 or args.frame_every < 1 or args.map_hz <= 0 or args.frame_hz < 0:
+        raise CLIError("--map-size must be ≥ 4, --frame-every ≥ 1, --map-hz > 0 and --frame-hz ≥ 0")
+    record = not args.no_record
+    dashboard_on = record or viewer != "none"
+    spec, env = _resolve_env(args.env, render_mode="rgb_array" if dashboard_on else None)
     try:
         learner = _learner_for(args, env, spec)
         teacher = _teacher_for(args, env, spec)
         observers: list = [] if args.quiet else [ProgressBar()]
+        dashboard = None
+        if dashboard_on:
+            save = _recording_path(args, spec, learner) if record else None
+            dashboard = _dashboard(spec, save, viewer, args)
+            observers.append(dashboard)
         if not args.quiet:
             print(f"teaching {spec.name} ({spec.gym_id}) with {learner.name}, {args.teacher} teacher, "
                   f"{args.episodes} episodes, seed {args.seed}", file=sys.stderr)
@@ -214,9 +265,14 @@ def cmd_teach(args: argparse.Namespace) -> int:
                                     stop=stop, max_steps=args.max_steps)
             finally:
                 teacher.close()
+                if dashboard is not None:
+                    dashboard.close()
                 if args.policy_out is not None:
                     path = learner.save(args.policy_out)
                     print(f"policy saved to {path}", file=sys.stderr)
+        if dashboard is not None and dashboard.save is not None:
+            print(f"recording saved to {dashboard.save}: open it with `rerun {dashboard.save}` "
+                  f"or summarise it with `gpc inspect {dashboard.save}`", file=sys.stderr)
         eval_returns = None
         if args.eval_episodes and not history.interrupted:
             eval_returns = gpc.evaluate(env, learner, args.eval_episodes)
@@ -257,6 +313,39 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_inspect(args: argparse.Namespace) -> int:
+    """``gpc inspect``."""
+    import warnings
+
+    from viz.inspect import RecordingError, summarize
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            summary = summarize(args.recording)
+        except RecordingError as exc:
+            raise CLIError(str(exc)) from exc
+    notes = [str(w.message) for w in caught if "no footer" in str(w.message)]
+    if args.json:
+        print(json.dumps({**summary, "notes": notes}, indent=2))
+    else:
+        returns = np.array(summary["returns"])
+        print(f"{summary['path']} ({summary['bytes'] / 1e6:.1f} MB)")
+        print(f"  episodes     {summary['episodes']}")
+        if returns.size:
+            print(f"  returns      first {returns[0]:.1f}, last {returns[-1]:.1f}, best {returns.max():.1f}")
+        print(f"  corrections  {summary['corrections']} ({summary['feedback_events']} feedback events)")
+        print(f"  dictionary   {summary['dictionary_size']} points at the end")
+        blueprint = "yes" if summary["has_blueprint"] else "no"
+        print(f"  timelines    {', '.join(summary['timelines'])}; blueprint: {blueprint}")
+        print("  entities")
+        for entity, info in summary["entities"].items():
+            print(f"    {entity:40s} {info['rows']:7d} rows  {', '.join(info['archetypes'])}")
+    for note in notes:
+        print(f"gpc: warning: {note}", file=sys.stderr)
+    return 0
+
+
 def cmd_envs(args: argparse.Namespace) -> int:
     """``gpc envs``."""
     from gpc.envs import ENVS, make_env
@@ -294,6 +383,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "teach": cmd_teach,
     "evaluate": cmd_evaluate,
     "envs": cmd_envs,
+    "inspect": cmd_inspect,
 }
 
 
@@ -308,6 +398,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("gpc: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # e.g. `gpc inspect FILE | head`
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -71,6 +72,9 @@ class EnvSpec:
         presets: learner name → ``GPCConfig`` (the tuned defaults).
         paper_presets: learner name → ``GPCConfig`` with the paper's Table II values and unit weights.
         view_labels: names (with units) of the view coordinates the maps are drawn in.
+        action_labels: a name per action dimension.
+        slice_base: the view coordinates at which the dimensions off the slice are held (None: zeros). The
+            slice stays fixed for a whole session so that its predictions can be kept up to date incrementally.
         slice_dims: the two view coordinates the maps span.
         slice_range: ((lo, hi), (lo, hi)) of the maps along those coordinates.
         to_view: observations ``(M, d)`` → view coordinates ``(M, v)``.
@@ -85,6 +89,8 @@ class EnvSpec:
     presets: dict[str, GPCConfig] = field(default_factory=dict)
     paper_presets: dict[str, GPCConfig] = field(default_factory=dict)
     view_labels: tuple[str, ...] = ()
+    action_labels: tuple[str, ...] = ()
+    slice_base: tuple[float, ...] | None = None
     slice_dims: tuple[int, int] = (0, 1)
     slice_range: tuple[tuple[float, float], tuple[float, float]] = ((-1.0, 1.0), (-1.0, 1.0))
     to_view: Callable[[np.ndarray], np.ndarray] = _identity
@@ -148,6 +154,7 @@ ENVS: dict[str, EnvSpec] = {
         },
         paper_presets=_both("pendulum"),
         view_labels=("angle θ [rad]", "angular velocity θ̇ [rad/s]"),
+        action_labels=("torque",),
         slice_dims=(0, 1),
         slice_range=((-math.pi, math.pi), (-8.0, 8.0)),
         to_view=_pendulum_to_view,
@@ -166,6 +173,7 @@ ENVS: dict[str, EnvSpec] = {
         paper_presets=_both("cartpole"),
         view_labels=("cart position x [m]", "cart velocity ẋ [m/s]", "pole angle θ [rad]",
                      "pole angular velocity θ̇ [rad/s]"),
+        action_labels=("force a (×10 N)",),
         slice_dims=(2, 3),
         slice_range=((-0.7, 0.7), (-2.0, 2.0)),
         reference_return="200 ± 0 (LQR, every one of 20 seeds)",
@@ -183,6 +191,7 @@ ENVS: dict[str, EnvSpec] = {
         paper_presets=_both("lunarlander"),
         view_labels=("x position", "y position", "x velocity", "y velocity", "angle [rad]",
                      "angular velocity", "left leg contact", "right leg contact"),
+        action_labels=("main engine", "lateral engine"),
         slice_dims=(0, 1),
         slice_range=((-1.0, 1.0), (0.0, 1.5)),
         reference_return="282.6 ± 18.7 (gymnasium's heuristic, 20 seeds)",
@@ -210,6 +219,9 @@ def resolve(name: str) -> EnvSpec:
 def make_env(spec: EnvSpec | str, render_mode: str | None = None) -> gym.Env:
     """``gymnasium.make`` for a spec, refusing environments whose actions are not a Box."""
     spec = resolve(spec) if isinstance(spec, str) else spec
+    if render_mode == "rgb_array":
+        # Off-screen frames need no video device; without this SDL complains about a missing runtime dir.
+        os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     env = gym.make(spec.gym_id, render_mode=render_mode, **spec.make_kwargs)
     if not isinstance(env.action_space, gym.spaces.Box):
         env.close()
@@ -258,11 +270,9 @@ def make_learner(
     table = spec.presets if variant == "tuned" else spec.paper_presets
     if variant not in ("tuned", "paper"):
         raise ValueError(f"unknown preset variant {variant!r}: use tuned or paper")
-    if name in table:
-        config = table[name]
-    else:
-        # No preset: GPC-NS needs no per-task tuning; GPC-CS falls back to unit weights.
-        config = GPCConfig(scaling="normalized" if name == "gpc-ns" else "custom")
+    # Without a preset: GPC-NS needs no per-task tuning; GPC-CS falls back to unit weights.
+    default = GPCConfig(scaling="normalized" if name == "gpc-ns" else "custom")
+    config = table.get(name, default)
     config = config.replace(**overrides) if overrides else config
     space = env.action_space
     obs_dim = int(np.prod(env.observation_space.shape))

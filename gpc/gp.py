@@ -250,8 +250,10 @@ class OnlineGP:
         return i
 
     def _solve_cached(self, x: np.ndarray) -> np.ndarray:
-        """L⁻¹k(X, x); reused when the same x is queried again before the data change (Alg. 2 predicts at
-        the very state it then appends)."""
+        """L⁻¹k(X, x), reused when the same x comes again before the data change.
+
+        Alg. 2 predicts at the very state it then appends, so the append's triangular solve is free.
+        """
         key = x.tobytes()
         if self._cache is not None and self._cache[0] == self._version and self._cache[1] == key:
             return self._cache[2]

@@ -102,9 +102,9 @@ class OracleTeacher:
         self.reference = reference
         low = np.asarray(action_low, dtype=np.float64).reshape(-1)
         high = np.asarray(action_high, dtype=np.float64).reshape(-1)
-        self.schedule = (
-            feedback_rate if isinstance(feedback_rate, FeedbackSchedule) else FeedbackSchedule("constant", float(feedback_rate))
-        )
+        if not isinstance(feedback_rate, FeedbackSchedule):
+            feedback_rate = FeedbackSchedule("constant", float(feedback_rate))
+        self.schedule = feedback_rate
         if not 0.0 <= error_rate <= 1.0:
             raise ValueError(f"the error rate must lie in [0, 1], got {error_rate}")
         self.error_rate = float(error_rate)
@@ -123,7 +123,7 @@ class OracleTeacher:
             self._rng = np.random.default_rng(seed)
 
     def advise(self, state: np.ndarray, action: Action) -> np.ndarray:
-        """h = sign(a* − a) where |a − a*| > δ, given with probability γ (or q), flipped with probability e."""
+        """H = sign(a* − a) where |a − a*| > δ, given with probability γ (or q), flipped with probability e."""
         a = np.asarray(action.action, dtype=np.float64).reshape(-1)
         target = np.asarray(self.reference(state), dtype=np.float64).reshape(-1)
         if target.shape != a.shape:

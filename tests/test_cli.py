@@ -4,22 +4,26 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from gpc.learner import load_learner
+from viz.inspect import summarize
 
 
-def gpc_cli(*args, timeout=120, **kwargs):
+def gpc_cli(*args, timeout=120, cwd=None, **kwargs):
+    # A scratch working directory, so that default recordings never land in the repository.
+    cwd = cwd or os.environ.get("GPC_TEST_CWD") or "/tmp"
     return subprocess.run([sys.executable, "-m", "gpc", *args], capture_output=True, text=True,
-                          timeout=timeout, **kwargs)
+                          timeout=timeout, cwd=cwd, **kwargs)
 
 
 def test_teach_then_evaluate_end_to_end(tmp_path):
     policy = tmp_path / "pendulum.npz"
     run = gpc_cli("teach", "pendulum", "--episodes", "2", "--feedback-rate", "0.2", "--seed", "1",
-                  "--policy-out", str(policy))
+                  "--policy-out", str(policy), "--no-record")
     assert run.returncode == 0, run.stderr
     assert "episode   2/2" in run.stderr and "| episodes |" in run.stdout
     learner = load_learner(policy)
@@ -30,7 +34,7 @@ def test_teach_then_evaluate_end_to_end(tmp_path):
     assert len(result["returns"]) == 2
     assert result["mean"] == pytest.approx(np.mean(result["returns"]))
     again = gpc_cli("teach", "pendulum", "--episodes", "1", "--policy-in", str(policy), "--policy-out",
-                    str(policy), "--quiet")
+                    str(policy), "--quiet", "--no-record")
     assert again.returncode == 0, again.stderr
     assert load_learner(policy).corrections > learner.corrections
 
@@ -58,7 +62,8 @@ def test_bad_input_is_one_clear_line_and_exit_code_2(args, message, tmp_path):
 
 def test_a_policy_for_another_env_is_refused(tmp_path):
     policy = tmp_path / "p.npz"
-    assert gpc_cli("teach", "pendulum", "--episodes", "1", "--quiet", "--policy-out", str(policy)).returncode == 0
+    taught = gpc_cli("teach", "pendulum", "--episodes", "1", "--quiet", "--no-record", "--policy-out", str(policy))
+    assert taught.returncode == 0
     run = gpc_cli("teach", "cartpole", "--policy-in", str(policy))
     assert run.returncode == 2 and "taught on 'pendulum', not 'cartpole'" in run.stderr
     run = gpc_cli("evaluate", str(policy), "--env", "cartpole")
@@ -72,15 +77,19 @@ def test_envs_lists_the_benchmarks():
     assert all(r["reference"] for r in rows)
 
 
+RERUN = str(Path(sys.executable).with_name("rerun"))
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_interrupt_saves_a_loadable_policy_and_exits_130(tmp_path, sig):
-    policy = tmp_path / "interrupted.npz"
+def test_interrupt_saves_policy_and_a_valid_recording_and_exits_130(tmp_path, sig):
+    policy, recording = tmp_path / "interrupted.npz", tmp_path / "interrupted.rrd"
     proc = subprocess.Popen(
         [sys.executable, "-m", "gpc", "teach", "lunarlander", "--episodes", "500", "--feedback-rate", "0.3",
-         "--policy-out", str(policy)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+         "--policy-out", str(policy), "--save", str(recording), "--viewer", "none"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 90
     lines = []
     while time.monotonic() < deadline:  # wait until teaching is under way
         line = proc.stderr.readline()
@@ -91,5 +100,8 @@ def test_interrupt_saves_a_loadable_policy_and_exits_130(tmp_path, sig):
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, "".join(lines) + err
     assert "(interrupted)" in out
-    learner = load_learner(policy)
-    assert learner.dictionary_size() > 0
+    assert load_learner(policy).dictionary_size() > 0
+    verify = subprocess.run([RERUN, "rrd", "verify", str(recording)], capture_output=True, text=True, timeout=60)
+    assert verify.returncode == 0, verify.stderr
+    summary = summarize(recording)
+    assert summary["episodes"] >= 2 and summary["corrections"] > 0

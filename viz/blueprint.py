@@ -1,0 +1,101 @@
+"""The dashboard's default layout, built in one place, and the newcomer's explanation panel."""
+
+from __future__ import annotations
+
+import rerun.blueprint as rrb
+
+__all__ = ["MAP_KINDS", "explanation", "make_blueprint"]
+
+MAP_KINDS = ("policy", "policy_uncertainty", "human_uncertainty", "learning_rate", "human_state_action")
+
+_TITLES = {
+    "policy": "policy P(s)",
+    "policy_uncertainty": "policy uncertainty σ_p(s)",
+    "human_uncertainty": "human-model uncertainty σ_h(s, P(s))",
+    "learning_rate": "learning rate r(s) = σ_p + σ_h + c_r",
+    "human_state_action": "σ_h over state × action, with P(s)",
+}
+
+
+def map_view(kind: str, j: int, name: str) -> rrb.Spatial2DView:
+    """One map with the overlays that belong on it."""
+    if kind == "human_state_action":
+        contents = [f"maps/{kind}/a{j}/**", f"maps/human_state_action_axes/a{j}"]
+    else:
+        contents = [f"maps/{kind}/a{j}", "maps/trajectory", f"maps/dictionary/a{j}", f"maps/feedback/a{j}",
+                    "maps/axes"]
+    return rrb.Spatial2DView(origin=f"maps/{kind}/a{j}", contents=contents, name=f"{_TITLES[kind]} · {name}",
+                             background=(30, 30, 30))
+
+
+def make_blueprint(spec: object, action_dim: int, is_gp: bool = True) -> rrb.Blueprint:
+    """Frame and explanation on the left, the maps (a tab per action dimension) and the curves on the right."""
+    labels = tuple(getattr(spec, "action_labels", ()) or ())
+    names = [labels[j] if j < len(labels) else f"a{j}" for j in range(action_dim)]
+    kinds = MAP_KINDS if is_gp else ("policy",)
+    per_action = [
+        rrb.Grid(*(map_view(kind, j, names[j]) for kind in kinds), grid_columns=3 if is_gp else 1,
+                 name=f"maps · {names[j]}")
+        for j in range(action_dim)
+    ]
+    maps = per_action[0] if action_dim == 1 else rrb.Tabs(*per_action, name="maps")
+    curves = rrb.Grid(
+        rrb.TimeSeriesView(origin="curves/return", name="return per episode"),
+        rrb.TimeSeriesView(origin="curves/corrections", name="corrections per episode"),
+        rrb.TimeSeriesView(origin="curves/learning_rate", name="learning rate per correction (r / r_max)"),
+        rrb.TimeSeriesView(origin="curves/dictionary_size", name="policy dictionary size"),
+        rrb.TimeSeriesView(origin="curves/query_probability", name="active-learning query probability"),
+        grid_columns=5,
+    )
+    left = rrb.Vertical(
+        rrb.Spatial2DView(origin="env/frame", name="environment"),
+        rrb.Tabs(
+            rrb.TextDocumentView(origin="about", name="what you see"),
+            rrb.TextLogView(origin="events/feedback", name="feedback events"),
+        ),
+        row_shares=[1.1, 1.0],
+    )
+    right = rrb.Vertical(maps, curves, row_shares=[2.4, 1.0])
+    return rrb.Blueprint(
+        rrb.Horizontal(left, right, column_shares=[1.0, 2.6]),
+        rrb.TimePanel(timeline="step", state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+    )
+
+
+def explanation(spec: object, info: object, teacher_label: str = "") -> str:
+    """Markdown that tells a newcomer what each view shows."""
+    learner = info.learner
+    labels = tuple(getattr(spec, "view_labels", ()) or ())
+    dims = getattr(spec, "slice_dims", (0, 1))
+    u = labels[dims[0]] if labels else "state 0"
+    v = labels[dims[1]] if labels else "state 1"
+    gp = hasattr(learner, "human_models")
+    cfg = getattr(learner, "config", None)
+    rate = (
+        f"r = σ_p + σ_h + c_r with c_r = {cfg.constant_rate:g}" if gp and cfg.adaptive_rate
+        else f"a constant rate r_c = {cfg.fixed_rate:g}" if gp else "COACH's |H| + c_c"
+    )
+    return f"""# Teaching {spec.name} with {learner.name}
+
+A {teacher_label or 'teacher'} watches the agent and now and then says **more** (+1, green) or **less**
+(−1, red) for an action. Every correction moves the action by the learning rate ({rate}) and enters the
+policy's dictionary; the maps change at once.
+
+**Maps** (over {u} → and {v} ↑; the other state coordinates held fixed):
+- *policy P(s)*: the action the agent takes; black dots are the dictionary, the white line is this
+  episode's path, green/red dots this episode's corrections.
+- *σ_p(s)*: where the policy is unsure (bright: no corrections nearby yet).
+- *σ_h(s, P(s))*: the human model's uncertainty at the action the agent takes. It falls where
+  corrections pile up at the same state and action, which is what alternating (more, less, more)
+  feedback does near the right action.
+- *learning rate r(s)*: how far the next correction would move the action: large where the agent has
+  not been taught, small where it has been corrected back and forth.
+- *σ_h over state × action*: the human model along {u} (→) against the action (↑), with the policy's
+  action drawn as a white curve: uncertainty shrinks where feedback was given.
+
+**Curves**: return per episode, corrections per episode, the learning rate of each correction divided by its
+largest possible value, the dictionary size, and the active-learning query probability c_a·σ_h + γ_c.
+Timelines: *step* (global), *episode*, *wall* (seconds).
+"""

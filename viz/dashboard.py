@@ -1,0 +1,311 @@
+"""The Rerun dashboard: an observer of the teaching loop that logs every step to a recording.
+
+One ``log_*`` method per panel, entity paths as in DESIGN.md, styling logged once as static, and the
+blueprint built in one place (``viz.blueprint``). Logging is fire-and-forget: the loop never waits on a viewer.
+
+Entity paths: ``env/frame``; ``maps/{policy,policy_uncertainty,human_uncertainty,learning_rate,
+human_state_action}/a{j}``; overlays ``maps/trajectory``, ``maps/dictionary/a{j}``, ``maps/feedback/a{j}``;
+``curves/{return,corrections,learning_rate,dictionary_size,query_probability}``; ``events/feedback``;
+``about``. Timelines: ``step`` (global), ``episode`` and ``wall`` (seconds since the session started).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+
+from gpc.loop import EpisodeRecord, History, Observer, SessionInfo, StepEvent
+from viz.blueprint import MAP_KINDS, make_blueprint
+from viz.maps import LearnerMaps
+
+__all__ = ["RerunDashboard"]
+
+PLUS = (46, 204, 113)  # +1: "more"
+MINUS = (231, 76, 60)  # -1: "less"
+TRAJECTORY = (255, 255, 255)
+DICTIONARY = (20, 20, 20)
+
+
+class RerunDashboard(Observer):
+    """Streams a teaching session to Rerun.
+
+    Args:
+        spec: the environment's ``EnvSpec`` (names, slice, labels).
+        save: the ``.rrd`` file to write (None: no file).
+        viewer: "spawn" (the native viewer), "serve" (the web viewer on localhost) or "none".
+        map_size: grid points per side of the maps.
+        map_hz: the largest number of map refreshes per second of wall time (maps change only on corrections).
+        frame_every: log every K-th frame of the environment.
+        frame_hz: the largest number of frames per second of wall time (0: no limit); keeps fast, simulated
+            sessions cheap while a session paced in real time keeps every frame.
+        jpeg_quality: the frames' JPEG quality.
+        application_id: the Rerun application id.
+    """
+
+    def __init__(
+        self,
+        spec: object,
+        save: Path | None,
+        viewer: str = "none",
+        map_size: int = 64,
+        map_hz: float = 4.0,
+        frame_every: int = 1,
+        frame_hz: float = 30.0,
+        jpeg_quality: int = 75,
+        application_id: str = "gpc",
+        teacher_label: str = "",
+    ) -> None:
+        if viewer not in ("spawn", "serve", "none"):
+            raise ValueError(f"viewer must be spawn, serve or none, got {viewer!r}")
+        if map_size < 4 or frame_every < 1 or map_hz <= 0:
+            raise ValueError("map_size must be ≥ 4, frame_every ≥ 1 and map_hz > 0")
+        self.spec = spec
+        self.save = Path(save) if save is not None else None
+        self.viewer = viewer
+        self.map_size = int(map_size)
+        self.map_hz = float(map_hz)
+        self.frame_every = int(frame_every)
+        self.frame_hz = float(frame_hz)
+        self.jpeg_quality = int(jpeg_quality)
+        self.teacher_label = teacher_label
+        self.url: str | None = None
+        self.rec = rr.RecordingStream(application_id)
+        self._maps: LearnerMaps | None = None
+        self._closed = False
+        self._env = None
+        self._learner = None
+        self._started = 0.0
+        self._last_map = -np.inf
+        self._last_frame = -np.inf
+        self._maps_dirty = True
+        self._trajectory: list[np.ndarray] = []
+        self._feedback: list[list[tuple[np.ndarray, int]]] = []
+        self._episode = 0
+        self._rate_sum = 0.0
+        self._rate_count = 0
+
+    # ------------------------------------------------------------------ session lifecycle
+    def on_session_start(self, info: SessionInfo) -> None:
+        """Open the sinks, send the blueprint and the static parts."""
+        self._env, self._learner = info.env, info.learner
+        k = info.learner.action_low.size
+        blueprint = make_blueprint(self.spec, k, is_gp=hasattr(info.learner, "human_models"))
+        sinks: list = []
+        if self.save is not None:
+            self.save.parent.mkdir(parents=True, exist_ok=True)
+            sinks.append(rr.FileSink(str(self.save)))
+        if self.viewer == "serve":
+            sinks.append(rr.GrpcServerSink())
+        elif self.viewer == "spawn":
+            rr.spawn(connect=False, recording=self.rec)
+            sinks.append(rr.GrpcSink())
+        if sinks:
+            self.rec.set_sinks(*sinks, default_blueprint=blueprint)
+        if self.viewer == "serve":
+            self.url = self._serve_web()
+        self._started = time.perf_counter()
+        self._feedback = [[] for _ in range(k)]
+        self._maps = LearnerMaps(info.learner, self.spec, self.map_size)
+        self.log_static(info)
+        self._set_time(step=0, episode=0)
+        self.log_maps(force=True)
+
+    def on_episode_start(self, episode: int, state: np.ndarray) -> None:
+        """Clear the episode's trajectory and feedback marks."""
+        self._episode = episode
+        self._trajectory = [np.asarray(state, dtype=np.float64)]
+        self._feedback = [[] for _ in self._feedback]
+        self._set_time(step=None, episode=episode)
+        self.rec.log("maps/feedback", rr.Clear(recursive=True))
+
+    def on_step(self, event: StepEvent) -> None:
+        """Frame, trajectory, corrections and (when due) the maps."""
+        self._set_time(step=event.step, episode=event.episode)
+        self._trajectory.append(np.asarray(event.next_state, dtype=np.float64))
+        self.log_frame(event)
+        q = np.asarray(event.action.query_probability, dtype=np.float64)
+        if np.all(np.isfinite(q)):
+            self.rec.log("curves/query_probability", rr.Scalars(q))
+        if event.update is not None:
+            self.log_correction(event)
+            self._maps_dirty = True
+        now = time.perf_counter()
+        if self._maps_dirty and now - self._last_map >= 1.0 / self.map_hz:
+            self.log_maps()
+        elif event.done:
+            self.log_maps(force=True)
+
+    def on_episode_end(self, record: EpisodeRecord) -> None:
+        """Per-episode curves."""
+        self._set_time(step=None, episode=record.episode)
+        self.rec.log("curves/return", rr.Scalars([record.ret]))
+        self.rec.log("curves/corrections", rr.Scalars(record.corrections.astype(np.float64)))
+        self.rec.log("curves/dictionary_size", rr.Scalars([float(record.dictionary_size)]))
+
+    def on_session_end(self, history: History) -> None:
+        """Close the stream (the file gets its footer); safe to call more than once."""
+        self.close()
+
+    def close(self) -> None:
+        """Flush and close every sink."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._maps is not None:
+            self._maps.close()
+        try:
+            self.rec.flush()
+        finally:
+            self.rec.disconnect()
+
+    # ------------------------------------------------------------------ one function per panel
+    def log_static(self, info: SessionInfo) -> None:
+        """The explanation panel, the series' styles and the maps' axis labels."""
+        from viz.blueprint import explanation
+
+        self.rec.log("about", rr.TextDocument(explanation(self.spec, info, self.teacher_label),
+                                              media_type=rr.MediaType.MARKDOWN), static=True)
+        k = info.learner.action_low.size
+        names = self._action_names(k)
+        self.rec.log("curves/return", rr.SeriesLines(colors=[(52, 152, 219)], names=["return"], widths=[2]),
+                     static=True)
+        self.rec.log("curves/corrections", rr.SeriesLines(names=[f"corrections: {n}" for n in names]), static=True)
+        self.rec.log("curves/learning_rate", rr.SeriesPoints(names=[f"r / r_max: {n}" for n in names],
+                                                             marker_sizes=[2] * k), static=True)
+        self.rec.log("curves/dictionary_size", rr.SeriesLines(names=["policy dictionary"]), static=True)
+        self.rec.log("curves/query_probability", rr.SeriesLines(names=[f"query probability: {n}" for n in names]),
+                     static=True)
+        self.log_axes()
+
+    def log_axes(self) -> None:
+        """Tick labels around the maps, in the maps' pixel coordinates (static)."""
+        grid = self._maps.grid
+        size = grid.size
+        labels = self.spec.view_labels or tuple(f"x{i}" for i in range(max(grid.dims) + 1))
+        u_name, v_name = labels[grid.dims[0]], labels[grid.dims[1]]
+        ticks, texts = [], []
+        for frac in (0.0, 0.5, 1.0):
+            u = grid.lo0 + frac * (grid.hi0 - grid.lo0)
+            v = grid.hi1 - frac * (grid.hi1 - grid.lo1)
+            ticks.append((0.5 + frac * (size - 1), size + 2.5))
+            texts.append(f"{u:.2g}")
+            ticks.append((-2.5, 0.5 + frac * (size - 1)))
+            texts.append(f"{v:.2g}")
+        ticks += [((size) / 2, size + 6.0), (-9.0, size / 2)]
+        texts += [f"→ {u_name}", f"↑ {v_name}"]
+        self.rec.log("maps/axes", rr.Points2D(ticks, labels=texts, radii=0.01, colors=[(200, 200, 200)],
+                                              show_labels=True), static=True)
+        k = self._learner.action_low.size
+        for j, name in enumerate(self._action_names(k)):
+            lo, hi = self._learner.action_low[j], self._learner.action_high[j]
+            sa_ticks = [(0.5, size + 2.5), (size - 0.5, size + 2.5), (-2.5, 0.5), (-2.5, size - 0.5),
+                        (size / 2, size + 6.0), (-9.0, size / 2)]
+            sa_texts = [f"{grid.lo0:.2g}", f"{grid.hi0:.2g}", f"{hi:.2g}", f"{lo:.2g}", f"→ {u_name}", f"↑ {name}"]
+            self.rec.log(f"maps/human_state_action_axes/a{j}", rr.Points2D(
+                sa_ticks, labels=sa_texts, radii=0.01, colors=[(200, 200, 200)], show_labels=True), static=True)
+
+    def log_frame(self, event: StepEvent) -> None:
+        """The env's rendered frame, JPEG-compressed, every ``frame_every`` steps and at most ``frame_hz``."""
+        if self._env is None or getattr(self._env, "render_mode", None) != "rgb_array":
+            return
+        if event.step % self.frame_every:
+            return
+        now = time.perf_counter()
+        if self.frame_hz > 0 and now - self._last_frame < 1.0 / self.frame_hz and not event.done:
+            return
+        self._last_frame = now
+        frame = self._env.render()
+        if frame is not None:
+            self.rec.log("env/frame", rr.Image(np.ascontiguousarray(frame)).compress(jpeg_quality=self.jpeg_quality))
+
+    def log_correction(self, event: StepEvent) -> None:
+        """The correction's text line, its mark on the maps and its learning rate."""
+        update = event.update
+        maps = self._maps
+        names = self._action_names(event.h.size)
+        pixel = maps.grid.pixels(event.state[None])[0]
+        parts = []
+        r_max = maps.max_rate()
+        for j in np.flatnonzero(event.h):
+            h = int(event.h[j])
+            self._feedback[j].append((pixel, h))
+            how = "replaced an entry" if update.replaced[j] else "new entry"
+            parts.append(f"{names[j]} {'+1 (more)' if h > 0 else '−1 (less)'}: a {event.action.action[j]:+.3f} → "
+                         f"{update.target[j]:+.3f}, rate {update.rate[j]:.3f}, {how} #{update.index[j]}")
+            points = np.array([p for p, _ in self._feedback[j]])
+            colors = [PLUS if s > 0 else MINUS for _, s in self._feedback[j]]
+            self.rec.log(f"maps/feedback/a{j}", rr.Points2D(points, colors=colors, radii=0.9))
+        rates = np.asarray(update.rate, dtype=np.float64)
+        normalised = rates / r_max if np.isfinite(r_max) and r_max > 0 else rates
+        self.rec.log("curves/learning_rate", rr.Scalars(np.where(np.isfinite(normalised), normalised, np.nan)))
+        self.rec.log("events/feedback", rr.TextLog(f"episode {event.episode} step {event.t}: " + "; ".join(parts),
+                                                   level="INFO"))
+
+    def log_maps(self, force: bool = False) -> None:
+        """Policy, uncertainty and learning-rate maps with trajectory and dictionary overlays."""
+        if self._maps is None:
+            return
+        self._last_map = time.perf_counter()
+        self._maps_dirty = False
+        maps = self._maps
+        learner = self._learner
+        frames = maps.frames(force_human=force)
+        r_max = maps.max_rate()
+        cfg = getattr(learner, "config", None)
+        for j, frame in enumerate(frames):
+            lo, hi = float(learner.action_low[j]), float(learner.action_high[j])
+            self.rec.log(f"maps/policy/a{j}", rr.DepthImage(frame.policy, colormap="CyanToYellow",
+                                                            depth_range=(lo, hi)))
+            if frame.human_std is not None and cfg is not None:
+                p_max = float(np.sqrt(cfg.policy_variance))
+                h_max = float(np.sqrt(cfg.human_variance))
+                self.rec.log(f"maps/policy_uncertainty/a{j}", rr.DepthImage(frame.policy_std, colormap="Viridis",
+                                                                            depth_range=(0.0, p_max)))
+                self.rec.log(f"maps/human_uncertainty/a{j}", rr.DepthImage(frame.human_std, colormap="Viridis",
+                                                                           depth_range=(0.0, h_max)))
+                self.rec.log(f"maps/learning_rate/a{j}", rr.DepthImage(frame.learning_rate, colormap="Inferno",
+                                                                       depth_range=(cfg.constant_rate, r_max)))
+                self.rec.log(f"maps/human_state_action/a{j}", rr.DepthImage(
+                    frame.state_action, colormap="Viridis", depth_range=(0.0, h_max)))
+                size = maps.grid.size
+                ys = (hi - frame.policy_curve) / (hi - lo) * (size - 1) + 0.5
+                xs = np.arange(size) + 0.5
+                self.rec.log(f"maps/human_state_action/a{j}/policy", rr.LineStrips2D(
+                    [np.column_stack([xs, ys])], colors=[TRAJECTORY], radii=0.35))
+            dictionary = self._dictionary_states(j)
+            if dictionary is not None:
+                self.rec.log(f"maps/dictionary/a{j}", rr.Points2D(maps.grid.pixels(dictionary), colors=[DICTIONARY],
+                                                                  radii=0.45))
+        if len(self._trajectory) > 1:
+            self.rec.log("maps/trajectory", rr.LineStrips2D([maps.grid.pixels(np.array(self._trajectory))],
+                                                            colors=[TRAJECTORY], radii=0.25))
+        self.rec.log("curves/dictionary_size", rr.Scalars([float(learner.dictionary_size())]))
+
+    # ------------------------------------------------------------------ helpers
+    def _dictionary_states(self, j: int) -> np.ndarray | None:
+        policies = getattr(self._learner, "policies", None)
+        if policies is None:
+            return None
+        return np.asarray(policies[j].inputs)
+
+    def _action_names(self, k: int) -> list[str]:
+        labels = tuple(getattr(self.spec, "action_labels", ()) or ())
+        return [labels[j] if j < len(labels) else f"a{j}" for j in range(k)]
+
+    def _set_time(self, step: int | None, episode: int) -> None:
+        if step is not None:
+            self.rec.set_time("step", sequence=step)
+        self.rec.set_time("episode", sequence=episode)
+        self.rec.set_time("wall", duration=time.perf_counter() - self._started)
+
+    def _serve_web(self) -> str:
+        rr.serve_web_viewer(open_browser=False, connect_to="rerun+http://127.0.0.1:9876/proxy")
+        return "http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy"
+
+    @staticmethod
+    def available_kinds() -> tuple[str, ...]:
+        """The map kinds the blueprint lays out."""
+        return MAP_KINDS

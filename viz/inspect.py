@@ -1,0 +1,126 @@
+"""Read a session's recording back: what ``gpc inspect`` prints, and what the tests check."""
+
+from __future__ import annotations
+
+import warnings
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["RecordingError", "read_scalars", "summarize"]
+
+_MAGIC = b"RRF2"
+
+
+class RecordingError(ValueError):
+    """A file that is not a readable Rerun recording."""
+
+
+def _reader(path: Path):
+    from rerun.chunk import RrdReader
+
+    if not path.is_file():
+        raise RecordingError(f"{path}: no such recording (expected an .rrd file written by `gpc teach`)")
+    with path.open("rb") as fh:
+        head = fh.read(4)
+    if head != _MAGIC:
+        raise RecordingError(f"{path}: not a Rerun recording (an .rrd file starts with {_MAGIC!r}, this one with "
+                             f"{head!r})")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        reader = RrdReader(str(path))
+    footerless = any("no footer" in str(w.message) for w in caught)
+    return reader, footerless
+
+
+def _repair_hint(path: Path) -> str:
+    fixed = path.with_name(path.stem + "-repaired.rrd")
+    return f"repair it with `rerun rrd optimize {path} -o {fixed}`"
+
+
+def _chunks(path: Path):
+    reader, footerless = _reader(path)
+    try:
+        yield from reader.stream()
+    except RuntimeError as exc:
+        raise RecordingError(f"{path}: the recording is truncated or damaged ({exc}); {_repair_hint(path)}") from exc
+    if footerless:
+        # Everything was readable, but the writer never closed the file (the process was killed).
+        warnings.warn(f"{path}: the recording has no footer (its process did not close it); {_repair_hint(path)}",
+                      stacklevel=3)
+
+
+def read_scalars(path: str | Path, entity: str, timeline: str = "episode") -> tuple[np.ndarray, np.ndarray]:
+    """The values of a scalar series and its times on ``timeline``, sorted by time: ``(T,)`` and ``(T, k)``."""
+    path = Path(path)
+    entity = "/" + entity.lstrip("/")
+    times: list[int] = []
+    values: list[list[float]] = []
+    for chunk in _chunks(path):
+        if chunk.entity_path != entity or chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        if "Scalars:scalars" not in batch.schema.names:
+            continue
+        times.extend(batch.column(timeline).to_pylist())
+        values.extend(batch.column("Scalars:scalars").to_pylist())
+    order = np.argsort(np.asarray(times), kind="stable")
+    t = np.asarray(times)[order] if times else np.empty(0, dtype=int)
+    width = max((len(v) for v in values), default=1)
+    v = np.array([values[i] + [np.nan] * (width - len(values[i])) for i in order], dtype=np.float64)
+    return t, v.reshape(len(t), width)
+
+
+def summarize(path: str | Path) -> dict:
+    """Episodes, returns, corrections, dictionary size, entities (archetypes, rows) and timelines."""
+    path = Path(path)
+    rows: dict[str, int] = defaultdict(int)
+    archetypes: dict[str, set[str]] = defaultdict(set)
+    timelines: set[str] = set()
+    returns: dict[int, float] = {}
+    corrections: dict[int, float] = {}
+    dictionary: list[tuple[int, float]] = []
+    feedback_events = 0
+    reader, _ = _reader(path)
+    try:
+        has_blueprint = bool(reader.blueprints())
+    except RuntimeError as exc:
+        raise RecordingError(f"{path}: the recording is truncated or damaged ({exc}); {_repair_hint(path)}") from exc
+    for chunk in _chunks(path):
+        entity = chunk.entity_path
+        if entity.startswith("/__"):
+            continue
+        batch = chunk.to_record_batch()
+        names = batch.schema.names
+        for name in names:
+            if ":" in name:
+                archetypes[entity].add(name.split(":", 1)[0])
+        timelines.update(chunk.timeline_names)
+        rows[entity] += chunk.num_rows
+        if chunk.is_static or ("Scalars:scalars" not in names and entity != "/events/feedback"):
+            continue
+        if entity == "/events/feedback":
+            feedback_events += chunk.num_rows
+            continue
+        values = batch.column("Scalars:scalars").to_pylist()
+        if entity == "/curves/return":
+            returns.update(zip(batch.column("episode").to_pylist(), (v[0] for v in values), strict=True))
+        elif entity == "/curves/corrections":
+            corrections.update(zip(batch.column("episode").to_pylist(), (sum(v) for v in values), strict=True))
+        elif entity == "/curves/dictionary_size":
+            dictionary.extend(zip(batch.column("step").to_pylist(), (v[0] for v in values), strict=True))
+    timelines.discard("log_time")
+    episodes = sorted(returns)
+    return {
+        "path": str(path),
+        "bytes": path.stat().st_size,
+        "episodes": len(episodes),
+        "returns": [returns[e] for e in episodes],
+        "corrections": int(sum(corrections.values())),
+        "feedback_events": feedback_events,
+        "dictionary_size": int(max(dictionary)[1]) if dictionary else 0,
+        "timelines": sorted(timelines),
+        "has_blueprint": has_blueprint,
+        "entities": {e: {"archetypes": sorted(archetypes[e]), "rows": rows[e]} for e in sorted(rows)},
+    }
