@@ -221,9 +221,13 @@ class OnlineGP:
         x = self._check_input(x)
         return int(np.argmax(self.kernel(self._X[: self._n], x[None, :])[:, 0]))
 
-    def track(self, X: np.ndarray) -> TrackedGrid:
-        """Keep the posterior at the fixed inputs X ``(M, d)`` up to date through every change."""
-        grid = TrackedGrid(self, X)
+    def track(self, X: np.ndarray, with_mean: bool = True) -> TrackedGrid:
+        """Keep the posterior at the fixed inputs X ``(M, d)`` up to date through every change.
+
+        ``with_mean=False`` keeps only σ, in float32: half the memory traffic, and σ's accuracy does not
+        suffer (the mean would: β = L⁻¹y has large entries where inputs nearly coincide).
+        """
+        grid = TrackedGrid(self, X, with_mean=with_mean)
         self._grids.append(grid)
         return grid
 
@@ -299,34 +303,42 @@ class OnlineGP:
 
 
 class TrackedGrid:
-    """The posterior of an ``OnlineGP`` at fixed inputs, kept current in O(N·M) per change.
+    """The posterior of an ``OnlineGP`` at fixed inputs, kept current in O(N·M) per change, applied when read.
 
     Create it with ``OnlineGP.track(X)``; read ``mean`` and ``std`` at any time.
     """
 
-    def __init__(self, gp: OnlineGP, X: np.ndarray) -> None:
+    def __init__(self, gp: OnlineGP, X: np.ndarray, with_mean: bool = True) -> None:
         self._gp = gp
+        self.with_mean = bool(with_mean)
+        self._dtype = np.float64 if self.with_mean else np.float32
         self.inputs = np.atleast_2d(np.asarray(X, dtype=np.float64)).copy()
         self.inputs.flags.writeable = False
         self._prior_var = gp.kernel.diag(self.inputs)
-        self._W = np.zeros((gp._cap, self.inputs.shape[0]))
+        self._W = np.zeros((gp._cap, self.inputs.shape[0]), dtype=self._dtype)
         self._mean = np.zeros(self.inputs.shape[0])
         self._sumsq = np.zeros(self.inputs.shape[0])
         self._changes = 0
+        self._pending: list[tuple] = []
         self.refresh()
 
     @property
     def mean(self) -> np.ndarray:
         """Posterior mean at the grid inputs ``(M,)``."""
+        if not self.with_mean:
+            raise AttributeError("this grid tracks σ only (created with with_mean=False)")
+        self._sync()
         return self._mean.copy()
 
     @property
     def std(self) -> np.ndarray:
         """Posterior standard deviation at the grid inputs ``(M,)``, in [0, prior σ]."""
+        self._sync()
         return np.sqrt(np.clip(self._prior_var - self._sumsq, 0.0, self._prior_var))
 
     def refresh(self) -> None:
         """Recompute everything from the GP's factor: O(N²·M)."""
+        self._pending = []
         gp = self._gp
         n = gp._n
         self._prior_var = gp.kernel.diag(self.inputs)
@@ -340,33 +352,66 @@ class TrackedGrid:
 
     def _recompute_moments(self, n: int) -> None:
         W = self._W[:n]
-        self._mean = W.T @ self._gp._beta[:n]
-        self._sumsq = np.einsum("ij,ij->j", W, W)
+        if self.with_mean:
+            self._mean = W.T @ self._gp._beta[:n]
+        self._sumsq = np.einsum("ij,ij->j", W, W, dtype=np.float64)
         self._changes = 0
 
+    # The GP reports every change at once; the grid replays them when it is read. Consecutive appends then
+    # become one matrix product (BLAS-3, the grid's rows read once) instead of one gemv per append.
     def _append(self, x: np.ndarray, l_vec: np.ndarray, d: float, beta_new: float, n: int) -> None:
-        k = self._gp.kernel(self.inputs, x[None, :])[:, 0]
-        w = (k - l_vec @ self._W[:n]) / d if n else k / d
-        self._W[n] = w
-        self._mean += beta_new * w
-        self._sumsq += w * w
-        self._tick(n + 1)
+        self._pending.append(("add", x.copy(), l_vec, d, beta_new, n))
 
     def _delete(self, n: int, i: int, cc: np.ndarray, ss: np.ndarray, dropped_beta: float) -> None:
+        self._pending.append(("del", n, i, cc, ss, dropped_beta))
+
+    def _sync(self) -> None:
+        pending, self._pending = self._pending, []
+        start = 0
+        while start < len(pending):
+            if pending[start][0] == "del":
+                _, n, i, cc, ss, dropped_beta = pending[start]
+                self._replay_delete(n, i, cc, ss, dropped_beta)
+                start += 1
+                continue
+            stop = start
+            while stop < len(pending) and pending[stop][0] == "add":
+                stop += 1
+            self._replay_appends(pending[start:stop])
+            start = stop
+        if self._changes >= _GRID_REFRESH_EVERY:
+            self._recompute_moments(self._gp._n)
+
+    def _replay_appends(self, adds: list) -> None:
+        n0 = adds[0][5]
+        b = len(adds)
+        X = np.array([a[1] for a in adds])
+        L_ba = np.array([a[2][:n0] for a in adds]).reshape(b, n0)
+        L_bb = np.zeros((b, b))
+        for t, a in enumerate(adds):
+            L_bb[t, :t] = a[2][n0 : n0 + t]
+            L_bb[t, t] = a[3]
+        R = self._gp.kernel(X, self.inputs)
+        if n0:
+            R -= L_ba.astype(self._dtype) @ self._W[:n0]
+        W_b = solve_triangular(L_bb, R, lower=True, check_finite=False).astype(self._dtype, copy=False)
+        self._W[n0 : n0 + b] = W_b
+        if self.with_mean:
+            self._mean += W_b.T @ np.array([a[4] for a in adds])
+        self._sumsq += np.einsum("ij,ij->j", W_b, W_b, dtype=np.float64)
+        self._changes += b
+
+    def _replay_delete(self, n: int, i: int, cc: np.ndarray, ss: np.ndarray, dropped_beta: float) -> None:
         rotate_rows(self._W, n, i, cc, ss)
         # The rotations are orthogonal over rows i..n-1, so the sums only lose the row that falls off.
-        dropped = self._W[n - 1]
-        self._mean -= dropped_beta * dropped
+        dropped = self._W[n - 1].astype(np.float64)
+        if self.with_mean:
+            self._mean -= dropped_beta * dropped
         self._sumsq -= dropped * dropped
         self._W[n - 1] = 0.0
-        self._tick(n - 1)
-
-    def _tick(self, n: int) -> None:
         self._changes += 1
-        if self._changes >= _GRID_REFRESH_EVERY:
-            self._recompute_moments(n)
 
     def _grow(self, cap: int) -> None:
-        W = np.zeros((cap, self._W.shape[1]))
+        W = np.zeros((cap, self._W.shape[1]), dtype=self._dtype)
         W[: self._W.shape[0]] = self._W
         self._W = W

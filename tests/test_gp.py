@@ -69,10 +69,13 @@ def test_tracked_grid_follows_every_change():
     kernel = Matern(0.01, (0.7, 0.7, 0.7), nu=0.5)
     gp = OnlineGP(kernel, noise=1e-3, capacity=4)
     grid = gp.track(rng.normal(size=(64, 3)))
-    random_session(gp, rng, 600, 3, 0.5, 0.05)
-    ref_mean, ref_std = gp.predict(grid.inputs)
-    assert rel_err(grid.mean, ref_mean) < 1e-8
-    np.testing.assert_allclose(grid.std, ref_std, atol=1e-8 * kernel.prior_std)
+    sigma_only = gp.track(rng.normal(size=(32, 3)), with_mean=False)
+    for chunk in (1, 7, 150, 450):  # read between changes of every size: replays of one and of many
+        random_session(gp, rng, chunk, 3, 0.5, 0.05)
+        ref_mean, ref_std = gp.predict(grid.inputs)
+        assert rel_err(grid.mean, ref_mean) < 1e-8
+        np.testing.assert_allclose(grid.std, ref_std, atol=1e-8 * kernel.prior_std)
+        np.testing.assert_allclose(sigma_only.std, gp.predict(sigma_only.inputs)[1], atol=1e-5 * kernel.prior_std)
 
 
 def test_ten_thousand_updates_with_duplicates_stay_finite_and_bounded():

@@ -43,6 +43,9 @@ class RerunDashboard(Observer):
             sessions cheap while a session paced in real time keeps every frame.
         jpeg_quality: the frames' JPEG quality.
         application_id: the Rerun application id.
+        teacher_label: who teaches, for the explanation panel.
+        frame_budget: with ``frame_hz`` > 0, the largest share of wall time that rendering frames may take
+            (1 for sessions paced in real time, where the loop waits anyway).
     """
 
     def __init__(
@@ -57,6 +60,7 @@ class RerunDashboard(Observer):
         jpeg_quality: int = 75,
         application_id: str = "gpc",
         teacher_label: str = "",
+        frame_budget: float = 0.05,
     ) -> None:
         if viewer not in ("spawn", "serve", "none"):
             raise ValueError(f"viewer must be spawn, serve or none, got {viewer!r}")
@@ -70,6 +74,7 @@ class RerunDashboard(Observer):
         self.frame_every = int(frame_every)
         self.frame_hz = float(frame_hz)
         self.jpeg_quality = int(jpeg_quality)
+        self.frame_budget = float(frame_budget)
         self.teacher_label = teacher_label
         self.url: str | None = None
         self.rec = rr.RecordingStream(application_id)
@@ -79,13 +84,14 @@ class RerunDashboard(Observer):
         self._learner = None
         self._started = 0.0
         self._last_map = -np.inf
-        self._last_frame = -np.inf
+        self._next_frame = -np.inf
+        self._pending_time: tuple[int, int] | None = None
         self._maps_dirty = True
         self._trajectory: list[np.ndarray] = []
         self._feedback: list[list[tuple[np.ndarray, int]]] = []
         self._episode = 0
-        self._rate_sum = 0.0
-        self._rate_count = 0
+        self._query: list[tuple[int, int, float, np.ndarray]] = []
+        self._corrections: list[tuple[int, int, float, str, np.ndarray]] = []
 
     # ------------------------------------------------------------------ session lifecycle
     def on_session_start(self, info: SessionInfo) -> None:
@@ -115,6 +121,7 @@ class RerunDashboard(Observer):
 
     def on_episode_start(self, episode: int, state: np.ndarray) -> None:
         """Clear the episode's trajectory and feedback marks."""
+        self.log_feedback()
         self._episode = episode
         self._trajectory = [np.asarray(state, dtype=np.float64)]
         self._feedback = [[] for _ in self._feedback]
@@ -123,23 +130,24 @@ class RerunDashboard(Observer):
 
     def on_step(self, event: StepEvent) -> None:
         """Frame, trajectory, corrections and (when due) the maps."""
-        self._set_time(step=event.step, episode=event.episode)
+        self._pending_time = (event.step, event.episode)  # stamped only if this step logs anything
         self._trajectory.append(np.asarray(event.next_state, dtype=np.float64))
         self.log_frame(event)
         q = np.asarray(event.action.query_probability, dtype=np.float64)
         if np.all(np.isfinite(q)):
-            self.rec.log("curves/query_probability", rr.Scalars(q))
+            self._query.append((event.step, event.episode, time.perf_counter() - self._started, q))
         if event.update is not None:
             self.log_correction(event)
             self._maps_dirty = True
         now = time.perf_counter()
-        if self._maps_dirty and now - self._last_map >= 1.0 / self.map_hz:
+        if (self._maps_dirty and now - self._last_map >= 1.0 / self.map_hz) or event.done:
             self.log_maps()
-        elif event.done:
-            self.log_maps(force=True)
+        if event.done or len(self._query) >= 256:
+            self.log_query_probability()
 
     def on_episode_end(self, record: EpisodeRecord) -> None:
         """Per-episode curves."""
+        self._stamp()
         self._set_time(step=None, episode=record.episode)
         self.rec.log("curves/return", rr.Scalars([record.ret]))
         self.rec.log("curves/corrections", rr.Scalars(record.corrections.astype(np.float64)))
@@ -154,6 +162,11 @@ class RerunDashboard(Observer):
         if self._closed:
             return
         self._closed = True
+        self.log_query_probability()
+        self.log_feedback()
+        if self._maps is not None and self._learner is not None:
+            self._stamp()
+            self.log_maps(force=True)  # the final state, σ_h included
         if self._maps is not None:
             self._maps.close()
         try:
@@ -214,40 +227,75 @@ class RerunDashboard(Observer):
         if event.step % self.frame_every:
             return
         now = time.perf_counter()
-        if self.frame_hz > 0 and now - self._last_frame < 1.0 / self.frame_hz and not event.done:
+        if self.frame_hz > 0 and now < self._next_frame:
             return
-        self._last_frame = now
         frame = self._env.render()
         if frame is not None:
+            self._stamp()
             self.rec.log("env/frame", rr.Image(np.ascontiguousarray(frame)).compress(jpeg_quality=self.jpeg_quality))
+        # Rendering and compressing cost milliseconds: with a rate cap, keep them within a share of wall time.
+        cost = time.perf_counter() - now
+        self._next_frame = now + max(1.0 / self.frame_hz, cost / self.frame_budget) if self.frame_hz > 0 else 0.0
 
     def log_correction(self, event: StepEvent) -> None:
-        """The correction's text line, its mark on the maps and its learning rate."""
+        """Queue the correction's text line, its mark on the maps and its learning rate.
+
+        They are sent in batches with the maps (at most ``map_hz`` times a second, and at every episode's
+        end), each row still stamped with its own step.
+        """
         update = event.update
         maps = self._maps
         names = self._action_names(event.h.size)
         pixel = maps.grid.pixels(event.state[None])[0]
         parts = []
-        r_max = maps.max_rate()
         for j in np.flatnonzero(event.h):
             h = int(event.h[j])
             self._feedback[j].append((pixel, h))
             how = "replaced an entry" if update.replaced[j] else "new entry"
             parts.append(f"{names[j]} {'+1 (more)' if h > 0 else '−1 (less)'}: a {event.action.action[j]:+.3f} → "
                          f"{update.target[j]:+.3f}, rate {update.rate[j]:.3f}, {how} #{update.index[j]}")
-            points = np.array([p for p, _ in self._feedback[j]])
-            colors = [PLUS if s > 0 else MINUS for _, s in self._feedback[j]]
-            self.rec.log(f"maps/feedback/a{j}", rr.Points2D(points, colors=colors, radii=0.9))
+        r_max = maps.max_rate()
         rates = np.asarray(update.rate, dtype=np.float64)
         normalised = rates / r_max if np.isfinite(r_max) and r_max > 0 else rates
-        self.rec.log("curves/learning_rate", rr.Scalars(np.where(np.isfinite(normalised), normalised, np.nan)))
-        self.rec.log("events/feedback", rr.TextLog(f"episode {event.episode} step {event.t}: " + "; ".join(parts),
-                                                   level="INFO"))
+        text = f"episode {event.episode} step {event.t}: " + "; ".join(parts)
+        self._corrections.append((event.step, event.episode, time.perf_counter() - self._started, text, normalised))
+
+    def log_feedback(self) -> None:
+        """Send the queued corrections: text lines, learning rates, and this episode's marks on the maps."""
+        if not self._corrections:
+            return
+        steps, episodes, wall, texts, rates = zip(*self._corrections, strict=True)
+        self._corrections = []
+        indexes = [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("episode", sequence=episodes),
+                   rr.TimeColumn("wall", duration=wall)]
+        self.rec.send_columns("events/feedback", indexes=indexes, columns=rr.TextLog.columns(text=list(texts)))
+        self.rec.send_columns("curves/learning_rate", indexes=indexes,
+                              columns=rr.Scalars.columns(scalars=np.array(rates)))
+        for j, marks in enumerate(self._feedback):
+            if marks:
+                points = np.array([p for p, _ in marks])
+                colors = [PLUS if s > 0 else MINUS for _, s in marks]
+                self.rec.log(f"maps/feedback/a{j}", rr.Points2D(points, colors=colors, radii=0.9))
+
+    def log_query_probability(self) -> None:
+        """The per-step query probabilities, sent as columns (one message per batch, not per step)."""
+        if not self._query:
+            return
+        steps, episodes, wall, values = zip(*self._query, strict=True)
+        self._query = []
+        self.rec.send_columns(
+            "curves/query_probability",
+            indexes=[rr.TimeColumn("step", sequence=steps), rr.TimeColumn("episode", sequence=episodes),
+                     rr.TimeColumn("wall", duration=wall)],
+            columns=rr.Scalars.columns(scalars=np.array(values)),
+        )
 
     def log_maps(self, force: bool = False) -> None:
         """Policy, uncertainty and learning-rate maps with trajectory and dictionary overlays."""
         if self._maps is None:
             return
+        self._stamp()
+        self.log_feedback()
         self._last_map = time.perf_counter()
         self._maps_dirty = False
         maps = self._maps
@@ -294,6 +342,11 @@ class RerunDashboard(Observer):
     def _action_names(self, k: int) -> list[str]:
         labels = tuple(getattr(self.spec, "action_labels", ()) or ())
         return [labels[j] if j < len(labels) else f"a{j}" for j in range(k)]
+
+    def _stamp(self) -> None:
+        if self._pending_time is not None:
+            self._set_time(*self._pending_time)
+            self._pending_time = None
 
     def _set_time(self, step: int | None, episode: int) -> None:
         if step is not None:

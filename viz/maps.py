@@ -80,7 +80,7 @@ class LearnerMaps:
         human_budget: the largest fraction of wall time the σ_h map may take (it is recomputed from scratch).
     """
 
-    def __init__(self, learner: object, spec: object, size: int = 64, human_budget: float = 0.1) -> None:
+    def __init__(self, learner: object, spec: object, size: int = 64, human_budget: float = 0.05) -> None:
         self.learner = learner
         self.spec = spec
         obs_dim = int(learner.observation_dim)
@@ -110,7 +110,7 @@ class LearnerMaps:
                 self._tracked.append((
                     policy.track(self.grid.states),
                     policy.track(self.line_states),
-                    learner.human_models[j].track(z),
+                    learner.human_models[j].track(z, with_mean=False),
                 ))
 
     def close(self) -> None:

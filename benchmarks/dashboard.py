@@ -1,0 +1,162 @@
+"""What the dashboard costs, as ratios against the same work without it, measured in one run.
+
+1. An oracle Pendulum session (30 episodes, γ = 0.2) recorded to a file vs. the same session with no
+   recording: the time ratio and the file's size.
+2. Lunar Lander with 3000 points in each policy dictionary, dashboard on: steps per second.
+3. Refreshing the maps of one action dimension after a correction at N = 1000: the tracked grids' update
+   plus reading the maps, against predicting the same maps from scratch.
+
+    python benchmarks/dashboard.py [--json]
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+import gpc  # noqa: E402
+from gpc.envs import ENVS  # noqa: E402
+from gpc.gp import OnlineGP  # noqa: E402
+from teachers import REFERENCES, OracleTeacher  # noqa: E402
+from viz import LearnerMaps, RerunDashboard  # noqa: E402
+
+
+def pendulum_session(record: Path | None, episodes: int = 30) -> float:
+    env = gpc.make_env("pendulum", render_mode="rgb_array" if record else None)
+    learner = gpc.make_learner("gpc", env)
+    teacher = OracleTeacher(REFERENCES["pendulum"], env.action_space.low, env.action_space.high,
+                            feedback_rate=0.2, seed=0)
+    observers = [RerunDashboard(ENVS["pendulum"], record, viewer="none")] if record else []
+    started = time.perf_counter()
+    gpc.teach(env, learner, teacher, episodes, seed=0, observers=observers)
+    elapsed = time.perf_counter() - started
+    env.close()
+    return elapsed
+
+
+def filled_lunar_learner(points: int) -> gpc.GPC:
+    """A learner whose dictionaries hold ``points`` states of reference flights with the reference's actions."""
+    env = gpc.make_env("lunarlander")
+    learner = gpc.make_learner("gpc", env)
+    states, actions = [], []
+    seed = 0
+    while len(states) < points:
+        state, _ = env.reset(seed=seed)
+        done = False
+        while not done and len(states) < points:
+            action = REFERENCES["lunarlander"](state)
+            states.append(state.astype(np.float64))
+            actions.append(action)
+            state, _, terminated, truncated, _ = env.step(action.astype(np.float32))
+            done = terminated or truncated
+        seed += 1
+    env.close()
+    S, A = np.array(states), np.array(actions)
+    learner.policies = tuple(
+        OnlineGP.from_data(learner.policies[j].kernel, learner.config.policy_noise, S, A[:, j]) for j in range(2)
+    )
+    return learner
+
+
+def lunar_steps_per_second(points: int, steps: int, dashboard: bool, tmp: Path) -> float:
+    env = gpc.make_env("lunarlander", render_mode="rgb_array" if dashboard else None)
+    learner = filled_lunar_learner(points)
+    teacher = OracleTeacher(REFERENCES["lunarlander"], env.action_space.low, env.action_space.high,
+                            feedback_rate=0.2, seed=0)
+    observers = [RerunDashboard(ENVS["lunarlander"], tmp / "lunar.rrd", viewer="none")] if dashboard else []
+    started = time.perf_counter()
+    history = gpc.teach(env, learner, teacher, 50, seed=0, observers=observers, stop=_after(steps))
+    elapsed = time.perf_counter() - started
+    env.close()
+    return sum(e.steps for e in history.episodes) / elapsed
+
+
+def _after(steps: int):
+    count = iter(range(steps + 1))
+    return lambda: next(count, steps) >= steps - 1
+
+
+def map_refresh_ms(points: int, repeats: int = 21) -> tuple[float, float, float]:
+    rng = np.random.default_rng(0)
+    learner = gpc.make_learner("gpc", "pendulum")
+    S = np.column_stack([np.cos(th := rng.uniform(-np.pi, np.pi, points)), np.sin(th), rng.uniform(-8, 8, points)])
+    A = rng.uniform(-2, 2, points)
+    cfg = learner.config
+    learner.policies = (OnlineGP.from_data(learner.policies[0].kernel, cfg.policy_noise, S, A),)
+    Z = np.column_stack([S, A])
+    learner.human_models = (OnlineGP.from_data(learner.human_models[0].kernel, cfg.human_noise, Z,
+                                               rng.choice([-1.0, 1.0], points)),)
+    maps = LearnerMaps(learner, ENVS["pendulum"], size=64)
+    maps.frames(force_human=True)
+    tracked, scratch = [], []
+    for _ in range(repeats):
+        s = S[rng.integers(points)] + rng.normal(scale=0.05, size=3)
+        act = learner.act(s)
+        started = time.perf_counter()
+        learner.correct(s, act.action, np.array([1]))
+        maps.frames()
+        tracked.append(time.perf_counter() - started)
+    # the same correction without any tracked grid, to isolate what the maps add
+    maps.close()
+    bare = []
+    for _ in range(repeats):
+        s = S[rng.integers(points)] + rng.normal(scale=0.05, size=3)
+        act = learner.act(s)
+        started = time.perf_counter()
+        learner.correct(s, act.action, np.array([1]))
+        bare.append(time.perf_counter() - started)
+    for _ in range(3):
+        started = time.perf_counter()
+        mean, std = learner.predict_policy(maps.grid.states)
+        learner.predict_human_std(maps.grid.states, mean)
+        scratch.append(time.perf_counter() - started)
+    return (1e3 * (np.median(tracked) - np.median(bare)), 1e3 * np.median(scratch), 1e3 * maps.human_seconds)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        pendulum_session(None, 2)  # warm up (numba, imports)
+        plain = pendulum_session(None)
+        recorded = pendulum_session(tmp / "pendulum.rrd")
+        size_mb = (tmp / "pendulum.rrd").stat().st_size / 1e6
+        lunar_plain = lunar_steps_per_second(3000, 600, False, tmp)
+        lunar_dash = lunar_steps_per_second(3000, 600, True, tmp)
+    refresh_ms, scratch_ms, human_ms = map_refresh_ms(1000)
+    result = {
+        "pendulum_plain_s": round(plain, 2), "pendulum_recorded_s": round(recorded, 2),
+        "pendulum_ratio": round(recorded / plain, 2), "pendulum_rrd_mb": round(size_mb, 1),
+        "lunar_3000_steps_per_s_plain": round(lunar_plain, 1), "lunar_3000_steps_per_s_dashboard": round(lunar_dash, 1),
+        "map_refresh_ms_one_action_N1000": round(refresh_ms, 2), "map_from_scratch_ms_N1000": round(scratch_ms, 1),
+        "human_map_recompute_ms_N1000": round(human_ms, 1),
+    }
+    if args.json:
+        print(json.dumps(result))
+        return
+    print("| measurement | value | target |")
+    print("|---|---|---|")
+    print(f"| pendulum, 30 episodes: recorded / not recorded | {result['pendulum_ratio']}× "
+          f"({recorded:.1f} s / {plain:.1f} s) | ≤ 1.5× |")
+    print(f"| pendulum recording size | {size_mb:.1f} MB | ≤ 50 MB |")
+    print(f"| lunar lander, 3000 dictionary points, dashboard on | {lunar_dash:.0f} steps/s "
+          f"(without: {lunar_plain:.0f}) | ≥ 50 steps/s |")
+    print(f"| map refresh after a correction, one action, N = 1000 (tracked) | {refresh_ms:.2f} ms "
+          f"(from scratch: {scratch_ms:.0f} ms) | ≤ 5 ms |")
+    print(f"| σ_h(s, P(s)) map recomputed (every other point, time-budgeted), N = 1000 | {human_ms:.1f} ms | — |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,133 @@
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import gpc
+from gpc.envs import ENVS
+from teachers import REFERENCES, OracleTeacher
+from viz import LearnerMaps, RerunDashboard
+from viz.inspect import read_scalars, summarize
+
+RERUN = str(Path(sys.executable).with_name("rerun"))
+
+
+def record(tmp_path, env_name="pendulum", episodes=2, rate=0.3, max_steps=None, **kwargs):
+    env = gpc.make_env(env_name, render_mode="rgb_array")
+    learner = gpc.make_learner("gpc", env)
+    teacher = OracleTeacher(REFERENCES[env_name], env.action_space.low, env.action_space.high,
+                            feedback_rate=rate, seed=0)
+    path = tmp_path / f"{env_name}.rrd"
+    dashboard = RerunDashboard(ENVS[env_name], path, viewer="none", frame_hz=0, **kwargs)
+    history = gpc.teach(env, learner, teacher, episodes, seed=0, observers=[dashboard], max_steps=max_steps)
+    env.close()
+    return path, history, learner
+
+
+LAYOUT = {
+    "/env/frame": "EncodedImage",
+    "/maps/policy/a0": "DepthImage",
+    "/maps/policy_uncertainty/a0": "DepthImage",
+    "/maps/human_uncertainty/a0": "DepthImage",
+    "/maps/learning_rate/a0": "DepthImage",
+    "/maps/human_state_action/a0": "DepthImage",
+    "/maps/human_state_action/a0/policy": "LineStrips2D",
+    "/maps/trajectory": "LineStrips2D",
+    "/maps/dictionary/a0": "Points2D",
+    "/maps/feedback/a0": "Points2D",
+    "/maps/axes": "Points2D",
+    "/curves/return": "Scalars",
+    "/curves/corrections": "Scalars",
+    "/curves/learning_rate": "Scalars",
+    "/curves/dictionary_size": "Scalars",
+    "/curves/query_probability": "Scalars",
+    "/events/feedback": "TextLog",
+    "/about": "TextDocument",
+}
+
+
+def test_recording_has_the_whole_layout_and_matches_the_history(tmp_path):
+    path, history, learner = record(tmp_path)
+    summary = summarize(path)
+    for entity, archetype in LAYOUT.items():
+        assert entity in summary["entities"], entity
+        assert archetype in summary["entities"][entity]["archetypes"], (entity, summary["entities"][entity])
+    steps = sum(e.steps for e in history.episodes)
+    rows = {e: info["rows"] for e, info in summary["entities"].items()}
+    assert rows["/env/frame"] == steps  # frame_hz=0: every frame
+    assert rows["/events/feedback"] == len(history.corrections)
+    assert rows["/curves/learning_rate"] == len(history.corrections) + 1  # + the static style
+    assert rows["/curves/query_probability"] == steps + 1
+    assert 2 <= rows["/maps/policy/a0"] <= len(history.corrections) + 3
+    assert summary["episodes"] == 2 and summary["timelines"] == ["episode", "step", "wall"]
+    assert summary["has_blueprint"]
+    np.testing.assert_allclose(summary["returns"], history.returns)
+    assert summary["corrections"] == sum(int(e.corrections.sum()) for e in history.episodes)
+    assert summary["dictionary_size"] == learner.dictionary_size()
+    episodes, returns = read_scalars(path, "curves/return")
+    np.testing.assert_array_equal(episodes, [0, 1])
+    np.testing.assert_allclose(returns[:, 0], history.returns)
+    verify = subprocess.run([RERUN, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
+    assert verify.returncode == 0, verify.stderr
+
+
+def test_two_action_dimensions_get_two_sets_of_maps(tmp_path):
+    path, history, _ = record(tmp_path, "lunarlander", episodes=1, rate=0.3, max_steps=60, map_size=16)
+    entities = summarize(path)["entities"]
+    for kind in ("policy", "human_uncertainty", "learning_rate", "human_state_action"):
+        assert f"/maps/{kind}/a0" in entities and f"/maps/{kind}/a1" in entities
+
+
+def test_maps_equal_the_learner_evaluated_on_the_slice():
+    env = gpc.make_env("cartpole")
+    learner = gpc.make_learner("gpc", env)
+    maps = LearnerMaps(learner, ENVS["cartpole"], size=16)
+    teacher = OracleTeacher(REFERENCES["cartpole"], env.action_space.low, env.action_space.high,
+                            feedback_rate=0.5, seed=1)
+    gpc.teach(env, learner, teacher, 2, seed=1)
+    frame = maps.frames(force_human=True)[0]
+    states = maps.grid.states
+    mean, std = learner.predict_policy(states)
+    np.testing.assert_allclose(frame.policy.ravel(), mean[:, 0], atol=1e-5)
+    np.testing.assert_allclose(frame.policy_std.ravel(), std[:, 0], atol=1e-6)
+    coarse = maps.grid.coarse_index()
+    human = learner.predict_human_std(states[coarse], mean[coarse])[:, 0]
+    np.testing.assert_allclose(frame.human_std[::2, ::2].ravel(), human, atol=1e-6)
+    rate = frame.policy_std + frame.human_std + learner.config.constant_rate
+    np.testing.assert_allclose(frame.learning_rate, rate, atol=1e-6)
+    z = learner.human_input(np.tile(maps.line_states, (16, 1)), np.repeat(maps.action_axes[0], 16))
+    np.testing.assert_allclose(frame.state_action.ravel(), learner.human_models[0].predict(z)[1], atol=1e-6)
+    maps.close()
+
+
+def test_slice_pixels_round_trip():
+    spec = ENVS["pendulum"]
+    maps = LearnerMaps(gpc.make_learner("gpc", "pendulum"), spec, size=32)
+    pixels = maps.grid.pixels(maps.grid.states)
+    cols = np.tile(np.arange(32) + 0.5, 32)
+    rows = np.repeat(np.arange(32) + 0.5, 32)
+    np.testing.assert_allclose(pixels[:, 0], cols, atol=1e-9)
+    np.testing.assert_allclose(pixels[:, 1], rows, atol=1e-9)
+
+
+@pytest.mark.parametrize("content, message", [(None, "no such recording"), (b"hello", "not a Rerun recording")])
+def test_bad_recordings_are_explained(tmp_path, content, message):
+    from viz.inspect import RecordingError
+
+    path = tmp_path / "x.rrd"
+    if content is not None:
+        path.write_bytes(content)
+    with pytest.raises(RecordingError, match=message):
+        summarize(path)
+
+
+def test_truncated_recording_names_the_repair(tmp_path):
+    from viz.inspect import RecordingError
+
+    path, _, _ = record(tmp_path, episodes=1)
+    cut = tmp_path / "cut.rrd"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    with pytest.raises(RecordingError, match="rerun rrd optimize"):
+        summarize(cut)
