@@ -3,7 +3,7 @@
 Every cell: 3 training seeds; each final policy is evaluated on 10 fresh seeds; the cell's value is the
 mean over training seeds of the evaluation mean. Runs cells in parallel processes with one BLAS thread each.
 
-    python benchmarks/learning.py [--quick] [--variant tuned|paper] [--jobs 2] [--json]
+    python benchmarks/learning.py [--seeds 3] [--first-seed 0] [--variant tuned|paper] [--jobs 2] [--json]
 """
 
 from __future__ import annotations
@@ -59,6 +59,7 @@ def run_one(args: tuple) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--first-seed", type=int, default=0, help="training seeds are first-seed, first-seed + 1, …")
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--variant", default="tuned", choices=("tuned", "paper"))
     parser.add_argument("--only", default="", help="run only cells whose env matches this name")
@@ -67,7 +68,7 @@ def main() -> None:
     args = parser.parse_args()
     overrides = json.loads(args.set)
     cells = [c for c in CELLS if not args.only or c[0] == args.only]
-    jobs = [(*c[:5], seed, args.variant, overrides) for c in cells for seed in range(args.seeds)]
+    jobs = [(*c[:5], seed, args.variant, overrides) for c in cells for seed in range(args.first_seed, args.first_seed + args.seeds)]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         results = list(pool.map(run_one, jobs))
     rows = []

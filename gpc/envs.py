@@ -118,6 +118,7 @@ _TABLE_II = {
 
 
 def _paper(env: str, learner: str, **extra: object) -> GPCConfig:
+    """Table II's values; the noise levels (which the table leaves open) follow its variances; then ``extra``."""
     c_h, l_h, c_p, l_p, nu, c_r = _TABLE_II[(env, learner)]
     return GPCConfig(
         human_variance=c_h,
@@ -129,8 +130,7 @@ def _paper(env: str, learner: str, **extra: object) -> GPCConfig:
         policy_noise=0.01 * math.sqrt(c_p),
         human_noise=0.1 * math.sqrt(c_h),
         scaling="normalized" if learner == "gpc-ns" else "custom",
-        **extra,
-    )
+    ).replace(**extra)
 
 
 def _both(env: str) -> dict[str, GPCConfig]:
@@ -142,16 +142,30 @@ def _both(env: str) -> dict[str, GPCConfig]:
 # really visit; a kernel far wider makes σ_p small everywhere, so sparsification replaces nearly every
 # correction and the dictionary (and learning) stalls.
 _LUNAR_WEIGHTS = (0.5, 1.0, 0.5, 0.5, 0.3, 0.3, 1.0, 1.0)
-_CARTPOLE_WEIGHTS = (1.0, 1.0, 0.2, 1.0)
+# Cart-Pole: widths roughly matching how much each state must change to move the reference's action by one
+# unit (3.6, 1.9, 0.22, 0.83); Table II's l_p = 0.2 on raw states is far narrower along x and ẋ than that.
+_CARTPOLE_WEIGHTS = (4.0, 4.0, 0.1, 0.5)
+
+# Tuned presets: what changed from Table II and why (measured with benchmarks/learning.py; see the README).
+# - Pendulum: the reference is bang-bang (±2 while swinging up); c_h 1.5 and c_r 0.3 lift the rate from
+#   ≈0.8 to ≈1.5 so one or two corrections reach full torque; weight 2 on θ̇ widens the kernel along its
+#   ±8 range; threshold 0.3 replaces less often, so a flipped correction overwrites fewer good entries.
+# - Cart-Pole: the widths above, ν 0.5, l_p 0.8, c_h 0.2 (rate ≈0.2 → ≈0.5), c_r 0.05, threshold 0.25.
+# - Lunar Lander: the rate was barely above the 5 % dead-zone (0.15 against δ = 0.1); c_r 0.1 and
+#   c_h 0.05 raise it to ≈0.3, and l_p 0.8 lets each correction cover more of the state space.
+_TUNED = {
+    "pendulum": dict(policy_weights=(1.0, 1.0, 2.0), human_variance=1.5, constant_rate=0.3, threshold=0.3),
+    "cartpole": dict(policy_weights=_CARTPOLE_WEIGHTS, human_weights=(*_CARTPOLE_WEIGHTS, 1.0),
+                     policy_lengthscale=0.8, policy_nu=0.5, human_variance=0.2, constant_rate=0.05, threshold=0.25),
+    "lunarlander": dict(policy_weights=_LUNAR_WEIGHTS, human_weights=(*_LUNAR_WEIGHTS, 1.0), constant_rate=0.1,
+                        human_variance=0.05, policy_lengthscale=0.8),
+}
 
 ENVS: dict[str, EnvSpec] = {
     "pendulum": EnvSpec(
         name="pendulum",
         gym_id="Pendulum-v1",
-        presets={
-            "gpc": _paper("pendulum", "gpc"),
-            "gpc-ns": _paper("pendulum", "gpc-ns"),
-        },
+        presets={"gpc": _paper("pendulum", "gpc", **_TUNED["pendulum"]), "gpc-ns": _paper("pendulum", "gpc-ns")},
         paper_presets=_both("pendulum"),
         view_labels=("angle θ [rad]", "angular velocity θ̇ [rad/s]"),
         action_labels=("torque",),
@@ -165,11 +179,7 @@ ENVS: dict[str, EnvSpec] = {
     "cartpole": EnvSpec(
         name="cartpole",
         gym_id=CARTPOLE_ID,
-        presets={
-            "gpc": _paper("cartpole", "gpc", policy_weights=_CARTPOLE_WEIGHTS,
-                          human_weights=(*_CARTPOLE_WEIGHTS, 1.0)),
-            "gpc-ns": _paper("cartpole", "gpc-ns"),
-        },
+        presets={"gpc": _paper("cartpole", "gpc", **_TUNED["cartpole"]), "gpc-ns": _paper("cartpole", "gpc-ns")},
         paper_presets=_both("cartpole"),
         view_labels=("cart position x [m]", "cart velocity ẋ [m/s]", "pole angle θ [rad]",
                      "pole angular velocity θ̇ [rad/s]"),
@@ -184,8 +194,7 @@ ENVS: dict[str, EnvSpec] = {
         gym_id="LunarLander-v3",
         make_kwargs={"continuous": True},
         presets={
-            "gpc": _paper("lunarlander", "gpc", policy_weights=_LUNAR_WEIGHTS,
-                          human_weights=(*_LUNAR_WEIGHTS, 1.0)),
+            "gpc": _paper("lunarlander", "gpc", **_TUNED["lunarlander"]),
             "gpc-ns": _paper("lunarlander", "gpc-ns"),
         },
         paper_presets=_both("lunarlander"),
