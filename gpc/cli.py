@@ -73,8 +73,16 @@ def build_parser() -> argparse.ArgumentParser:
                        help="pendulum, cartpole, lunarlander, or any gymnasium id with a Box action space")
     teach.add_argument("--learner", default="gpc", choices=("gpc", "gpc-ns", "coach"),
                        help="gpc (custom input scaling), gpc-ns (normalized scaling) or the coach baseline")
-    teach.add_argument("--teacher", default="oracle", choices=("oracle",),
-                       help="oracle: a simulated teacher that compares with a reference controller")
+    teach.add_argument("--teacher", default="oracle", choices=("oracle", "keyboard", "mixed"),
+                       help="oracle: a simulated teacher that compares with a reference controller; keyboard: you, "
+                            "with the arrow keys (needs a display); mixed: the oracle teaches and you may override")
+    teach.add_argument("--keys", type=Path, default=None, metavar="FILE",
+                       help="a key map (TOML or JSON: key = [action dimension, +1 or -1]) instead of the default")
+    teach.add_argument("--fps", type=float, default=None,
+                       help="steps per second when a person teaches (default: the env's own frame rate; lower it "
+                            "to give yourself more time)")
+    teach.add_argument("--correction-hz", type=float, default=10.0,
+                       help="how often a held key corrects, per second (default 10)")
     teach.add_argument("--episodes", type=_count, default=10, help="episodes to teach (default 10)")
     teach.add_argument("--seed", type=int, default=0, help="seeds the env, the teacher and the learner (default 0)")
     teach.add_argument("--feedback-rate", type=_probability, default=0.05,
@@ -184,6 +192,21 @@ def _learner_for(args: argparse.Namespace, env: object, spec: object) -> object:
 
 
 def _teacher_for(args: argparse.Namespace, env: object, spec: object) -> object:
+    if args.teacher == "oracle":
+        return _oracle_for(args, env, spec)
+    from teachers.keyboard import KeyboardTeacher, KeyboardUnavailable, MixedTeacher, default_keymap, load_keymap
+
+    k = int(env.action_space.shape[0])
+    try:
+        keymap = load_keymap(args.keys, k) if args.keys is not None else default_keymap(spec.name, k)
+        oracle = _oracle_for(args, env, spec) if args.teacher == "mixed" else None
+        person = KeyboardTeacher(keymap, correction_hz=args.correction_hz)
+    except (ValueError, KeyboardUnavailable) as exc:
+        raise CLIError(str(exc)) from exc
+    return person if oracle is None else MixedTeacher(oracle, person)
+
+
+def _oracle_for(args: argparse.Namespace, env: object, spec: object) -> object:
     from teachers import REFERENCES, OracleTeacher, parse_schedule
 
     if spec.name not in REFERENCES:
@@ -228,11 +251,17 @@ def _recording_path(args: argparse.Namespace, spec: object, learner: object) -> 
     return Path("recordings") / f"{spec.name.replace('/', '_')}-{learner.name}-{args.teacher}-{stamp}.rrd"
 
 
-def _dashboard(spec: object, save: Path | None, viewer: str, args: argparse.Namespace) -> object:
+def _dashboard(spec: object, save: Path | None, viewer: str, args: argparse.Namespace, keys_text: str = "",
+               real_time: bool = False) -> object:
     from viz import RerunDashboard
 
-    return RerunDashboard(spec, save, viewer=viewer, map_size=args.map_size, map_hz=args.map_hz,
-                          frame_every=args.frame_every, frame_hz=args.frame_hz, teacher_label=args.teacher)
+    # A person watches in real time: every frame, and maps as fresh as a correction.
+    return RerunDashboard(spec, save, viewer=viewer, map_size=args.map_size,
+                          map_hz=max(args.map_hz, 10.0) if real_time else args.map_hz,
+                          frame_every=args.frame_every, frame_hz=0.0 if real_time else args.frame_hz,
+                          teacher_label={"keyboard": "person", "mixed": "oracle (and a person)"}.get(
+                              args.teacher, "simulated teacher (oracle)"),
+                          keys_text=keys_text, frame_budget=1.0 if real_time else 0.05)
 
 
 # ---------------------------------------------------------------------------------------------- commands
@@ -244,6 +273,9 @@ def cmd_teach(args: argparse.Namespace) -> int:
     viewer = args.viewer or ("spawn" if _has_display() else "none")
     if args.map_size < 4 or args.frame_every < 1 or args.map_hz <= 0 or args.frame_hz < 0:
         raise CLIError("--map-size must be ≥ 4, --frame-every ≥ 1, --map-hz > 0 and --frame-hz ≥ 0")
+    if args.fps is not None and not args.fps > 0:
+        raise CLIError(f"--fps must be a positive number of steps per second, got {args.fps}")
+    person = args.teacher in ("keyboard", "mixed")
     record = not args.no_record
     dashboard_on = record or viewer != "none"
     spec, env = _resolve_env(args.env, render_mode="rgb_array" if dashboard_on else None)
@@ -252,17 +284,28 @@ def cmd_teach(args: argparse.Namespace) -> int:
         teacher = _teacher_for(args, env, spec)
         observers: list = [] if args.quiet else [ProgressBar()]
         dashboard = None
+        keys_text = ""
+        if person:
+            from teachers.keyboard import describe_keymap
+
+            keys_text = describe_keymap(teacher.person.keymap if args.teacher == "mixed" else teacher.keymap)
         if dashboard_on:
             save = _recording_path(args, spec, learner) if record else None
-            dashboard = _dashboard(spec, save, viewer, args)
+            dashboard = _dashboard(spec, save, viewer, args, keys_text, real_time=person)
             observers.append(dashboard)
+        fps = None
+        if person:
+            fps = args.fps or float(env.metadata.get("render_fps") or 30)
+            print(f"the keys ({fps:g} steps per second):\n{keys_text}", file=sys.stderr)
         if not args.quiet:
             print(f"teaching {spec.name} ({spec.gym_id}) with {learner.name}, {args.teacher} teacher, "
                   f"{args.episodes} episodes, seed {args.seed}", file=sys.stderr)
+        if dashboard is not None and dashboard.url:
+            print(f"the web viewer is at {dashboard.url}", file=sys.stderr)
         with _StopFlag() as stop:
             try:
                 history = gpc.teach(env, learner, teacher, args.episodes, seed=args.seed, observers=observers,
-                                    stop=stop, max_steps=args.max_steps)
+                                    stop=stop, max_steps=args.max_steps, fps=fps)
             finally:
                 teacher.close()
                 if dashboard is not None:
@@ -277,7 +320,12 @@ def cmd_teach(args: argparse.Namespace) -> int:
         if args.eval_episodes and not history.interrupted:
             eval_returns = gpc.evaluate(env, learner, args.eval_episodes)
         print(summary_table(history, eval_returns))
-        return EXIT_INTERRUPTED if history.interrupted else 0
+        late = sum(e.late_steps for e in history.episodes)
+        if fps and late:
+            print(f"gpc: {late} steps fell more than a frame behind {fps:g} steps/s and were not made up "
+                  "(try a lower --fps or a smaller --map-size)", file=sys.stderr)
+        # Escape (the person ending the session) is a normal end; a signal is an interruption.
+        return EXIT_INTERRUPTED if stop.signal is not None else 0
     finally:
         env.close()
 

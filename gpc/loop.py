@@ -60,6 +60,7 @@ class StepEvent:
         reward: the reward the env returned.
         next_state: the state after the step.
         done: whether the episode ended with this step.
+        sources: who gave each dimension's feedback ("oracle", "person" or ""), when the teacher says.
     """
 
     episode: int
@@ -72,6 +73,7 @@ class StepEvent:
     reward: float
     next_state: np.ndarray
     done: bool
+    sources: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -84,6 +86,7 @@ class CorrectionRecord:
     action: np.ndarray
     h: np.ndarray
     rate: np.ndarray
+    sources: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -100,6 +103,8 @@ class EpisodeRecord:
         mean_rate: the mean learning rate over its corrections (NaN without corrections).
         wall_time: seconds it took.
         interrupted: True when the session was stopped during this episode.
+        late_steps: with real-time pacing, steps that fell more than a frame behind (the loop then drops the
+            lag instead of drifting).
     """
 
     episode: int
@@ -111,6 +116,7 @@ class EpisodeRecord:
     mean_rate: float
     wall_time: float
     interrupted: bool = False
+    late_steps: int = 0
 
     @property
     def feedback_rate(self) -> float:
@@ -160,6 +166,7 @@ def teach(
     observers: Sequence[Observer] = (),
     stop: Callable[[], bool] | None = None,
     max_steps: int | None = None,
+    fps: float | None = None,
 ) -> History:
     """Run a teaching session.
 
@@ -172,6 +179,11 @@ def teach(
         observers: receive the session's events.
         stop: polled after every step; when it returns True the session ends after that step.
         max_steps: an optional cap on each episode's length (beyond the env's own time limit).
+        fps: pace the loop in real time at this many steps per second (for a person); None runs flat out.
+
+    A teacher may steer the loop through attributes: ``paused`` (wait without stepping), ``end_episode``
+    (end the current episode) and ``end_session`` (end the session as ``stop`` does), as the keyboard
+    teacher's Space, Backspace and Escape do; and ``last_sources`` names who gave each feedback.
 
     Returns:
         The ``History`` of the session; ``history.interrupted`` tells whether ``stop`` ended it.
@@ -182,6 +194,11 @@ def teach(
     info = SessionInfo(env=env, learner=learner, teacher=teacher, episodes=episodes, seed=seed)
     _emit(observers, "on_session_start", info)
     global_step = 0
+    period = 1.0 / fps if fps else 0.0
+
+    def should_stop() -> bool:
+        return bool((stop and stop()) or getattr(teacher, "end_session", False))
+
     try:
         for episode in range(episodes):
             state, _ = env.reset(seed=episode_seed(seed, episode, 0))
@@ -192,7 +209,14 @@ def teach(
             corrections = np.zeros(learner.action_low.size, dtype=int)
             rates: list[float] = []
             done = stopped = False
+            late = 0
+            deadline = time.perf_counter()
             while not done:
+                if getattr(teacher, "paused", False):
+                    stopped = _wait_while_paused(teacher, should_stop)
+                    deadline = time.perf_counter()
+                    if stopped:
+                        break
                 action = learner.act(state)
                 h = np.asarray(teacher.advise(state, action), dtype=int).reshape(-1)
                 update = None
@@ -203,21 +227,32 @@ def teach(
                     rates.extend(update.rate[h != 0].tolist())
                     history.corrections.append(
                         CorrectionRecord(episode, global_step, np.array(state), action.action.copy(), h.copy(),
-                                         update.rate.copy())
+                                         update.rate.copy(), tuple(getattr(teacher, "last_sources", ())))
                     )
                 next_state, reward, terminated, truncated, _ = env.step(action.action.astype(env.action_space.dtype))
                 ret += float(reward)
                 t += 1
-                stopped = bool(stop and stop())
-                done = terminated or truncated or stopped or (max_steps is not None and t >= max_steps)
+                stopped = should_stop()
+                ended_by_teacher = bool(getattr(teacher, "end_episode", False))
+                done = (terminated or truncated or stopped or ended_by_teacher
+                        or (max_steps is not None and t >= max_steps))
+                sources = tuple(getattr(teacher, "last_sources", ())) if h.any() else ()
                 _emit(observers, "on_step", StepEvent(episode, global_step, t - 1, np.asarray(state), action, h,
-                                                      update, float(reward), np.asarray(next_state), done))
+                                                      update, float(reward), np.asarray(next_state), done, sources))
                 state = next_state
                 global_step += 1
+                if period:
+                    deadline += period
+                    lag = time.perf_counter() - deadline
+                    if lag < 0:
+                        time.sleep(-lag)
+                    elif lag > period:  # more than a frame behind: drop the lag rather than drift
+                        late += 1
+                        deadline = time.perf_counter()
             record = EpisodeRecord(
                 episode=episode, ret=ret, steps=t, corrections=corrections, feedback_steps=feedback_steps,
                 dictionary_size=learner.dictionary_size(), mean_rate=float(np.mean(rates)) if rates else float("nan"),
-                wall_time=time.perf_counter() - started, interrupted=stopped,
+                wall_time=time.perf_counter() - started, interrupted=stopped, late_steps=late,
             )
             history.episodes.append(record)
             _emit(observers, "on_episode_end", record)
@@ -242,6 +277,15 @@ def evaluate(env: gym.Env, learner: Learner, episodes: int = 10, seed: int = 10_
             done = terminated or truncated
         returns[episode] = ret
     return returns
+
+
+def _wait_while_paused(teacher: object, should_stop: Callable[[], bool]) -> bool:
+    """Sleep while the teacher holds the session paused; True if the session was ended meanwhile."""
+    while getattr(teacher, "paused", False):
+        if should_stop():
+            return True
+        time.sleep(0.02)
+    return should_stop()
 
 
 def _emit(observers: Iterable[Observer], name: str, *args: object) -> None:

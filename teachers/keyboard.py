@@ -156,7 +156,7 @@ def describe_keymap(keymap: KeyMap) -> str:
 
 
 def feedback_from_keys(keymap: KeyMap, keys: set[str] | frozenset[str]) -> np.ndarray:
-    """h ∈ {-1, 0, +1}ᵏ from the keys that count now; opposite keys of one dimension cancel."""
+    """H ∈ {-1, 0, +1}ᵏ from the keys that count now; opposite keys of one dimension cancel."""
     h = np.zeros(keymap.action_dim, dtype=int)
     for key in keys:
         if key in keymap.bindings:
@@ -166,7 +166,7 @@ def feedback_from_keys(keymap: KeyMap, keys: set[str] | frozenset[str]) -> np.nd
 
 
 def key_name(key: object) -> str | None:
-    """pynput's ``Key.left`` → "left", ``KeyCode(char="a")`` → "a"; None for keys without a name."""
+    """Pynput's ``Key.left`` → "left", ``KeyCode(char="a")`` → "a"; None for keys without a name."""
     char = getattr(key, "char", None)
     if char:
         return str(char).lower()

@@ -28,7 +28,7 @@ def map_view(kind: str, j: int, name: str) -> rrb.Spatial2DView:
                              background=(30, 30, 30))
 
 
-def make_blueprint(spec: object, action_dim: int, is_gp: bool = True) -> rrb.Blueprint:
+def make_blueprint(spec: object, action_dim: int, is_gp: bool = True, with_keys: bool = False) -> rrb.Blueprint:
     """Frame and explanation on the left, the maps (a tab per action dimension) and the curves on the right."""
     labels = tuple(getattr(spec, "action_labels", ()) or ())
     names = [labels[j] if j < len(labels) else f"a{j}" for j in range(action_dim)]
@@ -50,6 +50,7 @@ def make_blueprint(spec: object, action_dim: int, is_gp: bool = True) -> rrb.Blu
     left = rrb.Vertical(
         rrb.Spatial2DView(origin="env/frame", name="environment"),
         rrb.Tabs(
+            *([rrb.TextDocumentView(origin="keys", name="your keys")] if with_keys else []),
             rrb.TextDocumentView(origin="about", name="what you see"),
             rrb.TextLogView(origin="events/feedback", name="feedback events"),
         ),

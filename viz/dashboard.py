@@ -44,6 +44,7 @@ class RerunDashboard(Observer):
         jpeg_quality: the frames' JPEG quality.
         application_id: the Rerun application id.
         teacher_label: who teaches, for the explanation panel.
+        keys_text: the key map, shown in a panel when a person teaches.
         frame_budget: with ``frame_hz`` > 0, the largest share of wall time that rendering frames may take
             (1 for sessions paced in real time, where the loop waits anyway).
     """
@@ -61,6 +62,7 @@ class RerunDashboard(Observer):
         application_id: str = "gpc",
         teacher_label: str = "",
         frame_budget: float = 0.05,
+        keys_text: str = "",
     ) -> None:
         if viewer not in ("spawn", "serve", "none"):
             raise ValueError(f"viewer must be spawn, serve or none, got {viewer!r}")
@@ -75,6 +77,7 @@ class RerunDashboard(Observer):
         self.frame_hz = float(frame_hz)
         self.jpeg_quality = int(jpeg_quality)
         self.frame_budget = float(frame_budget)
+        self.keys_text = keys_text
         self.teacher_label = teacher_label
         self.url: str | None = None
         self.rec = rr.RecordingStream(application_id)
@@ -98,7 +101,8 @@ class RerunDashboard(Observer):
         """Open the sinks, send the blueprint and the static parts."""
         self._env, self._learner = info.env, info.learner
         k = info.learner.action_low.size
-        blueprint = make_blueprint(self.spec, k, is_gp=hasattr(info.learner, "human_models"))
+        blueprint = make_blueprint(self.spec, k, is_gp=hasattr(info.learner, "human_models"),
+                                   with_keys=bool(self.keys_text))
         sinks: list = []
         if self.save is not None:
             self.save.parent.mkdir(parents=True, exist_ok=True)
@@ -181,6 +185,10 @@ class RerunDashboard(Observer):
 
         self.rec.log("about", rr.TextDocument(explanation(self.spec, info, self.teacher_label),
                                               media_type=rr.MediaType.MARKDOWN), static=True)
+        if self.keys_text:
+            text = (f"# Your keys\n\n```\n{self.keys_text}\n```\n\n"
+                    "Hold a key to keep correcting; the maps change at once.")
+            self.rec.log("keys", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
         k = info.learner.action_low.size
         names = self._action_names(k)
         self.rec.log("curves/return", rr.SeriesLines(colors=[(52, 152, 219)], names=["return"], widths=[2]),
@@ -252,7 +260,8 @@ class RerunDashboard(Observer):
             h = int(event.h[j])
             self._feedback[j].append((pixel, h))
             how = "replaced an entry" if update.replaced[j] else "new entry"
-            parts.append(f"{names[j]} {'+1 (more)' if h > 0 else '−1 (less)'}: a {event.action.action[j]:+.3f} → "
+            who = f" [{event.sources[j]}]" if j < len(event.sources) and event.sources[j] else ""
+            parts.append(f"{names[j]} {'+1 (more)' if h > 0 else '−1 (less)'}{who}: a {event.action.action[j]:+.3f} → "
                          f"{update.target[j]:+.3f}, rate {update.rate[j]:.3f}, {how} #{update.index[j]}")
         r_max = maps.max_rate()
         rates = np.asarray(update.rate, dtype=np.float64)
