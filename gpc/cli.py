@@ -130,6 +130,20 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--env", default=None, help="the environment (default: the one the policy was taught on)")
     ev.add_argument("--json", action="store_true", help='print {"returns": [...], "mean": ..., "std": ...}')
 
+    rep = sub.add_parser("reproduce", help="run the paper's studies",
+                         description="Run the paper's studies with simulated teachers and summarise them.")
+    rep.add_argument("study", choices=("robustness", "learning-rate", "active-learning", "all"),
+                     help="robustness (GPC, GPC-NS, COACH × error rates), learning-rate, active-learning (Table I), "
+                          "or all")
+    rep.add_argument("--seeds", type=_count, default=5, help="training seeds per cell (default 5)")
+    rep.add_argument("--episodes", type=_count, default=None,
+                     help="episodes per run (default: pendulum 30, cartpole 20, lunarlander 50)")
+    rep.add_argument("--envs", default="pendulum,cartpole,lunarlander",
+                     help="comma-separated environments for the robustness study (default: all three)")
+    rep.add_argument("--jobs", type=_count, default=None, help="parallel processes (default: the cores there are)")
+    rep.add_argument("--out", type=Path, default=None,
+                     help="output folder (default recordings/reproduce-<time>/); finished runs there are not rerun")
+
     ins = sub.add_parser("inspect", help="summarise a recording",
                          description="Summarise a recording: episodes, returns, corrections and entities.")
     ins.add_argument("recording", type=Path, metavar="RECORDING.rrd")
@@ -394,6 +408,63 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    """``gpc reproduce``."""
+    import os
+    import time
+
+    from gpc import experiments as ex
+
+    envs = tuple(e.strip() for e in args.envs.split(",") if e.strip())
+    unknown = [e for e in envs if e not in ex.ENVS]
+    if unknown or not envs:
+        raise CLIError(f"--envs takes a comma-separated list of {', '.join(ex.ENVS)}; got {args.envs!r}")
+    if args.seeds < 1 or (args.episodes is not None and args.episodes < 1):
+        raise CLIError("--seeds and --episodes must be at least 1")
+    studies = ex.STUDIES if args.study == "all" else (args.study,)
+    out = args.out or Path("recordings") / f"reproduce-{time.strftime('%Y%m%d-%H%M%S')}"
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = args.jobs or os.cpu_count() or 1
+    runs = [run for study in studies for run in ex.plan(study, args.seeds, args.episodes, envs)]
+    started = time.perf_counter()
+
+    def progress(done: int, total: int, result: dict | None) -> None:
+        if result is None:
+            print(f"gpc reproduce: {total} runs, {done} already done in {out}, {jobs} processes", file=sys.stderr)
+            return
+        run = result["run"]
+        case = f" ({run['case']})" if run["case"] else ""
+        print(f"  [{done:4d}/{total}] {run['study']} {run['env']} {run['learner']}{case} e={run['error_rate']:g} "
+              f"γ={run['feedback_rate']:.3g} seed {run['seed']}: final return {result['eval_return']:8.1f}  "
+              f"({result['seconds']:.1f} s, {time.perf_counter() - started:6.0f} s so far)", file=sys.stderr)
+
+    interrupted = False
+    results: dict = {}
+    try:
+        results = ex.run_sweep(runs, out, jobs, progress)
+        if "active-learning" in studies:
+            follow = ex.follow_up(runs, results)
+            results.update(ex.run_sweep(follow, out, jobs, progress))
+    except KeyboardInterrupt:
+        interrupted = True
+        print("gpc reproduce: interrupted; finished runs are kept and the next call resumes", file=sys.stderr)
+        results = {}
+        for path in (out / "runs").glob("*.json"):
+            try:
+                results[path.stem] = json.loads(path.read_text())
+            except json.JSONDecodeError:
+                continue
+    seconds = time.perf_counter() - started
+    cells = ex.write_outputs(out, results, seconds)
+    from viz.curves import write_curves
+
+    write_curves(out / "curves.rrd", cells)
+    print((out / "summary.md").read_text())
+    print(f"wrote {out / 'episodes.csv'}, {out / 'summary.md'} and {out / 'curves.rrd'} ({seconds / 60:.1f} min)",
+          file=sys.stderr)
+    return EXIT_INTERRUPTED if interrupted else 0
+
+
 def cmd_envs(args: argparse.Namespace) -> int:
     """``gpc envs``."""
     from gpc.envs import ENVS, make_env
@@ -432,6 +503,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "evaluate": cmd_evaluate,
     "envs": cmd_envs,
     "inspect": cmd_inspect,
+    "reproduce": cmd_reproduce,
 }
 
 

@@ -84,6 +84,9 @@ class OracleTeacher:
 
     Attributes:
         episode: the index of the current episode (counted by ``reset``).
+        wrong_actions: in this episode, how many (step, dimension) pairs were outside the dead-zone.
+        asked_probability: the sum of the feedback probabilities used on those pairs; divided by
+            ``wrong_actions`` it is the episode's effective γ (with active learning, the mean c_a·σ_h + γ_c).
     """
 
     def __init__(
@@ -114,11 +117,15 @@ class OracleTeacher:
             raise ValueError(f"delta must be a fraction or one non-negative value per action dimension, got {delta}")
         self.active_learning = bool(active_learning)
         self.episode = -1
+        self.wrong_actions = 0
+        self.asked_probability = 0.0
         self._rng = np.random.default_rng(seed)
 
     def reset(self, seed: int | None = None) -> None:
         """Start an episode: advance the schedule and, given a seed, reseed the generator."""
         self.episode += 1
+        self.wrong_actions = 0
+        self.asked_probability = 0.0
         if seed is not None:
             self._rng = np.random.default_rng(seed)
 
@@ -135,6 +142,8 @@ class OracleTeacher:
         else:
             probability = np.full(a.size, self.schedule.at(max(self.episode, 0)))
         wrong = np.abs(target - a) > self.delta
+        self.wrong_actions += int(wrong.sum())
+        self.asked_probability += float(np.sum(np.clip(probability, 0.0, 1.0)[wrong]))
         h = np.where(wrong & (ask < probability), np.sign(target - a), 0.0).astype(int)
         return np.where(flip < self.error_rate, -h, h)
 

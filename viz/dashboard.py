@@ -79,7 +79,10 @@ class RerunDashboard(Observer):
         self.frame_budget = float(frame_budget)
         self.keys_text = keys_text
         self.teacher_label = teacher_label
-        self.url: str | None = None
+        # The web viewer's address (serve mode): the viewer on port 9090 reads the stream served on 9876.
+        self.url: str | None = (
+            "http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy" if viewer == "serve" else None
+        )
         self.rec = rr.RecordingStream(application_id)
         self._maps: LearnerMaps | None = None
         self._closed = False
@@ -115,7 +118,7 @@ class RerunDashboard(Observer):
         if sinks:
             self.rec.set_sinks(*sinks, default_blueprint=blueprint)
         if self.viewer == "serve":
-            self.url = self._serve_web()
+            rr.serve_web_viewer(open_browser=False, connect_to="rerun+http://127.0.0.1:9876/proxy")
         self._started = time.perf_counter()
         self._feedback = [[] for _ in range(k)]
         self._maps = LearnerMaps(info.learner, self.spec, self.map_size)
@@ -362,10 +365,6 @@ class RerunDashboard(Observer):
             self.rec.set_time("step", sequence=step)
         self.rec.set_time("episode", sequence=episode)
         self.rec.set_time("wall", duration=time.perf_counter() - self._started)
-
-    def _serve_web(self) -> str:
-        rr.serve_web_viewer(open_browser=False, connect_to="rerun+http://127.0.0.1:9876/proxy")
-        return "http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy"
 
     @staticmethod
     def available_kinds() -> tuple[str, ...]:
