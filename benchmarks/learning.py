@@ -68,7 +68,8 @@ def main() -> None:
     args = parser.parse_args()
     overrides = json.loads(args.set)
     cells = [c for c in CELLS if not args.only or c[0] == args.only]
-    jobs = [(*c[:5], seed, args.variant, overrides) for c in cells for seed in range(args.first_seed, args.first_seed + args.seeds)]
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    jobs = [(*c[:5], seed, args.variant, overrides) for c in cells for seed in seeds]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         results = list(pool.map(run_one, jobs))
     rows = []

@@ -144,6 +144,14 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", type=Path, default=None,
                      help="output folder (default recordings/reproduce-<time>/); finished runs there are not rerun")
 
+    shot = sub.add_parser("screenshot", help="save PNGs of a recording as the viewer shows it",
+                          description="Open a recording in Rerun's headless viewer at its last step and save PNGs of "
+                                      "the whole dashboard and of its maps (needs a Vulkan driver; on Debian "
+                                      "mesa-vulkan-drivers renders on the CPU).")
+    shot.add_argument("recording", type=Path, metavar="RECORDING.rrd")
+    shot.add_argument("--out", type=Path, default=Path("screenshots"), help="output folder (default screenshots/)")
+    shot.add_argument("--size", default="1600x1000", help="the viewer's window size (default 1600x1000)")
+
     ins = sub.add_parser("inspect", help="summarise a recording",
                          description="Summarise a recording: episodes, returns, corrections and entities.")
     ins.add_argument("recording", type=Path, metavar="RECORDING.rrd")
@@ -408,6 +416,28 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_screenshot(args: argparse.Namespace) -> int:
+    """``gpc screenshot``."""
+    from viz.inspect import RecordingError, summarize
+    from viz.screenshots import ScreenshotError, capture
+
+    try:
+        summarize(args.recording)  # a clear error for a missing or damaged file before starting a viewer
+        saved = capture(args.recording, args.out, SCREENSHOT_VIEWS, window_size=args.size)
+    except (RecordingError, ScreenshotError) as exc:
+        raise CLIError(str(exc)) from exc
+    for name, path in saved.items():
+        print(f"{name}: {path}")
+    return 0
+
+
+SCREENSHOT_VIEWS = {
+    "policy": "policy P(s)",
+    "learning_rate": "learning rate r(s)",
+    "human_uncertainty": "σ_h over state × action",
+}
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     """``gpc reproduce``."""
     import os
@@ -504,6 +534,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "envs": cmd_envs,
     "inspect": cmd_inspect,
     "reproduce": cmd_reproduce,
+    "screenshot": cmd_screenshot,
 }
 
 

@@ -480,7 +480,8 @@ def write_summary(path: Path, cells: list[Cell], seconds: float | None = None) -
             mean, sd = c.final()
             lr = np.nanmean(c.curve("normalised_learning_rate"), axis=0)
             fb = np.mean(c.curve("feedback_rate"))
-            lines.append(f"| {c.label} | {mean:.1f} ± {sd:.1f} | {c.area():.1f} | {_ep(c.episodes_to(THRESHOLDS[c.env]))} | "
+            solved = _ep(c.episodes_to(THRESHOLDS[c.env]))
+            lines.append(f"| {c.label} | {mean:.1f} ± {sd:.1f} | {c.area():.1f} | {solved} | "
                          f"{c.corrections():.0f} | {fb:.3f} | {_num(lr[0]) if lr.size else ''} → "
                          f"{_num(lr[-1]) if lr.size else ''} |")
         lines.append("")

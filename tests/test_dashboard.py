@@ -131,3 +131,28 @@ def test_truncated_recording_names_the_repair(tmp_path):
     cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     with pytest.raises(RecordingError, match="rerun rrd optimize"):
         summarize(cut)
+
+
+def test_the_headless_viewer_shows_non_blank_maps(tmp_path):
+    import os
+    import shutil
+
+    from viz.screenshots import ScreenshotError, capture, image_stats
+
+    if not Path("/usr/share/vulkan/icd.d").exists() and not shutil.which("vulkaninfo"):
+        if os.environ.get("CI"):
+            pytest.fail("CI must run the screenshot test: install mesa-vulkan-drivers (.ci/run does)")
+        pytest.skip("no Vulkan driver (mesa-vulkan-drivers) for the headless viewer")
+    path, _, _ = record(tmp_path, episodes=2, rate=0.3)
+    try:
+        shots = capture(path, tmp_path / "shots", {"policy": "policy P(s)", "rate": "learning rate r(s)"})
+    except ScreenshotError as exc:
+        if os.environ.get("CI"):
+            raise
+        pytest.skip(str(exc))
+    full = image_stats(shots["dashboard"])
+    assert (full["width"], full["height"]) == (1600, 1000)
+    for name in ("policy", "rate"):
+        stats = image_stats(shots[name])
+        # a blank or single-colour view has almost no spread and a handful of colours
+        assert stats["std"] > 20 and stats["colours"] > 100, (name, stats)

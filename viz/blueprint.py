@@ -33,9 +33,11 @@ def make_blueprint(spec: object, action_dim: int, is_gp: bool = True, with_keys:
     labels = tuple(getattr(spec, "action_labels", ()) or ())
     names = [labels[j] if j < len(labels) else f"a{j}" for j in range(action_dim)]
     kinds = MAP_KINDS if is_gp else ("policy",)
+    # Five maps and the feedback events fill a 3 × 2 grid per action dimension.
     per_action = [
-        rrb.Grid(*(map_view(kind, j, names[j]) for kind in kinds), grid_columns=3 if is_gp else 1,
-                 name=f"maps · {names[j]}")
+        rrb.Grid(*(map_view(kind, j, names[j]) for kind in kinds),
+                 rrb.TextLogView(origin="events/feedback", name="feedback events"),
+                 grid_columns=3 if is_gp else 2, name=f"maps · {names[j]}")
         for j in range(action_dim)
     ]
     maps = per_action[0] if action_dim == 1 else rrb.Tabs(*per_action, name="maps")
@@ -52,7 +54,6 @@ def make_blueprint(spec: object, action_dim: int, is_gp: bool = True, with_keys:
         rrb.Tabs(
             *([rrb.TextDocumentView(origin="keys", name="your keys")] if with_keys else []),
             rrb.TextDocumentView(origin="about", name="what you see"),
-            rrb.TextLogView(origin="events/feedback", name="feedback events"),
         ),
         row_shares=[1.1, 1.0],
     )

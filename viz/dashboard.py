@@ -11,6 +11,7 @@ human_state_action}/a{j}``; overlays ``maps/trajectory``, ``maps/dictionary/a{j}
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -113,10 +114,15 @@ class RerunDashboard(Observer):
         if self.viewer == "serve":
             sinks.append(rr.GrpcServerSink())
         elif self.viewer == "spawn":
-            rr.spawn(connect=False, recording=self.rec)
+            # The venv's own viewer, which need not be on PATH when gpc runs as .venv/bin/gpc.
+            beside = Path(sys.executable).with_name("rerun")
+            rr.spawn(connect=False, recording=self.rec, executable_path=str(beside) if beside.exists() else None)
             sinks.append(rr.GrpcSink())
         if sinks:
             self.rec.set_sinks(*sinks, default_blueprint=blueprint)
+        if self.viewer == "spawn":
+            # A native viewer restores the layout it saved last time unless told to show this one.
+            self.rec.send_blueprint(blueprint, make_active=True)
         if self.viewer == "serve":
             rr.serve_web_viewer(open_browser=False, connect_to="rerun+http://127.0.0.1:9876/proxy")
         self._started = time.perf_counter()
@@ -218,7 +224,7 @@ class RerunDashboard(Observer):
             texts.append(f"{u:.2g}")
             ticks.append((-2.5, 0.5 + frac * (size - 1)))
             texts.append(f"{v:.2g}")
-        ticks += [((size) / 2, size + 6.0), (-9.0, size / 2)]
+        ticks += [((size) / 2, size + 6.0), (size / 2, -5.0)]
         texts += [f"→ {u_name}", f"↑ {v_name}"]
         self.rec.log("maps/axes", rr.Points2D(ticks, labels=texts, radii=0.01, colors=[(200, 200, 200)],
                                               show_labels=True), static=True)
@@ -226,7 +232,7 @@ class RerunDashboard(Observer):
         for j, name in enumerate(self._action_names(k)):
             lo, hi = self._learner.action_low[j], self._learner.action_high[j]
             sa_ticks = [(0.5, size + 2.5), (size - 0.5, size + 2.5), (-2.5, 0.5), (-2.5, size - 0.5),
-                        (size / 2, size + 6.0), (-9.0, size / 2)]
+                        (size / 2, size + 6.0), (size / 2, -5.0)]
             sa_texts = [f"{grid.lo0:.2g}", f"{grid.hi0:.2g}", f"{hi:.2g}", f"{lo:.2g}", f"→ {u_name}", f"↑ {name}"]
             self.rec.log(f"maps/human_state_action_axes/a{j}", rr.Points2D(
                 sa_ticks, labels=sa_texts, radii=0.01, colors=[(200, 200, 200)], show_labels=True), static=True)

@@ -1,0 +1,546 @@
+"""COACH, the paper's baseline (Celemin and Ruiz-del-Solar, 2015): an RBF policy taught by corrective feedback.
+
+The policy P_j(s) = θ_jᵀφ(s) and the human model H_j(s) = ψ_jᵀφ(s) of each action dimension j share one
+feature vector φ(s): normalized Gaussian memberships on a fixed grid of RBF centres (Sec. II-A of the paper,
+Alg. 1; the grid and its normalisation follow COACH-gym, github.com/rperezdattari/COACH-gym). A correction
+h_j moves θ_j by α·e·h_j·φ(s) with the learning rate α = |H_j(s)| + c_c, so consistent feedback in a region
+speeds learning up there and alternating feedback slows it down.
+
+The grid is a Cartesian product of per-dimension centres, so the normalized memberships factorise:
+φ(s) = u_1(s_1) ⊗ … ⊗ u_D(s_D) with u_d the normalized 1-D memberships of dimension d. The number of
+features is the product of the centres per dimension: it grows exponentially with the state dimension,
+which is what makes COACH hard to set up beyond a few dimensions (the paper's Lunar Lander result).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gpc.learner import Action, PolicyFileError, Update, read_policy_file, write_policy_file
+
+__all__ = ["COACH_PRESETS", "FEATURE_MAPS", "MAX_FEATURES", "Coach", "CoachConfig", "make_coach"]
+
+MAX_FEATURES = 1_000_000
+"""The largest grid a ``CoachConfig`` accepts: θ and ψ take 16 bytes per feature and action dimension."""
+
+
+def _identity_features(states: np.ndarray) -> np.ndarray:
+    return states
+
+
+def _pendulum_angle_features(states: np.ndarray) -> np.ndarray:
+    # Pendulum-v1 observes (cos θ, sin θ, θ̇); the grid is over (θ, θ̇) with θ = atan2(sin, cos) in [-π, π].
+    return np.column_stack([np.arctan2(states[:, 1], states[:, 0]), states[:, 2]])
+
+
+FEATURE_MAPS: dict[str, tuple[Callable[[np.ndarray], np.ndarray], int | None]] = {
+    "identity": (_identity_features, None),
+    "pendulum_angle": (_pendulum_angle_features, 3),
+}
+"""Named maps from observations ``(M, d)`` to the grid's coordinates ``(M, D)``, with the ``d`` they need
+(None: any, and D = d). Named, not callables, so that a config stays serialisable."""
+
+
+@dataclass(frozen=True)
+class CoachConfig:
+    """Hyper-parameters of COACH: the RBF grid and the three rates of Alg. 1 (see ``COACH_PRESETS``).
+
+    Attributes:
+        centers_per_dim: RBF centres along each grid coordinate; the grid has their product of features.
+        low: the first centre along each grid coordinate (the grid's lower extent).
+        high: the last centre along each grid coordinate (a coordinate with one centre has it midway).
+        width: σ of the Gaussian memberships as a multiple of the centre spacing (COACH-gym: 1), one value
+            for all coordinates or one per coordinate. Narrow RBFs learn locally, wide ones generalise.
+        error_magnitude: e, the policy learning rate: the size of the assumed action error (Alg. 1, line 11),
+            in action units.
+        human_rate: β, the human model's learning rate (Alg. 1, line 8).
+        constant_rate: c_c, the constant part of the learning rate α = |H| + c_c (Alg. 1, line 10).
+        max_rate: the cap on α (COACH-gym caps it at 1).
+        rate_from_updated_model: False (Alg. 1): α uses H(s) as computed on line 7, before the human model's
+            update; True: α uses H(s) recomputed after it, as COACH-gym does. They differ by β·(h − H)·‖φ‖².
+        credit_assignment: how many recent steps a correction is credited to (0: off, the paper's setting:
+            only the corrected state). When on, the feature vector in the update is the uniform average of
+            φ over those steps, modelling a teacher who reacts to what happened a moment ago (COACH's credit
+            assigner; COACH-gym averages the 10 steps before the 5 most recent ones).
+        credit_delay: how many of the most recent steps the credited window skips (the human's reaction
+            delay in steps): the window is steps t − delay − credit_assignment + 1 … t − delay, t being the
+            corrected step. COACH-gym's credit assigner is ``credit_assignment=10, credit_delay=5``.
+        to_features: the name of a map in ``FEATURE_MAPS`` from observations to grid coordinates:
+            "identity" or "pendulum_angle" (Pendulum-v1's (cos θ, sin θ, θ̇) → (θ, θ̇)).
+    """
+
+    centers_per_dim: tuple[int, ...] = (5,)
+    low: tuple[float, ...] = (-1.0,)
+    high: tuple[float, ...] = (1.0,)
+    width: float | tuple[float, ...] = 1.0
+    error_magnitude: float = 1.0
+    human_rate: float = 0.3
+    constant_rate: float = 0.05
+    max_rate: float = 1.0
+    rate_from_updated_model: bool = False
+    credit_assignment: int = 0
+    credit_delay: int = 0
+    to_features: str = "identity"
+
+    def __post_init__(self) -> None:
+        # Accept lists (a config read back from JSON) and store tuples, so that configs compare and hash.
+        try:
+            centers = tuple(_integer(v) for v in np.atleast_1d(self.centers_per_dim).tolist())
+            low = tuple(float(v) for v in np.atleast_1d(self.low).tolist())
+            high = tuple(float(v) for v in np.atleast_1d(self.high).tolist())
+        except (TypeError, ValueError) as exc:
+            raise ValueError(
+                f"CoachConfig: centers_per_dim, low and high must be sequences of numbers ({exc})"
+            ) from exc
+        if not (len(centers) == len(low) == len(high)) or not centers:
+            raise ValueError(
+                "CoachConfig.centers_per_dim, low and high need one value per grid coordinate, got "
+                f"{len(centers)}, {len(low)} and {len(high)} values"
+            )
+        for d, (n, lo, hi) in enumerate(zip(centers, low, high, strict=True)):
+            if n < 1:
+                raise ValueError(f"CoachConfig.centers_per_dim[{d}] must be at least 1, got {n}")
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise ValueError(f"CoachConfig: grid coordinate {d} needs finite low < high, got {lo} and {hi}")
+        width: float | tuple[float, ...]
+        if np.ndim(self.width) == 0:
+            width = float(self.width)
+            widths: tuple[float, ...] = (width,)
+        else:
+            width = widths = tuple(float(v) for v in self.width)
+            if len(widths) != len(centers):
+                raise ValueError(
+                    f"CoachConfig.width needs one value or one per grid coordinate ({len(centers)}), got {len(widths)}"
+                )
+        if not all(math.isfinite(w) and w > 0 for w in widths):
+            raise ValueError(f"CoachConfig.width must be positive, got {self.width!r}")
+        for name, value in (("centers_per_dim", centers), ("low", low), ("high", high), ("width", width)):
+            object.__setattr__(self, name, value)
+        for name in ("error_magnitude", "human_rate", "constant_rate", "max_rate"):
+            value = getattr(self, name)
+            number = _real(value)
+            if number is None or number < 0 or (name == "max_rate" and number == 0):
+                kind = "positive" if name == "max_rate" else "non-negative"
+                raise ValueError(f"CoachConfig.{name} must be a {kind} number, got {value!r}")
+            object.__setattr__(self, name, number)
+        for name in ("credit_assignment", "credit_delay"):
+            value = getattr(self, name)
+            try:
+                steps = _integer(value)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"CoachConfig.{name} must be a whole number of steps, got {value!r}") from exc
+            if steps < 0:
+                raise ValueError(f"CoachConfig.{name} must be zero or more steps, got {steps}")
+            object.__setattr__(self, name, steps)
+        flag = self.rate_from_updated_model
+        if not isinstance(flag, bool | np.bool_):
+            raise ValueError(f"CoachConfig.rate_from_updated_model must be True or False, got {flag!r}")
+        object.__setattr__(self, "rate_from_updated_model", bool(flag))
+        if self.to_features not in FEATURE_MAPS:
+            raise ValueError(f"CoachConfig.to_features must be one of {sorted(FEATURE_MAPS)}, got {self.to_features!r}")
+        if self.feature_count > MAX_FEATURES:
+            raise ValueError(
+                f"a COACH grid of {' × '.join(map(str, centers))} = {self.feature_count:,} features exceeds the limit "
+                f"of {MAX_FEATURES:,}: the grid grows exponentially with the state dimension; use fewer "
+                "centres per dimension (centers_per_dim=...) or GPC, which needs no grid"
+            )
+
+    @property
+    def grid_dim(self) -> int:
+        """D, the number of grid coordinates (the feature map's output dimension)."""
+        return len(self.centers_per_dim)
+
+    @property
+    def feature_count(self) -> int:
+        """N, the number of RBF centres (features): the product of ``centers_per_dim``."""
+        return math.prod(self.centers_per_dim)
+
+    def replace(self, **changes: Any) -> CoachConfig:
+        """A copy with some fields changed (unknown names are an error that lists the known ones)."""
+        _check_names(changes)
+        return dataclasses.replace(self, **changes)
+
+
+def _check_names(changes: dict[str, Any]) -> None:
+    known = [f.name for f in dataclasses.fields(CoachConfig)]
+    unknown = set(changes) - set(known)
+    if unknown:
+        raise ValueError(f"unknown COACH setting(s) {sorted(unknown)}; known: {', '.join(known)}")
+
+
+def _real(value: Any) -> float | None:
+    """``value`` as a finite float, or None."""
+    if isinstance(value, bool | str):
+        return None
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        return None
+    return number if math.isfinite(number) else None
+
+
+def _integer(value: Any) -> int:
+    if isinstance(value, bool) or not float(value).is_integer():
+        raise ValueError(f"{value!r} is not a whole number")
+    return int(value)
+
+
+class Coach:
+    """The COACH learner (Alg. 1) for any number of action dimensions, with the contract of ``gpc.agent.GPC``.
+
+    Args:
+        config: the hyper-parameters.
+        observation_dim: the state dimension d.
+        action_low: lower action bounds ``(k,)``.
+        action_high: upper action bounds ``(k,)``.
+        env_id: the environment the learner is for (stored in its policy file).
+
+    Attributes:
+        centers: the RBF centres along each grid coordinate, one ``(n_d,)`` array per coordinate; feature i is
+            the centre whose per-coordinate indices are ``np.unravel_index(i, config.centers_per_dim)``.
+        policy_weights: θ, ``(k, N)``: the policy of dimension j is P_j(s) = θ_jᵀφ(s) (read-only use).
+        human_weights: ψ, ``(k, N)``: the human model H_j(s) = ψ_jᵀφ(s), COACH's estimate of the feedback.
+        last_update: the ``Update`` of the latest correction, or None.
+        corrections: how many corrections (steps with any h ≠ 0) the learner has taken.
+    """
+
+    name = "coach"
+
+    def __init__(
+        self,
+        config: CoachConfig,
+        observation_dim: int,
+        action_low: np.ndarray,
+        action_high: np.ndarray,
+        env_id: str = "",
+    ) -> None:
+        self.config = config
+        self.env_id = env_id
+        self.observation_dim = int(observation_dim)
+        self.action_low = np.asarray(action_low, dtype=np.float64).reshape(-1)
+        self.action_high = np.asarray(action_high, dtype=np.float64).reshape(-1)
+        if self.action_low.shape != self.action_high.shape or np.any(self.action_low >= self.action_high):
+            raise ValueError(f"action bounds must satisfy low < high, got {self.action_low} and {self.action_high}")
+        self._to_features, needs = FEATURE_MAPS[config.to_features]
+        grid_input = self.observation_dim if needs is None else needs
+        if needs is not None and self.observation_dim != needs:
+            raise ValueError(
+                f"the feature map {config.to_features!r} takes states of dimension {needs}, "
+                f"this environment has {self.observation_dim}"
+            )
+        grid_dim = self._to_features(np.zeros((1, grid_input))).shape[1]
+        if grid_dim != config.grid_dim:
+            raise ValueError(
+                f"the COACH grid has {config.grid_dim} coordinate(s) but the feature map {config.to_features!r} "
+                f"gives {grid_dim} for states of dimension {self.observation_dim}: give centers_per_dim, low and "
+                f"high {grid_dim} values each"
+            )
+        widths = np.broadcast_to(np.asarray(config.width, dtype=np.float64), (config.grid_dim,))
+        self.centers = tuple(
+            np.linspace(lo, hi, n) if n > 1 else np.array([(lo + hi) / 2.0])
+            for n, lo, hi in zip(config.centers_per_dim, config.low, config.high, strict=True)
+        )
+        # σ_d = width · spacing (COACH-gym's `dev`); a lone centre has a constant membership, so any σ will do.
+        self._sigmas = tuple(
+            float(w * (c[1] - c[0])) if c.size > 1 else 1.0 for w, c in zip(widths, self.centers, strict=True)
+        )
+        k, n = self.action_dim, config.feature_count
+        self.policy_weights = np.zeros((k, n))
+        self.human_weights = np.zeros((k, n))
+        self.last_update: Update | None = None
+        self.corrections = 0
+        window = config.credit_delay + config.credit_assignment if config.credit_assignment else 0
+        self._trace: deque[np.ndarray] = deque(maxlen=max(window, 1))
+        self._last_state: np.ndarray | None = None
+        self._last_features: np.ndarray | None = None
+
+    @property
+    def action_dim(self) -> int:
+        """k, the number of action dimensions."""
+        return self.action_low.size
+
+    def dictionary_size(self) -> int:
+        """Policy weights: RBF centres × action dimensions.
+
+        COACH has no dictionary: its policy lives on a fixed grid, so this counterpart of GPC's dictionary
+        size is the memory the policy takes (in weights) and never changes while learning.
+        """
+        return self.config.feature_count * self.action_dim
+
+    # ------------------------------------------------------------------ the algorithm
+    def act(self, state: np.ndarray) -> Action:
+        """Alg. 1, line 3: a = θᵀφ(s), clipped to the bounds; COACH has no uncertainties (NaN)."""
+        s = self._state(state)
+        phi = self.features(s)[0]
+        self._remember(s, phi)
+        action = np.clip(self.policy_weights @ phi, self.action_low, self.action_high)
+        nan = np.full(self.action_dim, np.nan)
+        return Action(action=action, policy_std=nan, human_std=nan.copy(), query_probability=nan.copy())
+
+    def correct(self, state: np.ndarray, action: np.ndarray, h: np.ndarray) -> Update:
+        """Alg. 1, lines 6–12, for each action dimension with h_j ≠ 0.
+
+        ``action`` is checked for its shape only: COACH's update does not depend on the action taken.
+        With credit assignment on, φ in the update is the average over the credited recent steps
+        (see ``CoachConfig.credit_assignment``) and the ``target`` is still the new action at ``state``.
+        """
+        s = self._state(state)
+        a = np.asarray(getattr(action, "action", action), dtype=np.float64).reshape(-1)
+        h = np.asarray(h).reshape(-1)
+        if a.size != self.action_dim or h.size != self.action_dim:
+            raise ValueError(
+                f"expected an action and feedback of {self.action_dim} dimension(s), got {a.size} and {h.size}"
+            )
+        if not np.all(np.isin(h, (-1, 0, 1))):
+            raise ValueError(f"feedback must be -1, 0 or +1 per action dimension, got {h}")
+        cfg = self.config
+        k = self.action_dim
+        rate, target = np.full(k, np.nan), np.full(k, np.nan)
+        corrected = np.flatnonzero(h)
+        if corrected.size:
+            phi_s = self._features_of(s)
+            phi = self._credited(s, phi_s)
+            for j in corrected:
+                h_j = float(h[j])
+                human = float(self.human_weights[j] @ phi)  # line 7: H(s) = ψᵀφ(s)
+                self.human_weights[j] += (cfg.human_rate * (h_j - human)) * phi  # lines 8–9
+                # Line 10: α = |H(s)| + c_c with H(s) as computed on line 7, before the human model's update:
+                # Alg. 1 computes H once and reuses it. COACH-gym recomputes H after the update (opt in with
+                # rate_from_updated_model); the two differ by β·(h − H)·‖φ‖², ‖φ‖² < 1 for normalized memberships.
+                if cfg.rate_from_updated_model:
+                    human = float(self.human_weights[j] @ phi)
+                rate[j] = min(abs(human) + cfg.constant_rate, cfg.max_rate)
+                self.policy_weights[j] += (rate[j] * h_j * cfg.error_magnitude) * phi  # lines 11–12
+                target[j] = np.clip(self.policy_weights[j] @ phi_s, self.action_low[j], self.action_high[j])
+            self.corrections += 1
+        update = Update(rate=rate, replaced=np.zeros(k, dtype=bool), index=np.full(k, -1), target=target)
+        self.last_update = update
+        return update
+
+    def new_episode(self) -> None:
+        """Forget the recent steps that credit assignment spreads a correction over.
+
+        The teaching loop does not call this; without it the first steps of an episode credit the last ones of
+        the previous episode (at most ``credit_delay + credit_assignment`` steps).
+        """
+        self._trace.clear()
+        self._last_state = self._last_features = None
+
+    # ------------------------------------------------------------------ features and batched queries
+    def features(self, states: np.ndarray) -> np.ndarray:
+        """φ(s), the normalized RBF memberships at states ``(M, d)``: ``(M, N)``, each row summing to 1.
+
+        Memory is M·N floats; for maps over many states use ``predict_policy``, which never forms φ.
+        """
+        rows = self._memberships(states)
+        phi = rows[0]
+        for u in rows[1:]:
+            phi = (phi[:, :, None] * u[:, None, :]).reshape(phi.shape[0], -1)
+        return phi
+
+    def predict_policy(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """P(s) clipped to the bounds at states ``(M, d)``, and a σ_p of NaN (COACH has none): two ``(M, k)``."""
+        mean = np.clip(self._contract(self.policy_weights, states), self.action_low, self.action_high)
+        return mean, np.full_like(mean, np.nan)
+
+    def predict_human(self, states: np.ndarray) -> np.ndarray:
+        """H(s) = ψᵀφ(s), the human model's estimate of the feedback, at states ``(M, d)``: ``(M, k)``."""
+        return self._contract(self.human_weights, states)
+
+    def predict_rate(self, states: np.ndarray) -> np.ndarray:
+        """The learning rate α(s) = min(|H(s)| + c_c, max_rate) the next correction would use: ``(M, k)``."""
+        return np.minimum(np.abs(self.predict_human(states)) + self.config.constant_rate, self.config.max_rate)
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path: str | Path) -> Path:
+        """Write config, θ and ψ to ``.npz`` (the credit-assignment trace of recent steps is not kept)."""
+        arrays = {
+            "action_low": self.action_low,
+            "action_high": self.action_high,
+            "policy_weights": self.policy_weights,
+            "human_weights": self.human_weights,
+        }
+        meta = {
+            "config": dataclasses.asdict(self.config),
+            "env_id": self.env_id,
+            "observation_dim": self.observation_dim,
+            "corrections": self.corrections,
+        }
+        return write_policy_file(path, self.name, meta, arrays)
+
+    @classmethod
+    def load(cls, path: str | Path) -> Coach:
+        """Read a learner written by ``save``; its actions are bit-for-bit those of the saved learner."""
+        header, arrays = read_policy_file(path)
+        if header.get("learner") != "coach":
+            raise PolicyFileError(f"{path}: a {header.get('learner')!r} policy, not a COACH one")
+        try:
+            config = CoachConfig(**header["config"])
+            learner = cls(
+                config, int(header["observation_dim"]), arrays["action_low"], arrays["action_high"],
+                env_id=str(header.get("env_id", "")),
+            )
+            learner.corrections = int(header.get("corrections", 0))
+            for name in ("policy_weights", "human_weights"):
+                weights = np.asarray(arrays[name], dtype=np.float64)
+                expected = (learner.action_dim, config.feature_count)
+                if weights.shape != expected:
+                    raise ValueError(f"{name} has shape {weights.shape}, the config needs {expected}")
+                setattr(learner, name, weights.copy())
+        except (KeyError, TypeError, ValueError) as exc:
+            raise PolicyFileError(f"{path}: the COACH policy is incomplete or inconsistent ({exc})") from exc
+        return learner
+
+    # ------------------------------------------------------------------ internals
+    def _memberships(self, states: np.ndarray) -> list[np.ndarray]:
+        """The normalized 1-D memberships u_d, one ``(M, n_d)`` array per grid coordinate.
+
+        Normalising per coordinate equals normalising the product over the grid (the grid is a Cartesian
+        product). Computed from log-memberships shifted by their maximum, so states far outside the grid
+        get the nearest centre's features instead of 0/0.
+        """
+        S = np.atleast_2d(np.asarray(states, dtype=np.float64))
+        if S.shape[1] != self.observation_dim:
+            raise ValueError(f"expected states of dimension {self.observation_dim}, got {S.shape[1]}")
+        X = self._to_features(S)
+        rows = []
+        for d, (centers, sigma) in enumerate(zip(self.centers, self._sigmas, strict=True)):
+            log_m = -0.5 * ((X[:, d, None] - centers[None, :]) / sigma) ** 2
+            m = np.exp(log_m - log_m.max(axis=1, keepdims=True))
+            rows.append(m / m.sum(axis=1, keepdims=True))
+        return rows
+
+    def _contract(self, weights: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """θᵀφ(s) or ψᵀφ(s): ``weights`` ``(k, N)`` at states ``(M, d)`` → ``(M, k)``, one grid coordinate at a time.
+
+        Costs about M·N·k multiply-adds and M·N/n_1·k floats at a time (in chunks), never M·N for φ.
+        """
+        S = np.atleast_2d(np.asarray(states, dtype=np.float64))
+        grid = self.config.centers_per_dim
+        tensor = weights.reshape(self.action_dim, *grid)
+        chunk = max(1, 2**22 // max(1, weights.size // grid[0]))
+        out = np.empty((S.shape[0], self.action_dim))
+        for start in range(0, S.shape[0], chunk):
+            rows = self._memberships(S[start:start + chunk])
+            value = np.tensordot(rows[0], tensor, axes=([1], [1]))  # (m, k, n_2, …, n_D)
+            for u in rows[1:]:
+                value = np.einsum("mi,mki...->mk...", u, value)
+            out[start:start + chunk] = value
+        return out
+
+    def _features_of(self, s: np.ndarray) -> np.ndarray:
+        """φ(s) of one state, reusing the one ``act`` computed when ``s`` is the state it was last called with."""
+        if self._last_state is not None and np.array_equal(s, self._last_state):
+            return self._last_features
+        return self.features(s)[0]
+
+    def _remember(self, s: np.ndarray, phi: np.ndarray) -> None:
+        self._last_state, self._last_features = s.copy(), phi
+        if self.config.credit_assignment:
+            self._trace.append(phi)
+
+    def _credited(self, s: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        """The feature vector a correction at ``s`` updates with: φ(s), or the credit assigner's average.
+
+        The trace holds φ of the states ``act`` was called with, newest last; a correction of a state that was
+        not the latest acted one is taken as a new step. The window is the steps of lag credit_delay …
+        credit_delay + credit_assignment − 1 (lag 0: the corrected step); at the start of an episode, when the
+        trace is shorter than the delay, the oldest remembered step stands in for the window.
+        """
+        cfg = self.config
+        if not cfg.credit_assignment:
+            return phi
+        if self._last_state is None or not np.array_equal(s, self._last_state):
+            self._remember(s, phi)
+        steps = list(self._trace)  # oldest first
+        end = len(steps) - cfg.credit_delay
+        window = steps[max(0, end - cfg.credit_assignment):end] if end > 0 else steps[:1]
+        return np.mean(window, axis=0)
+
+    def _state(self, state: np.ndarray) -> np.ndarray:
+        s = np.asarray(state, dtype=np.float64).reshape(-1)
+        if s.size != self.observation_dim:
+            raise ValueError(f"expected a state of dimension {self.observation_dim}, got one of dimension {s.size}")
+        return s
+
+
+# Presets: the grid a careful user would lay out for each task, over the region the reference controller's
+# episodes visit. The rates are shared: narrow RBFs (σ = ½ spacing), β = 0.5, c_c = 0.2; e is the action range
+# (¾ of it on the pendulum). They come from a small oracle sweep (γ = 0.05 and 0.2, 2–3 seeds); COACH-gym's
+# σ = 1 spacing, e = 1 and c_c = 0.05 spread each correction so thinly (‖φ‖² ≈ 0.08 on the 15 × 15 grid) that
+# the pendulum is still at about -1000 after 30 episodes. Measured with the oracle, no erroneous feedback, mean
+# evaluation return over 10 fresh episodes per seed: pendulum -262 (γ = 0.05) and -159 (γ = 0.2) after 30
+# episodes (3 seeds); cart-pole 110 after 10 episodes and 200 on every seed after 20 (γ = 0.05); lunar lander
+# 107 after 50 episodes (γ = 0.2, 2 seeds; the heuristic pilot scores 283).
+COACH_PRESETS: dict[str, CoachConfig] = {
+    # 15 × 15 over angle θ ∈ [-π, π] × angular velocity θ̇ ∈ [-8, 8] (the whole reachable state space):
+    # 225 features.
+    "pendulum": CoachConfig(
+        centers_per_dim=(15, 15), low=(-math.pi, -8.0), high=(math.pi, 8.0), width=0.5,
+        error_magnitude=3.0, human_rate=0.5, constant_rate=0.2, to_features="pendulum_angle",
+    ),
+    # COACH-gym's 4⁴ grid over (x, ẋ, θ, θ̇), with extents covering the states the task allows (cart ±2.4 m,
+    # pole ±0.7 rad = the 40° limit) rather than COACH-gym's narrow ones: 256 features.
+    "cartpole": CoachConfig(
+        centers_per_dim=(4, 4, 4, 4), low=(-2.4, -2.0, -0.7, -2.0), high=(2.4, 2.0, 0.7, 2.0), width=0.5,
+        error_magnitude=2.0, human_rate=0.5, constant_rate=0.2,
+    ),
+    # (x, y, ẋ, ẏ, angle, angular velocity, left leg, right leg): 3 centres on each continuous coordinate over
+    # the region a landing visits (a little wider than the heuristic pilot's), 2 on each leg contact (0 or 1):
+    # 3⁶ · 2² = 2,916 features. Finer grids learn more slowly from the same feedback: with 4 centres per
+    # coordinate (16,384 features) ‖φ‖² is 6× smaller, and so is what one correction changes where it is given.
+    "lunarlander": CoachConfig(
+        centers_per_dim=(3, 3, 3, 3, 3, 3, 2, 2),
+        low=(-1.0, 0.0, -1.0, -1.5, -0.6, -1.0, 0.0, 0.0),
+        high=(1.0, 1.5, 1.0, 0.5, 0.6, 1.0, 1.0, 1.0),
+        width=0.5, error_magnitude=2.0, human_rate=0.5, constant_rate=0.2,
+    ),
+}
+
+_DEFAULT_CENTERS = 5
+_UNBOUNDED = 1e6  # observation bounds this large (gymnasium's float32 max for "unbounded") are not an extent
+
+
+def make_coach(spec: Any, env: Any, **overrides: Any) -> Coach:
+    """Build COACH for an environment: from ``COACH_PRESETS[spec.name]``, or a default grid.
+
+    The default grid has 5 centres per observation dimension over the observation space's bounds where they
+    are finite (and below 1e6 in magnitude), over [-1, 1] elsewhere, with the "identity" feature map.
+
+    Args:
+        spec: the env's ``EnvSpec`` (only ``spec.name`` is read).
+        env: a gymnasium env with a flat ``Box`` observation space and a ``Box`` action space.
+        **overrides: fields of ``CoachConfig`` to change.
+    """
+    name = str(getattr(spec, "name", spec))
+    observations = getattr(env, "observation_space", None)
+    obs_low = getattr(observations, "low", None)
+    if obs_low is None or np.ndim(obs_low) != 1:
+        raise ValueError(
+            f"COACH needs a flat Box of states (a 1-D observation vector) for its RBF grid; {name} has "
+            f"observations of type {observations}"
+        )
+    actions = getattr(env, "action_space", None)
+    if getattr(actions, "low", None) is None:
+        raise ValueError(f"COACH corrects continuous actions and needs a Box action space; {name} has {actions}")
+    _check_names(overrides)
+    if name in COACH_PRESETS:
+        config = COACH_PRESETS[name].replace(**overrides)
+    else:
+        lows, highs = [], []
+        for lo, hi in zip(np.asarray(obs_low, dtype=np.float64), np.asarray(observations.high, dtype=np.float64),
+                          strict=True):
+            bounded = math.isfinite(lo) and math.isfinite(hi) and max(abs(lo), abs(hi)) < _UNBOUNDED and lo < hi
+            lows.append(float(lo) if bounded else -1.0)
+            highs.append(float(hi) if bounded else 1.0)
+        default = {"centers_per_dim": (_DEFAULT_CENTERS,) * len(lows), "low": tuple(lows), "high": tuple(highs)}
+        config = CoachConfig(**{**default, **overrides})
+    return Coach(config, int(np.size(obs_low)), actions.low, actions.high, env_id=name)
