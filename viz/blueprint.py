@@ -79,6 +79,16 @@ def explanation(spec: object, info: object, teacher_label: str = "") -> str:
         f"r = σ_p + σ_h + c_r with c_r = {cfg.constant_rate:g}" if gp and cfg.adaptive_rate
         else f"a constant rate r_c = {cfg.fixed_rate:g}" if gp else "COACH's |H| + c_c"
     )
+    if not gp:
+        return f"""# Teaching {spec.name} with {learner.name}
+
+A {teacher_label or 'teacher'} watches the agent and now and then says **more** (+1, green) or **less**
+(−1, red) for an action; each correction moves the RBF policy by {rate}.
+
+*policy P(s)* is drawn over {u} → and {v} ↑ (other state coordinates held fixed), with this episode's path
+(white) and corrections. COACH has no notion of uncertainty, so the σ_p, σ_h and learning-rate maps of
+GPC do not apply and are not shown.
+"""
     return f"""# Teaching {spec.name} with {learner.name}
 
 A {teacher_label or 'teacher'} watches the agent and now and then says **more** (+1, green) or **less**
