@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: test demo lint bench clean
+.PHONY: test demo lint bench reproduce clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -15,17 +15,22 @@ $(STAMP): $(BIN)/python pyproject.toml
 	touch $(STAMP)
 
 test: $(STAMP)
-	$(BIN)/ruff check gpc viz teachers tests benchmarks
+	$(BIN)/ruff check gpc viz teachers tests benchmarks docs
 	$(BIN)/python -m pytest -q
 
 demo: $(STAMP)
 	$(BIN)/gpc teach pendulum --episodes 20 --feedback-rate 0.2 --eval-episodes 5 --policy-out recordings/demo-pendulum.npz
 
 lint: $(STAMP)
-	$(BIN)/ruff check gpc viz teachers tests benchmarks
+	$(BIN)/ruff check gpc viz teachers tests benchmarks docs
 
 bench: $(STAMP)
-	$(BIN)/python benchmarks/gp_update.py --quick
+	$(BIN)/python benchmarks/gp_update.py
+	$(BIN)/python benchmarks/dashboard.py
+	$(BIN)/python benchmarks/learning.py
+
+reproduce: $(STAMP)
+	$(BIN)/gpc reproduce all --seeds 5
 
 clean:
 	rm -rf $(VENV) build *.egg-info

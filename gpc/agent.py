@@ -8,7 +8,6 @@ active-learning query probability.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -17,7 +16,13 @@ import numpy as np
 
 from gpc.gp import OnlineGP
 from gpc.kernels import Matern, SquaredExponential
-from gpc.learner import Action, PolicyFileError, Update, read_policy_file, write_policy_file
+from gpc.learner import (
+    Action,
+    BoundedLearner,
+    PolicyFileError,
+    Update,
+    replace_config,
+)
 from gpc.scaling import CustomScaling, NormalizedScaling, Scaling
 
 __all__ = ["GPC", "GPCConfig"]
@@ -97,14 +102,10 @@ class GPCConfig:
 
     def replace(self, **changes: Any) -> GPCConfig:
         """A copy with some fields changed (unknown names are an error that lists the known ones)."""
-        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
-        if unknown:
-            known = ", ".join(f.name for f in dataclasses.fields(self))
-            raise ValueError(f"unknown GPC setting(s) {sorted(unknown)}; known: {known}")
-        return dataclasses.replace(self, **changes)
+        return replace_config(self, "GPC", changes)
 
 
-class GPC:
+class GPC(BoundedLearner):
     """The GPC learner for any number of action dimensions.
 
     Args:
@@ -129,13 +130,8 @@ class GPC:
         action_high: np.ndarray,
         env_id: str = "",
     ) -> None:
+        super().__init__(observation_dim, action_low, action_high, env_id)
         self.config = config
-        self.env_id = env_id
-        self.observation_dim = int(observation_dim)
-        self.action_low = np.asarray(action_low, dtype=np.float64).reshape(-1)
-        self.action_high = np.asarray(action_high, dtype=np.float64).reshape(-1)
-        if self.action_low.shape != self.action_high.shape or np.any(self.action_low >= self.action_high):
-            raise ValueError(f"action bounds must satisfy low < high, got {self.action_low} and {self.action_high}")
         k, d = self.action_dim, self.observation_dim
         policy_w = self._weights(config.policy_weights, d, "policy_weights")
         human_w = self._weights(config.human_weights, d + 1, "human_weights")
@@ -152,11 +148,6 @@ class GPC:
         self.name = "gpc-ns" if config.scaling == "normalized" else "gpc"
         self.last_update: Update | None = None
         self.corrections = 0
-
-    @property
-    def action_dim(self) -> int:
-        """k, the number of action dimensions."""
-        return self.action_low.size
 
     @property
     def threshold(self) -> float:
@@ -183,15 +174,7 @@ class GPC:
 
     def correct(self, state: np.ndarray, action: np.ndarray, h: np.ndarray) -> Update:
         """Alg. 2, lines 5–13, with Alg. 3 for the policy's dictionary, for each dimension with h_j ≠ 0."""
-        s = self._state(state)
-        a = np.asarray(getattr(action, "action", action), dtype=np.float64).reshape(-1)
-        h = np.asarray(h).reshape(-1)
-        if a.size != self.action_dim or h.size != self.action_dim:
-            raise ValueError(
-                f"expected an action and feedback of {self.action_dim} dimension(s), got {a.size} and {h.size}"
-            )
-        if not np.all(np.isin(h, (-1, 0, 1))):
-            raise ValueError(f"feedback must be -1, 0 or +1 per action dimension, got {h}")
+        s, a, h = self._correction(state, action, h)
         cfg = self.config
         k = self.action_dim
         rate, target = np.full(k, np.nan), np.full(k, np.nan)
@@ -248,11 +231,7 @@ class GPC:
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | Path) -> Path:
         """Write config, both GPs of every dimension (data and factor) and the scaling state to ``.npz``."""
-        arrays: dict[str, np.ndarray] = {
-            "action_low": self.action_low,
-            "action_high": self.action_high,
-            "policy_weights_used": self._policy_weights_used,
-        }
+        arrays: dict[str, np.ndarray] = {"policy_weights_used": self._policy_weights_used}
         for name, value in self._policy_scaling.state().items():
             arrays[f"policy_scaling_{name}"] = np.asarray(value)
         for j in range(self.action_dim):
@@ -265,27 +244,14 @@ class GPC:
             for name, value in self._human_scalings[j].state().items():
                 arrays[f"human{j}_scaling_{name}"] = np.asarray(value)
             arrays[f"human{j}_weights_used"] = self._human_weights_used[j]
-        meta = {
-            "config": dataclasses.asdict(self.config),
-            "env_id": self.env_id,
-            "observation_dim": self.observation_dim,
-            "corrections": self.corrections,
-        }
-        return write_policy_file(path, self.name, meta, arrays)
+        return self._save_with(path, arrays)
 
     @classmethod
     def load(cls, path: str | Path) -> GPC:
         """Read a learner written by ``save``; predictions are bit-for-bit those of the saved learner."""
-        header, arrays = read_policy_file(path)
-        if header.get("learner") not in ("gpc", "gpc-ns"):
-            raise PolicyFileError(f"{path}: a {header.get('learner')!r} policy, not a GPC one")
+        learner, arrays = cls._load_with(path, ("gpc", "gpc-ns"), GPCConfig, "GPC")
+        config = learner.config
         try:
-            config = GPCConfig(**header["config"])
-            learner = cls(
-                config, int(header["observation_dim"]), arrays["action_low"], arrays["action_high"],
-                env_id=str(header.get("env_id", "")),
-            )
-            learner.corrections = int(header.get("corrections", 0))
             scaling_cls = CustomScaling if config.scaling == "custom" else NormalizedScaling
             learner._policy_scaling = scaling_cls.from_state(_prefixed(arrays, "policy_scaling_"))
             learner._policy_weights_used = arrays["policy_weights_used"]
@@ -332,12 +298,6 @@ class GPC:
             if _drifted(scaling.weights(), self._human_weights_used[j], tol):
                 self._human_weights_used[j] = scaling.weights()
                 self.human_models[j].set_kernel(self._human_kernel(j))
-
-    def _state(self, state: np.ndarray) -> np.ndarray:
-        s = np.asarray(state, dtype=np.float64).reshape(-1)
-        if s.size != self.observation_dim:
-            raise ValueError(f"expected a state of dimension {self.observation_dim}, got one of dimension {s.size}")
-        return s
 
     @staticmethod
     def _z(s: np.ndarray, a_j: float) -> np.ndarray:

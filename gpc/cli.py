@@ -336,7 +336,9 @@ def cmd_teach(args: argparse.Namespace) -> int:
                     path = learner.save(args.policy_out)
                     print(f"policy saved to {path}", file=sys.stderr)
         if dashboard is not None and dashboard.save is not None:
-            print(f"recording saved to {dashboard.save}: open it with `rerun {dashboard.save}` "
+            beside = Path(sys.executable).with_name("rerun")
+            viewer_cmd = str(beside) if beside.exists() else "rerun"
+            print(f"recording saved to {dashboard.save}: open it with `{viewer_cmd} {dashboard.save}` "
                   f"or summarise it with `gpc inspect {dashboard.save}`", file=sys.stderr)
         eval_returns = None
         if args.eval_episodes and not history.interrupted:

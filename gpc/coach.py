@@ -24,7 +24,13 @@ from typing import Any
 
 import numpy as np
 
-from gpc.learner import Action, PolicyFileError, Update, read_policy_file, write_policy_file
+from gpc.learner import (
+    Action,
+    BoundedLearner,
+    PolicyFileError,
+    Update,
+    replace_config,
+)
 
 __all__ = ["COACH_PRESETS", "FEATURE_MAPS", "MAX_FEATURES", "Coach", "CoachConfig", "make_coach"]
 
@@ -165,15 +171,7 @@ class CoachConfig:
 
     def replace(self, **changes: Any) -> CoachConfig:
         """A copy with some fields changed (unknown names are an error that lists the known ones)."""
-        _check_names(changes)
-        return dataclasses.replace(self, **changes)
-
-
-def _check_names(changes: dict[str, Any]) -> None:
-    known = [f.name for f in dataclasses.fields(CoachConfig)]
-    unknown = set(changes) - set(known)
-    if unknown:
-        raise ValueError(f"unknown COACH setting(s) {sorted(unknown)}; known: {', '.join(known)}")
+        return replace_config(self, "COACH", changes)
 
 
 def _real(value: Any) -> float | None:
@@ -193,7 +191,7 @@ def _integer(value: Any) -> int:
     return int(value)
 
 
-class Coach:
+class Coach(BoundedLearner):
     """The COACH learner (Alg. 1) for any number of action dimensions, with the contract of ``gpc.agent.GPC``.
 
     Args:
@@ -222,13 +220,8 @@ class Coach:
         action_high: np.ndarray,
         env_id: str = "",
     ) -> None:
+        super().__init__(observation_dim, action_low, action_high, env_id)
         self.config = config
-        self.env_id = env_id
-        self.observation_dim = int(observation_dim)
-        self.action_low = np.asarray(action_low, dtype=np.float64).reshape(-1)
-        self.action_high = np.asarray(action_high, dtype=np.float64).reshape(-1)
-        if self.action_low.shape != self.action_high.shape or np.any(self.action_low >= self.action_high):
-            raise ValueError(f"action bounds must satisfy low < high, got {self.action_low} and {self.action_high}")
         self._to_features, needs = FEATURE_MAPS[config.to_features]
         grid_input = self.observation_dim if needs is None else needs
         if needs is not None and self.observation_dim != needs:
@@ -262,11 +255,6 @@ class Coach:
         self._last_state: np.ndarray | None = None
         self._last_features: np.ndarray | None = None
 
-    @property
-    def action_dim(self) -> int:
-        """k, the number of action dimensions."""
-        return self.action_low.size
-
     def dictionary_size(self) -> int:
         """Policy weights: RBF centres × action dimensions.
 
@@ -292,15 +280,7 @@ class Coach:
         With credit assignment on, φ in the update is the average over the credited recent steps
         (see ``CoachConfig.credit_assignment``) and the ``target`` is still the new action at ``state``.
         """
-        s = self._state(state)
-        a = np.asarray(getattr(action, "action", action), dtype=np.float64).reshape(-1)
-        h = np.asarray(h).reshape(-1)
-        if a.size != self.action_dim or h.size != self.action_dim:
-            raise ValueError(
-                f"expected an action and feedback of {self.action_dim} dimension(s), got {a.size} and {h.size}"
-            )
-        if not np.all(np.isin(h, (-1, 0, 1))):
-            raise ValueError(f"feedback must be -1, 0 or +1 per action dimension, got {h}")
+        s, a, h = self._correction(state, action, h)
         cfg = self.config
         k = self.action_dim
         rate, target = np.full(k, np.nan), np.full(k, np.nan)
@@ -362,33 +342,14 @@ class Coach:
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | Path) -> Path:
         """Write config, θ and ψ to ``.npz`` (the credit-assignment trace of recent steps is not kept)."""
-        arrays = {
-            "action_low": self.action_low,
-            "action_high": self.action_high,
-            "policy_weights": self.policy_weights,
-            "human_weights": self.human_weights,
-        }
-        meta = {
-            "config": dataclasses.asdict(self.config),
-            "env_id": self.env_id,
-            "observation_dim": self.observation_dim,
-            "corrections": self.corrections,
-        }
-        return write_policy_file(path, self.name, meta, arrays)
+        return self._save_with(path, {"policy_weights": self.policy_weights, "human_weights": self.human_weights})
 
     @classmethod
     def load(cls, path: str | Path) -> Coach:
         """Read a learner written by ``save``; its actions are bit-for-bit those of the saved learner."""
-        header, arrays = read_policy_file(path)
-        if header.get("learner") != "coach":
-            raise PolicyFileError(f"{path}: a {header.get('learner')!r} policy, not a COACH one")
+        learner, arrays = cls._load_with(path, ("coach",), CoachConfig, "COACH")
+        config = learner.config
         try:
-            config = CoachConfig(**header["config"])
-            learner = cls(
-                config, int(header["observation_dim"]), arrays["action_low"], arrays["action_high"],
-                env_id=str(header.get("env_id", "")),
-            )
-            learner.corrections = int(header.get("corrections", 0))
             for name in ("policy_weights", "human_weights"):
                 weights = np.asarray(arrays[name], dtype=np.float64)
                 expected = (learner.action_dim, config.feature_count)
@@ -465,12 +426,6 @@ class Coach:
         window = steps[max(0, end - cfg.credit_assignment):end] if end > 0 else steps[:1]
         return np.mean(window, axis=0)
 
-    def _state(self, state: np.ndarray) -> np.ndarray:
-        s = np.asarray(state, dtype=np.float64).reshape(-1)
-        if s.size != self.observation_dim:
-            raise ValueError(f"expected a state of dimension {self.observation_dim}, got one of dimension {s.size}")
-        return s
-
 
 # Presets: the grid a careful user would lay out for each task, over the region the reference controller's
 # episodes visit. The rates are shared: narrow RBFs (σ = ½ spacing), β = 0.5, c_c = 0.2; e is the action range
@@ -531,7 +486,9 @@ def make_coach(spec: Any, env: Any, **overrides: Any) -> Coach:
     actions = getattr(env, "action_space", None)
     if getattr(actions, "low", None) is None:
         raise ValueError(f"COACH corrects continuous actions and needs a Box action space; {name} has {actions}")
-    _check_names(overrides)
+    unknown = set(overrides) - {f.name for f in dataclasses.fields(CoachConfig)}
+    if unknown:  # checked before building a default grid, which the overrides may be there to shrink
+        replace_config(CoachConfig(), "COACH", overrides)
     if name in COACH_PRESETS:
         config = COACH_PRESETS[name].replace(**overrides)
     else:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import zipfile
 from dataclasses import dataclass
@@ -13,11 +14,13 @@ import numpy as np
 __all__ = [
     "FORMAT_VERSION",
     "Action",
+    "BoundedLearner",
     "Learner",
     "PolicyFileError",
     "Update",
     "load_learner",
     "read_policy_file",
+    "replace_config",
     "write_policy_file",
 ]
 
@@ -81,6 +84,83 @@ class Learner(Protocol):
     def dictionary_size(self) -> int:
         """The number of points in the policy's dictionary (summed over action dimensions)."""
         ...
+
+
+class BoundedLearner:
+    """What every learner keeps about its environment: its id, the state dimension and the action bounds.
+
+    Args:
+        observation_dim: the state dimension d.
+        action_low: lower action bounds ``(k,)``.
+        action_high: upper action bounds ``(k,)``.
+        env_id: the environment the learner is for (stored in its policy file, checked when loaded).
+    """
+
+    def __init__(self, observation_dim: int, action_low: np.ndarray, action_high: np.ndarray, env_id: str = "") -> None:
+        self.env_id = env_id
+        self.observation_dim = int(observation_dim)
+        self.action_low = np.asarray(action_low, dtype=np.float64).reshape(-1)
+        self.action_high = np.asarray(action_high, dtype=np.float64).reshape(-1)
+        if self.action_low.shape != self.action_high.shape or np.any(self.action_low >= self.action_high):
+            raise ValueError(f"action bounds must satisfy low < high, got {self.action_low} and {self.action_high}")
+
+    @property
+    def action_dim(self) -> int:
+        """k, the number of action dimensions."""
+        return self.action_low.size
+
+    def _state(self, state: np.ndarray) -> np.ndarray:
+        s = np.asarray(state, dtype=np.float64).reshape(-1)
+        if s.size != self.observation_dim:
+            raise ValueError(f"expected a state of dimension {self.observation_dim}, got one of dimension {s.size}")
+        return s
+
+    def _save_with(self, path: str | Path, arrays: dict[str, np.ndarray]) -> Path:
+        """Write the config, the bounds and the learner's own ``arrays`` to a policy file."""
+        meta = {
+            "config": dataclasses.asdict(self.config),
+            "env_id": self.env_id,
+            "observation_dim": self.observation_dim,
+            "corrections": self.corrections,
+        }
+        bounds = {"action_low": self.action_low, "action_high": self.action_high}
+        return write_policy_file(path, self.name, meta, {**bounds, **arrays})
+
+    @classmethod
+    def _load_with(cls, path: str | Path, kinds: tuple[str, ...], config_type: type, what: str):
+        """A learner built from a policy file's config and bounds, and the file's arrays for the rest."""
+        header, arrays = read_policy_file(path)
+        if header.get("learner") not in kinds:
+            raise PolicyFileError(f"{path}: a {header.get('learner')!r} policy, not a {what} one")
+        try:
+            learner = cls(config_type(**header["config"]), int(header["observation_dim"]), arrays["action_low"],
+                          arrays["action_high"], env_id=str(header.get("env_id", "")))
+            learner.corrections = int(header.get("corrections", 0))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise PolicyFileError(f"{path}: the {what} policy is incomplete or inconsistent ({exc})") from exc
+        return learner, arrays
+
+    def _correction(self, state: np.ndarray, action: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, ...]:
+        """A correction's state, action and feedback as arrays, checked for shapes and values."""
+        s = self._state(state)
+        a = np.asarray(getattr(action, "action", action), dtype=np.float64).reshape(-1)
+        h = np.asarray(h).reshape(-1)
+        if a.size != self.action_dim or h.size != self.action_dim:
+            raise ValueError(
+                f"expected an action and feedback of {self.action_dim} dimension(s), got {a.size} and {h.size}"
+            )
+        if not np.all(np.isin(h, (-1, 0, 1))):
+            raise ValueError(f"feedback must be -1, 0 or +1 per action dimension, got {h}")
+        return s, a, h
+
+
+def replace_config(config: Any, what: str, changes: dict[str, Any]) -> Any:
+    """``dataclasses.replace`` that refuses unknown names with a list of the known ones."""
+    known = [f.name for f in dataclasses.fields(config)]
+    unknown = set(changes) - set(known)
+    if unknown:
+        raise ValueError(f"unknown {what} setting(s) {sorted(unknown)}; known: {', '.join(known)}")
+    return dataclasses.replace(config, **changes)
 
 
 class PolicyFileError(ValueError):
