@@ -298,6 +298,9 @@ def cmd_teach(args: argparse.Namespace) -> int:
     if args.fps is not None and not args.fps > 0:
         raise CLIError(f"--fps must be a positive number of steps per second, got {args.fps}")
     person = args.teacher in ("keyboard", "mixed")
+    if args.active_learning and args.learner == "coach" and args.policy_in is None:
+        raise CLIError("--active-learning asks with the human model's uncertainty, which COACH does not have: "
+                       "use --learner gpc or gpc-ns")
     record = not args.no_record
     dashboard_on = record or viewer != "none"
     spec, env = _resolve_env(args.env, render_mode="rgb_array" if dashboard_on else None)

@@ -156,3 +156,48 @@ def test_the_headless_viewer_shows_non_blank_maps(tmp_path):
         stats = image_stats(shots[name])
         # a blank or single-colour view has almost no spread and a handful of colours
         assert stats["std"] > 20 and stats["colours"] > 100, (name, stats)
+
+
+def test_an_exception_mid_session_still_leaves_a_valid_recording(tmp_path):
+    class Failing(OracleTeacher):
+        def advise(self, state, action):
+            self.calls = getattr(self, "calls", 0) + 1
+            if self.calls > 150:
+                raise RuntimeError("the teacher fell over")
+            return super().advise(state, action)
+
+    env = gpc.make_env("pendulum", render_mode="rgb_array")
+    learner = gpc.make_learner("gpc", env)
+    teacher = Failing(REFERENCES["pendulum"], env.action_space.low, env.action_space.high, feedback_rate=0.3, seed=0)
+    path = tmp_path / "failed.rrd"
+    with pytest.raises(RuntimeError, match="fell over"):
+        gpc.teach(env, learner, teacher, 3, seed=0, observers=[RerunDashboard(ENVS["pendulum"], path)])
+    verify = subprocess.run([RERUN, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
+    assert verify.returncode == 0, verify.stderr
+    assert summarize(path)["feedback_events"] > 0
+
+
+def test_a_killed_session_is_reported_with_the_repair_command(tmp_path):
+    import os
+    import signal
+    import time
+
+    path = tmp_path / "killed.rrd"
+    proc = subprocess.Popen([sys.executable, "-m", "gpc", "teach", "lunarlander", "--episodes", "100", "--save",
+                             str(path), "--viewer", "none", "--feedback-rate", "0.3"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline and "episode   2/100" not in proc.stderr.readline():
+        pass
+    proc.send_signal(signal.SIGKILL)  # no chance to close the stream: the file has no footer
+    proc.wait(timeout=30)
+    run = subprocess.run([sys.executable, "-m", "gpc", "inspect", str(path)], capture_output=True, text=True,
+                         timeout=120)
+    assert "rerun rrd optimize" in run.stderr, run.stderr
+    assert run.returncode in (0, 2)  # readable without a footer (a warning) or cut mid-message (an error)
+    repaired = tmp_path / "killed-repaired.rrd"
+    subprocess.run([RERUN, "rrd", "optimize", str(path), "-o", str(repaired)], capture_output=True, timeout=120,
+                   check=True)
+    verify = subprocess.run([RERUN, "rrd", "verify", str(repaired)], capture_output=True, text=True, timeout=60)
+    assert verify.returncode == 0, verify.stderr
