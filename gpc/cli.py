@@ -480,9 +480,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         if "active-learning" in studies:
             follow = ex.follow_up(runs, results)
             results.update(ex.run_sweep(follow, out, jobs, progress))
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ex.SweepError) as exc:
         interrupted = True
-        print("gpc reproduce: interrupted; finished runs are kept and the next call resumes", file=sys.stderr)
+        reason = "interrupted" if isinstance(exc, KeyboardInterrupt) else str(exc)
+        print(f"gpc reproduce: {reason}; finished runs are kept and the next call resumes", file=sys.stderr)
         results = {}
         for path in (out / "runs").glob("*.json"):
             try:

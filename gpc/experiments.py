@@ -31,7 +31,11 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["STUDIES", "Run", "plan", "run_sweep", "summarize_runs", "write_outputs"]
+__all__ = ["STUDIES", "Run", "SweepError", "plan", "run_sweep", "summarize_runs", "write_outputs"]
+
+
+class SweepError(RuntimeError):
+    """Some runs of a sweep failed; the others finished and are stored."""
 
 ENVS = ("pendulum", "cartpole", "lunarlander")
 LEARNERS = ("gpc", "gpc-ns", "coach")
@@ -270,12 +274,17 @@ def run_sweep(
     context = multiprocessing.get_context("spawn")
     # Long runs first, so that the last minutes are not spent waiting on one Lunar Lander run.
     todo.sort(key=lambda r: -(r.episodes * {"lunarlander": 10, "pendulum": 2}.get(r.env, 1)))
+    failures: list[str] = []
     with ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=context, initializer=_init_worker) as pool:
         futures = {pool.submit(execute, run): run for run in todo}
         try:
             for future in as_completed(futures):
                 run = futures[future]
-                result = future.result()
+                try:
+                    result = future.result()
+                except Exception as exc:  # one broken run must not lose the others: report, go on
+                    failures.append(f"{run.key}: {type(exc).__name__}: {exc}")
+                    continue
                 tmp = store / f"{run.key}.json.tmp"
                 tmp.write_text(json.dumps(result))
                 tmp.replace(store / f"{run.key}.json")
@@ -291,6 +300,9 @@ def run_sweep(
             for f in futures:
                 f.cancel()
             raise
+    if failures:
+        raise SweepError(f"{len(failures)} of {len(todo)} runs failed (the rest are stored in {store}): "
+                         + "; ".join(failures[:3]))
     return results
 
 
