@@ -79,3 +79,12 @@ def test_claims_are_judged_from_the_numbers():
     assert verdicts["GPC's learning rate decays as learning converges (first vs last 3 episodes)"] is True
     text = ex.write_summary(__import__("pathlib").Path(os.devnull), cells)
     assert "**held**" in text and json.dumps(text)
+
+
+def test_a_failing_run_is_reported_and_the_others_are_kept(tmp_path):
+    good = ex.Run("robustness", "cartpole", "gpc", 0.0, 0.2, 0, 1)
+    bad = ex.Run("robustness", "cartpole", "gpc", 0.0, 0.2, 1, 1, overrides=(("no_such_setting", 1),))
+    with pytest.raises(ex.SweepError, match="1 of 2 runs failed.*unknown GPC setting"):
+        ex.run_sweep([good, bad], tmp_path, jobs=1)
+    assert (tmp_path / "runs" / f"{good.key}.json").is_file()
+    assert not (tmp_path / "runs" / f"{bad.key}.json").exists()
