@@ -62,6 +62,7 @@ class Run:
         active_learning: the oracle asks with the learner's query probability.
         overrides: learner settings (JSON-able) on top of the preset.
         feedback_rates: a feedback rate per episode (the ablation's iii and iv), or empty.
+        preset: "tuned" or "paper" (Table II's values).
     """
 
     study: str
@@ -75,6 +76,7 @@ class Run:
     active_learning: bool = False
     overrides: tuple[tuple[str, object], ...] = ()
     feedback_rates: tuple[float, ...] = ()
+    preset: str = "tuned"
 
     @property
     def key(self) -> str:
@@ -114,11 +116,14 @@ def plan(study: str, seeds: int, episodes: int | None = None, envs: Iterable[str
                 runs += [Run(study, "pendulum", learner, error, 0.05, s, episodes or EPISODES["pendulum"])
                          for s in range(seeds)]
     elif study == "active-learning":
+        # Table II's Cart-Pole values, as in the paper's ablation: the tuned preset solves Cart-Pole within an
+        # episode or two in every case, which leaves nothing for the four cases to tell apart.
         n = episodes or EPISODES["cartpole"]
         runs += [Run(study, "cartpole", "gpc", 0.1, 0.0, s, n, case="i", active_learning=True,
-                     overrides=tuple(sorted(_AL_SETTINGS.items()))) for s in range(seeds)]
+                     overrides=tuple(sorted(_AL_SETTINGS.items())), preset="paper") for s in range(seeds)]
         runs += [Run(study, "cartpole", "gpc", 0.1, 0.0, s, n, case="ii", active_learning=True,
-                     overrides=tuple(sorted({**_AL_SETTINGS, "adaptive_rate": False, "fixed_rate": 0.4}.items())))
+                     overrides=tuple(sorted({**_AL_SETTINGS, "adaptive_rate": False, "fixed_rate": 0.4}.items())),
+                     preset="paper")
                  for s in range(seeds)]
     else:
         raise ValueError(f"unknown study {study!r}: use one of {', '.join(STUDIES)} or all")
@@ -143,7 +148,7 @@ def follow_up(runs: list[Run], results: dict[str, dict]) -> list[Run]:
         settings = {**_AL_SETTINGS, "adaptive_rate": adaptive, "fixed_rate": 0.4}
         out += [Run("active-learning", r.env, r.learner, r.error_rate, float(np.mean(rates)), r.seed, r.episodes,
                     case=target, overrides=tuple(sorted(settings.items())),
-                    feedback_rates=tuple(round(float(x), 6) for x in rates)) for r in base]
+                    feedback_rates=tuple(round(float(x), 6) for x in rates), preset=r.preset) for r in base]
     return out
 
 
@@ -154,7 +159,7 @@ def execute(run: Run) -> dict:
     from teachers import REFERENCES, FeedbackSchedule, OracleTeacher
 
     env = gpc.make_env(run.env)
-    learner = gpc.make_learner(run.learner, env, **dict(run.overrides))
+    learner = gpc.make_learner(run.learner, env, variant=run.preset, **dict(run.overrides))
     rate: float | FeedbackSchedule = run.feedback_rate
     teacher = OracleTeacher(REFERENCES[run.env], env.action_space.low, env.action_space.high,
                             feedback_rate=rate, error_rate=run.error_rate, seed=run.seed,
@@ -418,7 +423,7 @@ def claims(cells: list[Cell]) -> list[tuple[str, bool | None, str]]:
         if g and c:
             seen = True
             gm, cm = g.final()[0], c.final()[0]
-            final_ok &= gm > cm
+            final_ok &= gm > cm  # strictly: where both solve the task, GPC has not beaten COACH
             final_rows.append(f"{env} {gm:.0f} vs {cm:.0f}")
             ge, ce = g.episodes_to(THRESHOLDS[env]), c.episodes_to(THRESHOLDS[env])
             faster = (np.isnan(ce) and not np.isnan(ge)) or (not np.isnan(ge) and ge <= ce)
@@ -446,9 +451,12 @@ def claims(cells: list[Cell]) -> list[tuple[str, bool | None, str]]:
         # Ranked by the mean training return (the area under the learning curve): how fast and how well a
         # case learns, which the final return alone cannot tell apart once every case solves the task.
         areas = {case: cell.area() for case, cell in cases.items()}
-        best = max(areas, key=areas.get)
-        out.append(("AL + ALR (case i) is the best of the four ablation cases (mean training return)", best == "i",
+        best = all(areas["i"] > v for k, v in areas.items() if k != "i")  # a tie is not "the best"
+        out.append(("AL + ALR (case i) is the best of the four ablation cases (mean training return)", best,
                     ", ".join(f"{k}: {v:.1f} (final {cases[k].final()[0]:.0f})" for k, v in areas.items())))
+        out.append(("Active learning beats the same feedback rate without it (i > iii and ii > iv)",
+                    areas["i"] > areas["iii"] and areas["ii"] > areas["iv"],
+                    f"i {areas['i']:.1f} vs iii {areas['iii']:.1f}; ii {areas['ii']:.1f} vs iv {areas['iv']:.1f}"))
     lr = [c for c in cells if c.study == "learning-rate" and c.learner == "gpc"]
     if lr:
         rows, ok = [], True

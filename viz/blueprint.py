@@ -41,12 +41,17 @@ def make_blueprint(spec: object, action_dim: int, is_gp: bool = True, with_keys:
         for j in range(action_dim)
     ]
     maps = per_action[0] if action_dim == 1 else rrb.Tabs(*per_action, name="maps")
+    # The whole session, not a window around the time cursor: learning curves are read end to end.
+    whole = rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
+                                                  end=rrb.TimeRangeBoundary.infinite()))
     curves = rrb.Grid(
-        rrb.TimeSeriesView(origin="curves/return", name="return per episode"),
-        rrb.TimeSeriesView(origin="curves/corrections", name="corrections per episode"),
-        rrb.TimeSeriesView(origin="curves/learning_rate", name="learning rate per correction (r / r_max)"),
-        rrb.TimeSeriesView(origin="curves/dictionary_size", name="policy dictionary size"),
-        rrb.TimeSeriesView(origin="curves/query_probability", name="active-learning query probability"),
+        rrb.TimeSeriesView(origin="curves/return", name="return per episode", axis_x=whole),
+        rrb.TimeSeriesView(origin="curves/corrections", name="corrections per episode", axis_x=whole),
+        rrb.TimeSeriesView(origin="curves/learning_rate", name="learning rate per correction (r / r_max)",
+                           axis_x=whole),
+        rrb.TimeSeriesView(origin="curves/dictionary_size", name="policy dictionary size", axis_x=whole),
+        rrb.TimeSeriesView(origin="curves/query_probability", name="active-learning query probability",
+                           axis_x=whole),
         grid_columns=5,
     )
     left = rrb.Vertical(

@@ -119,8 +119,15 @@ def capture(
             if not match:
                 raise ScreenshotError(f"no view titled like {title!r}; the views are {[n for _, n in known]}")
             path = out_dir / f"{name}.png"
-            client.save_screenshot(str(path.resolve()), view_id=match[0])
-            saved[name] = path
+            for view_id in match:  # views in a tab that is not shown cannot be captured: try the next one
+                try:
+                    client.save_screenshot(str(path.resolve()), view_id=view_id)
+                except ConnectionError:
+                    continue
+                saved[name] = path
+                break
+            else:
+                raise ScreenshotError(f"no view titled like {title!r} is on screen to capture")
         return saved
     finally:
         try:
