@@ -18,7 +18,10 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["cholesky_delete", "forward_solve", "rotate_rows", "rotate_vector"]
+__all__ = ["KERNEL_CODES", "cholesky_delete", "forward_solve", "kernel_solve", "rotate_rows", "rotate_vector"]
+
+# Kernels the fused single-point path knows: squared exponential and the closed-form Matérns.
+KERNEL_CODES = {"se": 0, "matern0.5": 1, "matern1.5": 2, "matern2.5": 3}
 
 
 @njit(cache=True, nogil=True, fastmath=True)
@@ -32,6 +35,37 @@ def forward_solve(L: np.ndarray, n: int, b: np.ndarray) -> np.ndarray:  # pragma
             acc -= row[k] * x[k]
         x[j] = acc / row[j]
     return x
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def kernel_solve(
+    L: np.ndarray, X: np.ndarray, n: int, x: np.ndarray, inv_ls: np.ndarray, code: int, variance: float
+) -> np.ndarray:  # pragma: no cover - compiled
+    """L[:n, :n]⁻¹ k(X[:n], x) in one pass: the kernel column (``code`` from KERNEL_CODES) and its solve.
+
+    This is the whole cost of a single-point prediction; fusing it avoids a handful of numpy calls whose
+    overhead is comparable to the O(N²) solve itself for N in the hundreds.
+    """
+    d = x.size
+    k = np.empty(n)
+    for i in range(n):
+        r2 = 0.0
+        for c in range(d):
+            t = (X[i, c] - x[c]) * inv_ls[c]
+            r2 += t * t
+        if code == 0:
+            k[i] = variance * math.exp(-0.5 * r2)
+        else:
+            r = math.sqrt(r2)
+            if code == 1:
+                k[i] = variance * math.exp(-r)
+            elif code == 2:
+                t = math.sqrt(3.0) * r
+                k[i] = variance * (1.0 + t) * math.exp(-t)
+            else:
+                t = math.sqrt(5.0) * r
+                k[i] = variance * (1.0 + t + t * t / 3.0) * math.exp(-t)
+    return forward_solve(L, n, k)
 
 
 @njit(cache=True, nogil=True)

@@ -165,10 +165,9 @@ class GPC(BoundedLearner):
         k = self.action_dim
         action, policy_std, human_std = np.empty(k), np.empty(k), np.empty(k)
         for j in range(k):
-            mean, std = self.policies[j].predict(s[None, :])
-            action[j] = np.clip(mean[0], self.action_low[j], self.action_high[j])
-            policy_std[j] = std[0]
-            human_std[j] = self.human_models[j].predict(self._z(s, action[j])[None, :])[1][0]
+            mean, policy_std[j] = self.policies[j].predict_one(s)
+            action[j] = min(max(mean, self.action_low[j]), self.action_high[j])
+            human_std[j] = self.human_models[j].predict_one(self._z(s, action[j]))[1]
         query = np.clip(self.config.query_gain * human_std + self.config.query_floor, 0.0, 1.0)  # eq. 9
         return Action(action=action, policy_std=policy_std, human_std=human_std, query_probability=query)
 
@@ -183,8 +182,8 @@ class GPC(BoundedLearner):
         for j in corrected:
             policy, human = self.policies[j], self.human_models[j]
             z = self._z(s, a[j])  # line 6
-            sigma_p = policy.predict(s[None, :])[1][0]
-            sigma_h = human.predict(z[None, :])[1][0]  # line 7: only σ_h is used
+            sigma_p = policy.predict_one(s)[1]
+            sigma_h = human.predict_one(z)[1]  # line 7: only σ_h is used
             rate[j] = sigma_p + sigma_h + cfg.constant_rate if cfg.adaptive_rate else cfg.fixed_rate  # line 8
             target[j] = np.clip(a[j] + rate[j] * h[j], self.action_low[j], self.action_high[j])  # line 9
             # Line 10 with Alg. 3: where the policy is already sure (σ_p < σ_thres), the new action

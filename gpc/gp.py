@@ -20,7 +20,7 @@ import math
 import numpy as np
 from scipy.linalg import cholesky, solve_triangular
 
-from gpc._linalg import cholesky_delete, forward_solve, rotate_rows, rotate_vector
+from gpc._linalg import cholesky_delete, forward_solve, kernel_solve, rotate_rows, rotate_vector
 from gpc.kernels import Kernel
 
 __all__ = ["OnlineGP", "TrackedGrid"]
@@ -214,6 +214,16 @@ class OnlineGP:
         var = np.clip(prior_var - np.einsum("ij,ij->j", W, W), 0.0, prior_var)
         return mean, np.sqrt(var)
 
+    def predict_one(self, x: np.ndarray) -> tuple[float, float]:
+        """Mean and σ at one input ``(d,)``: the hot path of acting and correcting."""
+        x = self._check_input(x)
+        prior = self.kernel.variance
+        if self._n == 0:
+            return 0.0, float(np.sqrt(prior))
+        l_vec = self._solve_cached(x)
+        var = prior - float(l_vec @ l_vec)
+        return float(l_vec @ self._beta[: self._n]), float(np.sqrt(min(max(var, 0.0), prior)))
+
     def nearest(self, x: np.ndarray) -> int:
         """The index of the training input with the largest kernel value k(x_i, x) (Alg. 3, line 3)."""
         if self._n == 0:
@@ -262,8 +272,12 @@ class OnlineGP:
         if self._cache is not None and self._cache[0] == self._version and self._cache[1] == key:
             return self._cache[2]
         n = self._n
+        code = self.kernel.code
         if n == 0:
             l_vec = np.empty(0)
+        elif code >= 0 and self.kernel._inv_ls.size in (1, x.size):
+            inv_ls = np.broadcast_to(self.kernel._inv_ls, (x.size,)).copy()
+            l_vec = kernel_solve(self._L, self._X, n, x, inv_ls, code, float(self.kernel.variance))
         else:
             k = self.kernel(self._X[:n], x[None, :])[:, 0]
             l_vec = forward_solve(self._L, n, k)

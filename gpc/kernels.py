@@ -47,6 +47,12 @@ class Kernel:
         if ls.ndim != 1 or not np.all(np.isfinite(ls)) or np.any(ls <= 0):
             raise ValueError(f"kernel length-scales must be positive numbers, got {self.lengthscale!r}")
         object.__setattr__(self, "lengthscale", tuple(float(v) for v in ls))
+        object.__setattr__(self, "_inv_ls", 1.0 / ls)  # cached: the hot path divides by it for every point
+
+    @property
+    def code(self) -> int:
+        """The kernel's code for the compiled single-point path (``gpc._linalg.KERNEL_CODES``), or -1."""
+        return -1
 
     @property
     def prior_std(self) -> float:
@@ -90,6 +96,11 @@ class SquaredExponential(Kernel):
     k(x, x') = σ² · exp(−½ r²),  r² = Σ_i (x_i − x'_i)² / l_i².
     """
 
+    @property
+    def code(self) -> int:
+        """The compiled path's code for this kernel."""
+        return 0
+
     def of_distance(self, r: np.ndarray) -> np.ndarray:
         """σ² exp(−r²/2)."""
         return self.variance * np.exp(-0.5 * np.square(r))
@@ -115,6 +126,11 @@ class Matern(Kernel):
         super().__post_init__()
         if not (np.isfinite(self.nu) and self.nu > 0):
             raise ValueError(f"Matérn smoothness nu must be a positive number, got {self.nu!r}")
+
+    @property
+    def code(self) -> int:
+        """The compiled path's code for ν = ½, 3⁄2, 5⁄2; -1 for any other ν."""
+        return {0.5: 1, 1.5: 2, 2.5: 3}.get(self.nu, -1)
 
     def of_distance(self, r: np.ndarray) -> np.ndarray:
         """The Matérn covariance of the scaled distance."""
