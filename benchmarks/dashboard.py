@@ -1,7 +1,7 @@
 """What the dashboard costs, as ratios against the same work without it, measured in one run.
 
 1. An oracle Pendulum session (30 episodes, γ = 0.2) recorded to a file vs. the same session with no
-   recording: the time ratio and the file's size.
+   recording: the ratio of the medians of three alternating runs, and the file's size.
 2. Lunar Lander with 3000 points in each policy dictionary, dashboard on: steps per second.
 3. Refreshing the maps of one action dimension after a correction at N = 1000: the tracked grids' update
    plus reading the maps, against predicting the same maps from scratch.
@@ -129,9 +129,13 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        pendulum_session(None, 2)  # warm up (numba, imports)
-        plain = pendulum_session(None)
-        recorded = pendulum_session(tmp / "pendulum.rrd")
+        pendulum_session(tmp / "warmup.rrd", 2)  # warm up (numba, imports, the recording stream)
+        # Alternate the two and take medians: on a shared 2-core machine single runs vary by ±30 %.
+        plains, recordeds = [], []
+        for _ in range(3):
+            plains.append(pendulum_session(None))
+            recordeds.append(pendulum_session(tmp / "pendulum.rrd"))
+        plain, recorded = float(np.median(plains)), float(np.median(recordeds))
         size_mb = (tmp / "pendulum.rrd").stat().st_size / 1e6
         lunar_plain = lunar_steps_per_second(3000, 600, False, tmp)
         lunar_dash = lunar_steps_per_second(3000, 600, True, tmp)

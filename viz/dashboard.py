@@ -153,7 +153,9 @@ class RerunDashboard(Observer):
             self.log_correction(event)
             self._maps_dirty = True
         now = time.perf_counter()
-        if (self._maps_dirty and now - self._last_map >= 1.0 / self.map_hz) or event.done:
+        # Episodes of a simulated teacher can be far shorter than 1 / map_hz: the rate cap holds at episode ends
+        # too (the session's last maps are logged when it closes).
+        if self._maps_dirty and now - self._last_map >= 1.0 / self.map_hz:
             self.log_maps()
         if event.done or len(self._query) >= 256:
             self.log_query_probability()
