@@ -428,7 +428,7 @@ def cmd_screenshot(args: argparse.Namespace) -> int:
 
     try:
         summarize(args.recording)  # a clear error for a missing or damaged file before starting a viewer
-        saved = capture(args.recording, args.out, SCREENSHOT_VIEWS, window_size=args.size)
+        saved = capture(args.recording, args.out, SCREENSHOT_VIEWS, window_size=args.size, optional=True)
     except (RecordingError, ScreenshotError) as exc:
         raise CLIError(str(exc)) from exc
     for name, path in saved.items():

@@ -52,6 +52,7 @@ def capture(
     views: dict[str, str] | None = None,
     window_size: str = "1600x1000",
     timeline: str = "step",
+    optional: bool = False,
 ) -> dict[str, Path]:
     """Open ``recording`` in a headless viewer at its last step and save PNGs.
 
@@ -62,6 +63,7 @@ def capture(
             viewer is always saved as ``dashboard.png``.
         window_size: the viewer's window, e.g. "1600x1000".
         timeline: the timeline whose end is shown.
+        optional: skip named views that the recording does not have (instead of an error).
 
     Returns:
         Output name → PNG path.
@@ -116,6 +118,8 @@ def capture(
         known = [(str(v.view_id), str(v.name)) for v in client.get_state().views]
         for name, title in (views or {}).items():
             match = [vid for vid, vname in known if title in vname]
+            if not match and optional:
+                continue
             if not match:
                 raise ScreenshotError(f"no view titled like {title!r}; the views are {[n for _, n in known]}")
             path = out_dir / f"{name}.png"
