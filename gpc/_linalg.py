@@ -90,21 +90,33 @@ def cholesky_delete(L: np.ndarray, n: int, i: int) -> tuple[np.ndarray, np.ndarr
     for k in range(n):
         L[n - 1, k] = 0.0
     # Rank-one update of the trailing block, row by row: row j needs only the rotations of the rows above it.
+    # Each row's rotations form a serial chain (through x_j); blocks of rows advance their chains together,
+    # which keeps several independent chains in flight instead of waiting on one.
     cc = np.empty(m)
     ss = np.empty(m)
-    for jj in range(m):
-        j = i + jj
-        row = L[j]
-        xj = x[jj]
-        for kk in range(jj):
-            a = row[i + kk]
-            row[i + kk] = cc[kk] * a + ss[kk] * xj
-            xj = cc[kk] * xj - ss[kk] * a
-        a = row[j]
-        r = math.hypot(a, xj)
-        cc[jj] = a / r
-        ss[jj] = xj / r
-        row[j] = r
+    block = 8
+    for jb in range(0, m, block):
+        je = min(jb + block, m)
+        for kk in range(jb):
+            c = cc[kk]
+            s = ss[kk]
+            col = i + kk
+            for r in range(jb, je):
+                row = L[i + r]
+                a = row[col]
+                row[col] = c * a + s * x[r]
+                x[r] = c * x[r] - s * a
+        for r in range(jb, je):
+            row = L[i + r]
+            for kk in range(jb, r):
+                a = row[i + kk]
+                row[i + kk] = cc[kk] * a + ss[kk] * x[r]
+                x[r] = cc[kk] * x[r] - ss[kk] * a
+            a = row[i + r]
+            norm = math.hypot(a, x[r])
+            cc[r] = a / norm
+            ss[r] = x[r] / norm
+            row[i + r] = norm
     return cc, ss
 
 
