@@ -18,7 +18,15 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["KERNEL_CODES", "cholesky_delete", "forward_solve", "kernel_solve", "rotate_rows", "rotate_vector"]
+__all__ = [
+    "KERNEL_CODES",
+    "cholesky_delete",
+    "forward_solve",
+    "kernel_solve",
+    "nearest_index",
+    "rotate_rows",
+    "rotate_vector",
+]
 
 # Kernels the fused single-point path knows: squared exponential and the closed-form Matérns.
 KERNEL_CODES = {"se": 0, "matern0.5": 1, "matern1.5": 2, "matern2.5": 3}
@@ -66,6 +74,26 @@ def kernel_solve(
                 t = math.sqrt(5.0) * r
                 k[i] = variance * (1.0 + t + t * t / 3.0) * math.exp(-t)
     return forward_solve(L, n, k)
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def nearest_index(X: np.ndarray, n: int, x: np.ndarray, inv_ls: np.ndarray) -> int:  # pragma: no cover
+    """The row of X[:n] closest to x in the scaled distance.
+
+    For a stationary kernel that decreases with distance (the squared exponential and every Matérn) this is
+    the row with the largest k(x_i, x).
+    """
+    best = 0
+    best_d = np.inf
+    for i in range(n):
+        d2 = 0.0
+        for c in range(x.size):
+            t = (X[i, c] - x[c]) * inv_ls[c]
+            d2 += t * t
+        if d2 < best_d:
+            best_d = d2
+            best = i
+    return best
 
 
 @njit(cache=True, nogil=True)

@@ -20,7 +20,7 @@ import math
 import numpy as np
 from scipy.linalg import cholesky, solve_triangular
 
-from gpc._linalg import cholesky_delete, forward_solve, kernel_solve, rotate_rows, rotate_vector
+from gpc._linalg import cholesky_delete, forward_solve, kernel_solve, nearest_index, rotate_rows, rotate_vector
 from gpc.kernels import Kernel
 
 __all__ = ["OnlineGP", "TrackedGrid"]
@@ -122,6 +122,7 @@ class OnlineGP:
         """Delete observation ``index``; O(N²). Later points move down by one."""
         n = self._n
         i = self._check_index(index)
+        cached = self._cache if self._cache is not None and self._cache[0] == self._version else None
         cc, ss = cholesky_delete(self._L, n, i)
         rotate_vector(self._beta, n, i, cc, ss)
         dropped_beta = self._beta[n - 1]
@@ -132,6 +133,12 @@ class OnlineGP:
         self._y[i : n - 1] = self._y[i + 1 : n]
         self._n = n - 1
         self._changed()
+        if cached is not None:
+            # L⁻¹k(X, x) for the point about to replace this one follows the deletion like any W = L⁻¹B
+            # (the same rotations), in O(N) instead of a fresh O(N²) solve.
+            l_vec = cached[2].copy()
+            rotate_vector(l_vec, n, i, cc, ss)
+            self._cache = (self._version, cached[1], l_vec[: n - 1])
 
     def replace(self, index: int, x: np.ndarray, y: float) -> int:
         """Replace observation ``index`` by (x, y); O(N²).
@@ -229,6 +236,9 @@ class OnlineGP:
         if self._n == 0:
             raise ValueError("nearest() needs at least one training point; the GP is empty")
         x = self._check_input(x)
+        if self.kernel.code >= 0:  # stationary and decreasing with distance: the nearest in scaled distance
+            inv_ls = np.broadcast_to(self.kernel._inv_ls, (x.size,)).copy()
+            return int(nearest_index(self._X, self._n, x, inv_ls))
         return int(np.argmax(self.kernel(self._X[: self._n], x[None, :])[:, 0]))
 
     def track(self, X: np.ndarray, with_mean: bool = True) -> TrackedGrid:

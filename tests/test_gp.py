@@ -147,3 +147,18 @@ def test_set_kernel_refactorises_to_the_new_posterior():
     ref_mean, ref_std = dense_posterior(new_kernel, 0.05, gp.inputs, gp.targets, Xs)
     mean, std = gp.predict(Xs)
     assert rel_err(mean, ref_mean) < 1e-8 and np.max(np.abs(std - ref_std)) < 1e-8
+
+
+def test_replace_reuses_the_prediction_at_the_new_point_exactly():
+    rng = np.random.default_rng(8)
+    kernel = Matern(0.3, (0.5, 1.0), nu=1.5)
+    gp = OnlineGP(kernel, 1e-3)
+    for _ in range(60):
+        gp.add(rng.normal(size=2), rng.normal())
+    x = rng.normal(size=2)
+    gp.predict_one(x)  # caches L⁻¹k at x, which the replacement then carries through the deletion
+    gp.replace(gp.nearest(x), x, 0.7)
+    Xs = rng.normal(size=(20, 2))
+    ref_mean, ref_std = dense_posterior(kernel, 1e-3, gp.inputs, gp.targets, Xs)
+    mean, std = gp.predict(Xs)
+    assert rel_err(mean, ref_mean) < 1e-8 and np.max(np.abs(std - ref_std)) < 1e-8
