@@ -82,6 +82,12 @@ class GPCConfig:
             "policy_variance", "policy_lengthscale", "policy_nu", "policy_noise",
             "human_variance", "human_lengthscale", "human_noise",
         )
+        numeric = (*positive, "constant_rate", "fixed_rate", "threshold", "query_gain", "query_floor",
+                   "rebuild_tolerance", "max_policy_points", "max_human_points")
+        for name in numeric:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float | np.number):
+                raise ValueError(f"GPCConfig.{name} must be a number, got {value!r}")
         for name in positive:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):

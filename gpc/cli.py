@@ -71,8 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     teach = sub.add_parser("teach", help="run a teaching session", description="Run a teaching session.")
     teach.add_argument("env", metavar="ENV",
                        help="pendulum, cartpole, lunarlander, or any gymnasium id with a Box action space")
-    teach.add_argument("--learner", default="gpc", choices=("gpc", "gpc-ns", "coach"),
-                       help="gpc (custom input scaling), gpc-ns (normalized scaling) or the coach baseline")
+    teach.add_argument("--learner", default=None, choices=("gpc", "gpc-ns", "coach"),
+                       help="gpc (custom input scaling; the default), gpc-ns (normalized scaling) or the coach "
+                            "baseline")
     teach.add_argument("--teacher", default="oracle", choices=("oracle", "keyboard", "mixed"),
                        help="oracle: a simulated teacher that compares with a reference controller; keyboard: you, "
                             "with the arrow keys (needs a display); mixed: the oracle teaches and you may override")
@@ -84,7 +85,8 @@ def build_parser() -> argparse.ArgumentParser:
     teach.add_argument("--correction-hz", type=float, default=10.0,
                        help="how often a held key corrects, per second (default 10)")
     teach.add_argument("--episodes", type=_count, default=10, help="episodes to teach (default 10)")
-    teach.add_argument("--seed", type=int, default=0, help="seeds the env, the teacher and the learner (default 0)")
+    teach.add_argument("--seed", type=_count, default=0,
+                       help="seeds the env, the teacher and the learner (a whole number ≥ 0; default 0)")
     teach.add_argument("--feedback-rate", type=_probability, default=0.05,
                        help="γ: the oracle's probability of correcting a wrong action (default 0.05, the paper's)")
     teach.add_argument("--error-rate", type=_probability, default=0.0,
@@ -98,8 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="the oracle corrects with the learner's query probability c_a·σ_h + γ_c instead of γ")
     teach.add_argument("--no-alr", action="store_true",
                        help="switch the adaptive learning rate off: use the constant rate r_c (fixed_rate)")
-    teach.add_argument("--preset", default="tuned", choices=("tuned", "paper"),
-                       help="tuned presets (default) or the paper's Table II values")
+    teach.add_argument("--preset", default=None, choices=("tuned", "paper"),
+                       help="tuned presets (the default) or the paper's Table II values")
     teach.add_argument("--set", dest="settings", type=_setting, action="append", default=[], metavar="KEY=VALUE",
                        help="override a learner setting, e.g. --set constant_rate=0.1 (repeatable)")
     teach.add_argument("--max-steps", type=_count, default=None, help="cap every episode at this many steps")
@@ -125,8 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev = sub.add_parser("evaluate", help="run a saved policy without feedback",
                         description="Run a saved policy without feedback and report its returns.")
     ev.add_argument("policy", type=Path, metavar="POLICY.npz")
-    ev.add_argument("--episodes", type=_count, default=10, help="episodes (default 10)")
-    ev.add_argument("--seed", type=int, default=10_000, help="seed of the evaluation episodes (default 10000)")
+    ev.add_argument("--episodes", type=_count, default=10, help="episodes, at least 1 (default 10)")
+    ev.add_argument("--seed", type=_count, default=10_000, help="seed of the evaluation episodes (default 10000)")
     ev.add_argument("--env", default=None, help="the environment (default: the one the policy was taught on)")
     ev.add_argument("--json", action="store_true", help='print {"returns": [...], "mean": ..., "std": ...}')
 
@@ -197,6 +199,12 @@ def _learner_for(args: argparse.Namespace, env: object, spec: object) -> object:
     if args.no_alr:
         overrides["adaptive_rate"] = False
     if args.policy_in is not None:
+        # A saved learner continues with the settings it was taught with; silently ignoring new ones would
+        # make a session do something other than what its command line says.
+        given = [name for name, value in (("--set", args.settings), ("--no-alr", args.no_alr),
+                                          ("--preset", args.preset), ("--learner", args.learner)) if value]
+        if given:
+            raise CLIError(f"--policy-in continues a saved learner with its own settings; drop {', '.join(given)}")
         try:
             learner = load_learner(args.policy_in)
         except PolicyFileError as exc:
@@ -208,7 +216,7 @@ def _learner_for(args: argparse.Namespace, env: object, spec: object) -> object:
             )
         return learner
     try:
-        return gpc.make_learner(args.learner, env, variant=args.preset, **overrides)
+        return gpc.make_learner(args.learner or "gpc", env, variant=args.preset or "tuned", **overrides)
     except (ValueError, TypeError) as exc:
         raise CLIError(str(exc)) from exc
 
@@ -298,14 +306,15 @@ def cmd_teach(args: argparse.Namespace) -> int:
     if args.fps is not None and not args.fps > 0:
         raise CLIError(f"--fps must be a positive number of steps per second, got {args.fps}")
     person = args.teacher in ("keyboard", "mixed")
-    if args.active_learning and args.learner == "coach" and args.policy_in is None:
-        raise CLIError("--active-learning asks with the human model's uncertainty, which COACH does not have: "
-                       "use --learner gpc or gpc-ns")
+
     record = not args.no_record
     dashboard_on = record or viewer != "none"
     spec, env = _resolve_env(args.env, render_mode="rgb_array" if dashboard_on else None)
     try:
         learner = _learner_for(args, env, spec)
+        if args.active_learning and not hasattr(learner, "human_models"):
+            raise CLIError("--active-learning asks with the human model's uncertainty, which COACH does not have: "
+                           "use --learner gpc or gpc-ns")
         teacher = _teacher_for(args, env, spec)
         observers: list = [] if args.quiet else [ProgressBar()]
         dashboard = None
@@ -362,6 +371,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     import gpc
     from gpc.learner import PolicyFileError, load_learner
 
+    if args.episodes < 1:
+        raise CLIError("--episodes must be at least 1 to evaluate a policy")
     try:
         learner = load_learner(args.policy)
     except PolicyFileError as exc:
@@ -476,10 +487,14 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     interrupted = False
     results: dict = {}
     try:
-        results = ex.run_sweep(runs, out, jobs, progress)
-        if "active-learning" in studies:
-            follow = ex.follow_up(runs, results)
-            results.update(ex.run_sweep(follow, out, jobs, progress))
+        # SIGINT/SIGTERM: let the running sessions finish, keep them, write what there is, exit 130.
+        with _StopFlag() as stop:
+            results = ex.run_sweep(runs, out, jobs, progress, stop=stop)
+            if "active-learning" in studies and not stop():
+                follow = ex.follow_up(runs, results)
+                results.update(ex.run_sweep(follow, out, jobs, progress, stop=stop))
+        if stop.signal is not None:
+            raise KeyboardInterrupt
     except (KeyboardInterrupt, ex.SweepError) as exc:
         interrupted = True
         reason = "interrupted" if isinstance(exc, KeyboardInterrupt) else str(exc)

@@ -222,7 +222,35 @@ def resolve(name: str) -> EnvSpec:
     for spec in ENVS.values():
         if spec.gym_id == name:
             return spec
-    return EnvSpec(name=name, gym_id=name, description="a gymnasium environment with default settings")
+    return _generic_spec(name)
+
+
+def _generic_spec(name: str) -> EnvSpec:
+    """A spec for any gymnasium id: the maps span its first two state coordinates over their bounds."""
+    try:
+        env = gym.make(name)
+    except Exception as exc:  # gymnasium raises many kinds (missing extras, bad kwargs): say which env failed
+        raise UnknownEnvironment(f"could not make the gymnasium environment {name!r}: {exc}") from exc
+    space = env.observation_space
+    env.close()
+    shape = getattr(space, "shape", None) or (0,)
+    d = int(np.prod(shape))
+    if not isinstance(space, gym.spaces.Box) or d == 0:
+        return EnvSpec(name=name, gym_id=name, description="a gymnasium environment with default settings")
+    low, high = np.asarray(space.low, dtype=np.float64).ravel(), np.asarray(space.high, dtype=np.float64).ravel()
+
+    def extent(i: int) -> tuple[float, float]:
+        lo, hi = low[i], high[i]
+        if np.isfinite(lo) and np.isfinite(hi) and hi > lo and max(abs(lo), abs(hi)) < 1e6:
+            return float(lo), float(hi)
+        return -1.0, 1.0  # unbounded: a unit window around the origin
+
+    dims = (0, min(1, d - 1))
+    return EnvSpec(
+        name=name, gym_id=name, description="a gymnasium environment with default settings",
+        view_labels=tuple(f"state {i}" for i in range(d)), slice_dims=dims,
+        slice_range=(extent(dims[0]), extent(dims[1])),
+    )
 
 
 def make_env(spec: EnvSpec | str, render_mode: str | None = None) -> gym.Env:

@@ -188,13 +188,14 @@ class KeyboardTeacher:
     """
 
     def __init__(self, keymap: KeyMap, correction_hz: float = 10.0, clock=time.monotonic, listen: bool = True) -> None:
-        if correction_hz <= 0:
+        if not correction_hz > 0 or not np.isfinite(correction_hz):
             raise ValueError(f"correction_hz must be positive, got {correction_hz}")
         self.keymap = keymap
         self.period = 1.0 / correction_hz
         self._clock = clock
         self._lock = threading.Lock()
         self._held: set[str] = set()
+        self._by_vk: dict[int, str] = {}
         self._taps: set[str] = set()
         self._last_given: dict[int, float] = {}
         self.paused = False
@@ -212,6 +213,9 @@ class KeyboardTeacher:
         if name is None:
             return
         with self._lock:
+            vk = getattr(key, "vk", None)
+            if vk is not None:
+                self._by_vk[vk] = name  # released under the name it was pressed with (Shift may change it)
             if name in self._held:
                 return  # the keyboard's auto-repeat
             self._held.add(name)
@@ -229,6 +233,9 @@ class KeyboardTeacher:
         """A key went up."""
         name = key if isinstance(key, str) else key_name(key)
         with self._lock:
+            vk = getattr(key, "vk", None)
+            if vk is not None and vk in self._by_vk:
+                name = self._by_vk.pop(vk)
             self._held.discard(name)
 
     # the Teacher protocol ------------------------------------------------------------------------

@@ -105,3 +105,26 @@ def test_interrupt_saves_policy_and_a_valid_recording_and_exits_130(tmp_path, si
     assert verify.returncode == 0, verify.stderr
     summary = summarize(recording)
     assert summary["episodes"] >= 2 and summary["corrections"] > 0
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["teach", "pendulum", "--seed", "-1"], "expected a whole number ≥ 0"),
+        (["teach", "pendulum", "--set", "policy_variance=abc"], "GPCConfig.policy_variance must be a number"),
+        (["evaluate", "p.npz", "--episodes", "0"], "--episodes must be at least 1"),
+    ],
+)
+def test_more_bad_input(args, message, tmp_path):
+    run = gpc_cli(*args, cwd=tmp_path)
+    assert run.returncode == 2 and message in run.stderr, run.stderr
+
+
+def test_policy_in_refuses_settings_it_would_ignore(tmp_path):
+    policy = tmp_path / "c.npz"
+    assert gpc_cli("teach", "pendulum", "--learner", "coach", "--episodes", "1", "--quiet", "--no-record",
+                   "--policy-out", str(policy)).returncode == 0
+    run = gpc_cli("teach", "pendulum", "--policy-in", str(policy), "--no-alr", "--set", "constant_rate=5")
+    assert run.returncode == 2 and "drop --set, --no-alr" in run.stderr
+    run = gpc_cli("teach", "pendulum", "--policy-in", str(policy), "--active-learning", "--no-record")
+    assert run.returncode == 2 and "COACH does not have" in run.stderr

@@ -201,3 +201,22 @@ def test_a_killed_session_is_reported_with_the_repair_command(tmp_path):
                    check=True)
     verify = subprocess.run([RERUN, "rrd", "verify", str(repaired)], capture_output=True, text=True, timeout=60)
     assert verify.returncode == 0, verify.stderr
+
+
+def test_without_the_alr_the_rate_map_shows_the_constant_rate():
+    env = gpc.make_env("pendulum")
+    learner = gpc.make_learner("gpc", env, adaptive_rate=False, fixed_rate=0.4)
+    maps = LearnerMaps(learner, ENVS["pendulum"], size=8)
+    learner.correct(np.array([1.0, 0.0, 0.0]), np.array([0.0]), np.array([1]))
+    frame = maps.frames(force_human=True)[0]
+    np.testing.assert_allclose(frame.learning_rate, 0.4)
+    assert maps.max_rate() == 0.4
+
+
+def test_an_env_without_a_preset_gets_a_slice_over_its_bounds():
+    from gpc.envs import resolve
+
+    spec = resolve("MountainCarContinuous-v0")
+    assert spec.slice_range[0] == pytest.approx((-1.2, 0.6)) and spec.slice_range[1] == pytest.approx((-0.07, 0.07))
+    maps = LearnerMaps(gpc.make_learner("gpc-ns", "MountainCarContinuous-v0"), spec, size=8)
+    assert maps.grid.states[:, 0].min() == pytest.approx(-1.2) and maps.grid.states[:, 1].max() == pytest.approx(0.07)

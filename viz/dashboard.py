@@ -334,8 +334,9 @@ class RerunDashboard(Observer):
                                                                             depth_range=(0.0, p_max)))
                 self.rec.log(f"maps/human_uncertainty/a{j}", rr.DepthImage(frame.human_std, colormap="Viridis",
                                                                            depth_range=(0.0, h_max)))
+                low_rate = cfg.constant_rate if cfg.adaptive_rate else 0.0
                 self.rec.log(f"maps/learning_rate/a{j}", rr.DepthImage(frame.learning_rate, colormap="Inferno",
-                                                                       depth_range=(cfg.constant_rate, r_max)))
+                                                                       depth_range=(low_rate, r_max)))
                 self.rec.log(f"maps/human_state_action/a{j}", rr.DepthImage(
                     frame.state_action, colormap="Viridis", depth_range=(0.0, h_max)))
                 size = maps.grid.size

@@ -36,7 +36,9 @@ class SliceGrid:
         v = np.linspace(self.hi1, self.lo1, self.size)
         vv, uu = np.meshgrid(v, u, indexing="ij")
         view = np.tile(base, (self.size * self.size, 1))
-        view[:, self.dims[0]], view[:, self.dims[1]] = uu.ravel(), vv.ravel()
+        # With a one-dimensional state both axes name the same coordinate: it varies along the rows' axis.
+        view[:, self.dims[1]] = vv.ravel()
+        view[:, self.dims[0]] = uu.ravel()
         self.view = view
         self.states = np.asarray(spec.from_view(view), dtype=np.float64)
         self.axis_u = u
@@ -123,10 +125,12 @@ class LearnerMaps:
         self._tracked = []
 
     def max_rate(self) -> float:
-        """The largest possible learning rate √c_p + √c_h + c_r (the maps' and curves' scale)."""
+        """The largest possible learning rate: √c_p + √c_h + c_r with the ALR, r_c without (the maps' scale)."""
         cfg = getattr(self.learner, "config", None)
         if cfg is None or not self.is_gp:
             return float("nan")
+        if not cfg.adaptive_rate:
+            return float(cfg.fixed_rate)
         return float(np.sqrt(cfg.policy_variance) + np.sqrt(cfg.human_variance) + cfg.constant_rate)
 
     def frames(self, force_human: bool = False) -> list[MapFrame]:
@@ -151,7 +155,10 @@ class LearnerMaps:
             mean = np.clip(fine.mean, low, high)
             std_p = fine.std
             human = self._human_cache[j]
-            rate = std_p.reshape(shape) + human + cfg.constant_rate if human is not None else None
+            if not cfg.adaptive_rate:  # the ablation's constant rate: that is what a correction would use
+                rate = np.full(shape, cfg.fixed_rate)
+            else:
+                rate = std_p.reshape(shape) + human + cfg.constant_rate if human is not None else None
             out.append(MapFrame(
                 policy=mean.reshape(shape).astype(np.float32),
                 policy_std=std_p.reshape(shape).astype(np.float32),
