@@ -97,7 +97,7 @@ def test_maps_equal_the_learner_evaluated_on_the_slice():
     np.testing.assert_allclose(frame.human_std[::2, ::2].ravel(), human, atol=1e-6)
     rate = frame.policy_std + frame.human_std + learner.config.constant_rate
     np.testing.assert_allclose(frame.learning_rate, rate, atol=1e-6)
-    z = learner.human_input(np.tile(maps.line_states, (16, 1)), np.repeat(maps.action_axes[0], 16))
+    z = learner.human_input(np.tile(maps.line_states, (maps.action_rows, 1)), np.repeat(maps.action_axes[0], 16))
     np.testing.assert_allclose(frame.state_action.ravel(), learner.human_models[0].predict(z)[1], atol=1e-6)
     maps.close()
 

@@ -157,7 +157,7 @@ class RerunDashboard(Observer):
         # too (the session's last maps are logged when it closes).
         if self._maps_dirty and now - self._last_map >= 1.0 / self.map_hz:
             self.log_maps()
-        if event.done or len(self._query) >= 256:
+        if event.done or len(self._query) >= 1024:
             self.log_query_probability()
 
     def on_episode_end(self, record: EpisodeRecord) -> None:
@@ -233,8 +233,9 @@ class RerunDashboard(Observer):
         k = self._learner.action_low.size
         for j, name in enumerate(self._action_names(k)):
             lo, hi = self._learner.action_low[j], self._learner.action_high[j]
-            sa_ticks = [(0.5, size + 2.5), (size - 0.5, size + 2.5), (-2.5, 0.5), (-2.5, size - 0.5),
-                        (size / 2, size + 6.0), (size / 2, -5.0)]
+            rows = self._maps.action_rows
+            sa_ticks = [(0.5, rows + 2.5), (size - 0.5, rows + 2.5), (-2.5, 0.5), (-2.5, rows - 0.5),
+                        (size / 2, rows + 6.0), (size / 2, -5.0)]
             sa_texts = [f"{grid.lo0:.2g}", f"{grid.hi0:.2g}", f"{hi:.2g}", f"{lo:.2g}", f"→ {u_name}", f"↑ {name}"]
             self.rec.log(f"maps/human_state_action_axes/a{j}", rr.Points2D(
                 sa_ticks, labels=sa_texts, radii=0.01, colors=[(200, 200, 200)], show_labels=True), static=True)
@@ -340,7 +341,7 @@ class RerunDashboard(Observer):
                 self.rec.log(f"maps/human_state_action/a{j}", rr.DepthImage(
                     frame.state_action, colormap="Viridis", depth_range=(0.0, h_max)))
                 size = maps.grid.size
-                ys = (hi - frame.policy_curve) / (hi - lo) * (size - 1) + 0.5
+                ys = (hi - frame.policy_curve) / (hi - lo) * (maps.action_rows - 1) + 0.5
                 xs = np.arange(size) + 0.5
                 self.rec.log(f"maps/human_state_action/a{j}/policy", rr.LineStrips2D(
                     [np.column_stack([xs, ys])], colors=[TRAJECTORY], radii=0.35))

@@ -82,7 +82,7 @@ class LearnerMaps:
         human_budget: the largest fraction of wall time the σ_h map may take (it is recomputed from scratch).
     """
 
-    def __init__(self, learner: object, spec: object, size: int = 64, human_budget: float = 0.05) -> None:
+    def __init__(self, learner: object, spec: object, size: int = 64, human_budget: float = 0.03) -> None:
         self.learner = learner
         self.spec = spec
         obs_dim = int(learner.observation_dim)
@@ -99,15 +99,18 @@ class LearnerMaps:
         line_view = np.tile(self.grid.base, (size, 1))
         line_view[:, self.grid.dims[0]] = self.grid.axis_u
         self.line_states = np.asarray(spec.from_view(line_view), dtype=np.float64)
+        # Half as many action levels as state points: the view stays readable and its grid, which the human
+        # model (the larger GP) keeps current on every correction, costs half as much.
+        self.action_rows = max(2, size // 2)
         self.action_axes = [
-            np.linspace(learner.action_high[j], learner.action_low[j], size) for j in range(self.k)
+            np.linspace(learner.action_high[j], learner.action_low[j], self.action_rows) for j in range(self.k)
         ]
         self._tracked: list = []
         if self.is_gp:
             for j in range(self.k):
                 policy = learner.policies[j]
                 z = np.column_stack([
-                    np.tile(self.line_states, (size, 1)), np.repeat(self.action_axes[j], size)
+                    np.tile(self.line_states, (self.action_rows, 1)), np.repeat(self.action_axes[j], size)
                 ])
                 self._tracked.append((
                     policy.track(self.grid.states),
@@ -164,7 +167,7 @@ class LearnerMaps:
                 policy_std=std_p.reshape(shape).astype(np.float32),
                 human_std=None if human is None else human.astype(np.float32),
                 learning_rate=None if rate is None else rate.astype(np.float32),
-                state_action=sa.std.reshape(shape).astype(np.float32),
+                state_action=sa.std.reshape(self.action_rows, size).astype(np.float32),
                 policy_curve=np.clip(line.mean, low, high).astype(np.float32),
             ))
         return out
