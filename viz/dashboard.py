@@ -62,7 +62,7 @@ class RerunDashboard(Observer):
         jpeg_quality: int = 75,
         application_id: str = "gpc",
         teacher_label: str = "",
-        frame_budget: float = 0.05,
+        frame_budget: float = 0.03,
         keys_text: str = "",
     ) -> None:
         if viewer not in ("spawn", "serve", "none"):
@@ -99,6 +99,7 @@ class RerunDashboard(Observer):
         self._episode = 0
         self._query: list[tuple[int, int, float, np.ndarray]] = []
         self._corrections: list[tuple[int, int, float, str, np.ndarray]] = []
+        self._marks_dirty = False
 
     # ------------------------------------------------------------------ session lifecycle
     def on_session_start(self, info: SessionInfo) -> None:
@@ -133,8 +134,8 @@ class RerunDashboard(Observer):
         self.log_maps(force=True)
 
     def on_episode_start(self, episode: int, state: np.ndarray) -> None:
-        """Clear the episode's trajectory and feedback marks."""
-        self.log_feedback()
+        """Clear the episode's trajectory and feedback marks (after logging the last episode's)."""
+        self.log_marks()
         self._episode = episode
         self._trajectory = [np.asarray(state, dtype=np.float64)]
         self._feedback = [[] for _ in self._feedback]
@@ -157,8 +158,11 @@ class RerunDashboard(Observer):
         # too (the session's last maps are logged when it closes).
         if self._maps_dirty and now - self._last_map >= 1.0 / self.map_hz:
             self.log_maps()
-        if event.done or len(self._query) >= 1024:
+        # Columns are sent in large batches (each message has a fixed cost), and at every map refresh.
+        if len(self._query) >= 2048:
             self.log_query_probability()
+        if len(self._corrections) >= 512:
+            self.log_feedback()
 
     def on_episode_end(self, record: EpisodeRecord) -> None:
         """Per-episode curves."""
@@ -271,6 +275,7 @@ class RerunDashboard(Observer):
         for j in np.flatnonzero(event.h):
             h = int(event.h[j])
             self._feedback[j].append((pixel, h))
+            self._marks_dirty = True
             how = "replaced an entry" if update.replaced[j] else "new entry"
             who = f" [{event.sources[j]}]" if j < len(event.sources) and event.sources[j] else ""
             parts.append(f"{names[j]} {'+1 (more)' if h > 0 else '−1 (less)'}{who}: a {event.action.action[j]:+.3f} → "
@@ -282,7 +287,8 @@ class RerunDashboard(Observer):
         self._corrections.append((event.step, event.episode, time.perf_counter() - self._started, text, normalised))
 
     def log_feedback(self) -> None:
-        """Send the queued corrections: text lines, learning rates, and this episode's marks on the maps."""
+        """Send the queued corrections (text lines and learning rates) and this episode's marks on the maps."""
+        self.log_marks()
         if not self._corrections:
             return
         steps, episodes, wall, texts, rates = zip(*self._corrections, strict=True)
@@ -292,6 +298,12 @@ class RerunDashboard(Observer):
         self.rec.send_columns("events/feedback", indexes=indexes, columns=rr.TextLog.columns(text=list(texts)))
         self.rec.send_columns("curves/learning_rate", indexes=indexes,
                               columns=rr.Scalars.columns(scalars=np.array(rates)))
+
+    def log_marks(self) -> None:
+        """This episode's corrections as green (+1) and red (−1) marks over the maps, if new ones came."""
+        if not self._marks_dirty:
+            return
+        self._marks_dirty = False
         for j, marks in enumerate(self._feedback):
             if marks:
                 points = np.array([p for p, _ in marks])
@@ -317,6 +329,7 @@ class RerunDashboard(Observer):
             return
         self._stamp()
         self.log_feedback()
+        self.log_query_probability()
         self._last_map = time.perf_counter()
         self._maps_dirty = False
         maps = self._maps
