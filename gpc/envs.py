@@ -10,7 +10,6 @@ coordinates: the pendulum is drawn over angle × angular velocity, not over its 
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 from collections.abc import Callable
@@ -316,14 +315,3 @@ def make_learner(
     if config.policy_weights is not None and len(config.policy_weights) != obs_dim:
         raise ValueError(f"policy_weights has {len(config.policy_weights)} values, {env_name} has {obs_dim} states")
     return GPC(config, obs_dim, space.low, space.high, env_id=env_name)
-
-
-def preset_rows() -> list[dict[str, object]]:
-    """The presets as table rows (for ``gpc envs`` and the README)."""
-    rows = []
-    for spec in ENVS.values():
-        for learner, cfg in spec.presets.items():
-            row = {"env": spec.name, "learner": learner}
-            row.update({f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)})
-            rows.append(row)
-    return rows

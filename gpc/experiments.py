@@ -23,7 +23,6 @@ import math
 import multiprocessing
 import os
 import time
-from collections import defaultdict
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
@@ -523,11 +522,3 @@ def write_outputs(out: Path, results: dict[str, dict], seconds: float | None = N
     write_csv(out / "episodes.csv", results.values())
     write_summary(out / "summary.md", cells, seconds)
     return cells
-
-
-def group_counts(runs: Iterable[Run]) -> dict[str, int]:
-    """How many runs each study has (for the progress line)."""
-    counts: dict[str, int] = defaultdict(int)
-    for run in runs:
-        counts[run.study] += 1
-    return dict(counts)

@@ -203,6 +203,8 @@ def teach(
         for episode in range(episodes):
             state, _ = env.reset(seed=episode_seed(seed, episode, 0))
             teacher.reset(episode_seed(seed, episode, 1))
+            if hasattr(learner, "new_episode"):  # e.g. COACH's credit assigner must not reach into the last one
+                learner.new_episode()
             _emit(observers, "on_episode_start", episode, state)
             started = time.perf_counter()
             ret, t, feedback_steps = 0.0, 0, 0

@@ -19,7 +19,7 @@ import numpy as np
 import rerun as rr
 
 from gpc.loop import EpisodeRecord, History, Observer, SessionInfo, StepEvent
-from viz.blueprint import MAP_KINDS, make_blueprint
+from viz.blueprint import make_blueprint
 from viz.maps import LearnerMaps
 
 __all__ = ["RerunDashboard"]
@@ -96,7 +96,6 @@ class RerunDashboard(Observer):
         self._maps_dirty = True
         self._trajectory: list[np.ndarray] = []
         self._feedback: list[list[tuple[np.ndarray, int]]] = []
-        self._episode = 0
         self._query: list[tuple[int, int, float, np.ndarray]] = []
         self._corrections: list[tuple[int, int, float, str, np.ndarray]] = []
         self._marks_dirty = False
@@ -136,7 +135,6 @@ class RerunDashboard(Observer):
     def on_episode_start(self, episode: int, state: np.ndarray) -> None:
         """Clear the episode's trajectory and feedback marks (after logging the last episode's)."""
         self.log_marks()
-        self._episode = episode
         self._trajectory = [np.asarray(state, dtype=np.float64)]
         self._feedback = [[] for _ in self._feedback]
         self._set_time(step=None, episode=episode)
@@ -388,8 +386,3 @@ class RerunDashboard(Observer):
             self.rec.set_time("step", sequence=step)
         self.rec.set_time("episode", sequence=episode)
         self.rec.set_time("wall", duration=time.perf_counter() - self._started)
-
-    @staticmethod
-    def available_kinds() -> tuple[str, ...]:
-        """The map kinds the blueprint lays out."""
-        return MAP_KINDS
