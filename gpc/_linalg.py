@@ -1,14 +1,16 @@
 """Compiled O(N²) Cholesky kernels for the online GP.
 
-The factor ``L`` lives in the top-left ``n × n`` corner of a larger, row-major buffer (room to grow without
-copying). These loops work on that corner in place; written with numba because a Python-level loop of
-numpy calls over N columns costs about five times as much as the same loop compiled.
+The lower factor L lives in the top-left ``n × n`` corner of a larger buffer (room to grow without copying),
+stored column by column (Fortran order). These kernels receive its transpose U = Lᵀ, a row-major view in
+which each column of L is one contiguous row: every O(N²) loop below then streams contiguous memory and
+vectorises. Written with numba because a Python-level loop of numpy calls over N columns costs about five
+times as much as the same loop compiled.
 
 Deleting point i from K = L Lᵀ (Seeger, "Low rank updates for the Cholesky decomposition", 2004):
 with L = [[L11, 0, 0], [l21ᵀ, l22, 0], [L31, l32, L33]], the factor without row and column i is
 [[L11, 0], [L31, L33']] where L33' L33'ᵀ = L33 L33ᵀ + l32 l32ᵀ, a rank-one update done with Givens
-rotations. The rotations are returned so that anything expressed as L⁻¹·B (the whitened targets, tracked
-grids) can be carried along with the same O(N) work per row.
+rotations, one per column of L33 (LINPACK's ``dchud`` order). The rotations are returned so that anything
+expressed as L⁻¹·B (the whitened targets, tracked grids) can be carried along with O(1) work per entry.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ __all__ = [
     "forward_solve",
     "kernel_solve",
     "nearest_index",
+    "point_solve",
     "rotate_rows",
     "rotate_vector",
 ]
@@ -32,24 +35,46 @@ __all__ = [
 KERNEL_CODES = {"se": 0, "matern0.5": 1, "matern1.5": 2, "matern2.5": 3}
 
 
+@njit(cache=True, nogil=True, fastmath=True, inline="always")
+def _axpy4(y: np.ndarray, r0: np.ndarray, r1: np.ndarray, r2: np.ndarray, r3: np.ndarray,
+           v0: float, v1: float, v2: float, v3: float) -> None:  # pragma: no cover - compiled
+    # Slices indexed from 0 (not a loop over an offset range): the form LLVM vectorises.
+    for t in range(y.size):
+        y[t] -= r0[t] * v0 + r1[t] * v1 + r2[t] * v2 + r3[t] * v3
+
+
 @njit(cache=True, nogil=True, fastmath=True)
-def forward_solve(L: np.ndarray, n: int, b: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
-    """Solve L[:n, :n] x = b[:n] for x by forward substitution (row-major: each row is contiguous)."""
-    x = np.empty(n)
-    for j in range(n):
-        acc = b[j]
-        row = L[j]
-        for k in range(j):
-            acc -= row[k] * x[k]
-        x[j] = acc / row[j]
+def forward_solve(U: np.ndarray, n: int, b: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """Solve L[:n, :n] x = b[:n] for x, given U = Lᵀ (column-oriented forward substitution).
+
+    Four columns of L at a time: each pass over the remaining right-hand side subtracts four of them,
+    so the vector is read a quarter as often while L itself is read exactly once.
+    """
+    x = b[:n].copy()
+    j = 0
+    while j + 3 < n:
+        for q in range(4):
+            v = x[j + q] / U[j + q, j + q]
+            x[j + q] = v
+            for p in range(q + 1, 4):
+                x[j + p] -= U[j + q, j + p] * v
+        _axpy4(x[j + 4 : n], U[j, j + 4 : n], U[j + 1, j + 4 : n], U[j + 2, j + 4 : n], U[j + 3, j + 4 : n],
+               x[j], x[j + 1], x[j + 2], x[j + 3])
+        j += 4
+    while j < n:
+        v = x[j] / U[j, j]
+        x[j] = v
+        for t in range(j + 1, n):
+            x[t] -= U[j, t] * v
+        j += 1
     return x
 
 
 @njit(cache=True, nogil=True, fastmath=True)
 def kernel_solve(
-    L: np.ndarray, X: np.ndarray, n: int, x: np.ndarray, inv_ls: np.ndarray, code: int, variance: float
+    U: np.ndarray, X: np.ndarray, n: int, x: np.ndarray, inv_ls: np.ndarray, code: int, variance: float
 ) -> np.ndarray:  # pragma: no cover - compiled
-    """L[:n, :n]⁻¹ k(X[:n], x) in one pass: the kernel column (``code`` from KERNEL_CODES) and its solve.
+    """L[:n, :n]⁻¹ k(X[:n], x) (given U = Lᵀ): the kernel column (``code`` from KERNEL_CODES) and its solve.
 
     This is the whole cost of a single-point prediction; fusing it avoids a handful of numpy calls whose
     overhead is comparable to the O(N²) solve itself for N in the hundreds.
@@ -73,7 +98,32 @@ def kernel_solve(
             else:
                 t = math.sqrt(5.0) * r
                 k[i] = variance * (1.0 + t + t * t / 3.0) * math.exp(-t)
-    return forward_solve(L, n, k)
+    return forward_solve(U, n, k)
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def point_solve(
+    U: np.ndarray,
+    X: np.ndarray,
+    beta: np.ndarray,
+    n: int,
+    x: np.ndarray,
+    inv_ls: np.ndarray,
+    code: int,
+    variance: float,
+) -> tuple[np.ndarray, float, float]:  # pragma: no cover - compiled
+    """The solve l = L⁻¹k(X[:n], x) with l·l and l·β: all that one prediction or append needs, in one call.
+
+    σ²(x) = k(x, x) − l·l and μ(x) = l·β; an append extends L by the row [lᵀ, √(k(x, x) + σ_n² − l·l)].
+    U = Lᵀ as in ``forward_solve``.
+    """
+    l_vec = kernel_solve(U, X, n, x, inv_ls, code, variance)
+    ll = 0.0
+    lb = 0.0
+    for i in range(n):
+        ll += l_vec[i] * l_vec[i]
+        lb += l_vec[i] * beta[i]
+    return l_vec, ll, lb
 
 
 @njit(cache=True, nogil=True, fastmath=True)
@@ -96,55 +146,48 @@ def nearest_index(X: np.ndarray, n: int, x: np.ndarray, inv_ls: np.ndarray) -> i
     return best
 
 
+@njit(cache=True, nogil=True, fastmath=True, inline="always")
+def _rotate(src: np.ndarray, dst: np.ndarray, x: np.ndarray, c: float, s: float) -> None:  # pragma: no cover
+    # dst may be src shifted by one row and column in the same buffer; they never overlap element-wise.
+    for t in range(x.size):
+        a = src[t]
+        dst[t] = c * a + s * x[t]
+        x[t] = c * x[t] - s * a
+
+
 @njit(cache=True, nogil=True)
-def cholesky_delete(L: np.ndarray, n: int, i: int) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
-    """Remove row and column i from the factor in L[:n, :n], in place; the result fills L[:n-1, :n-1].
+def cholesky_delete(U: np.ndarray, n: int, i: int) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
+    """Remove row and column i from the factor, given U = Lᵀ of L[:n, :n]; in place, the result fills n − 1.
 
     Returns:
         The cosines and sines ``(m,)`` of the m = n − 1 − i Givens rotations that were applied, in order.
     """
     m = n - 1 - i
-    x = np.empty(m)
-    for r in range(m):
-        x[r] = L[i + 1 + r, i]
-    # Shift rows below i up by one and columns right of i left by one (lower triangle only).
-    for r in range(i + 1, n):
-        dst = L[r - 1]
-        src = L[r]
-        for k in range(i):
-            dst[k] = src[k]
-        for k in range(i, r):
-            dst[k] = src[k + 1]
-    for k in range(n):
-        L[n - 1, k] = 0.0
-    # Rank-one update of the trailing block, row by row: row j needs only the rotations of the rows above it.
-    # Each row's rotations form a serial chain (through x_j); blocks of rows advance their chains together,
-    # which keeps several independent chains in flight instead of waiting on one.
+    # Columns of L left of i (rows of U above i) lose their entry i: shift their tails left by one.
+    for r in range(i):
+        row = U[r]
+        for c in range(i, n - 1):
+            row[c] = row[c + 1]
+        row[n - 1] = 0.0
+    x = U[i, i + 1 : n].copy()  # l32, the deleted point's column below the diagonal
     cc = np.empty(m)
     ss = np.empty(m)
-    block = 8
-    for jb in range(0, m, block):
-        je = min(jb + block, m)
-        for kk in range(jb):
-            c = cc[kk]
-            s = ss[kk]
-            col = i + kk
-            for r in range(jb, je):
-                row = L[i + r]
-                a = row[col]
-                row[col] = c * a + s * x[r]
-                x[r] = c * x[r] - s * a
-        for r in range(jb, je):
-            row = L[i + r]
-            for kk in range(jb, r):
-                a = row[i + kk]
-                row[i + kk] = cc[kk] * a + ss[kk] * x[r]
-                x[r] = cc[kk] * x[r] - ss[kk] * a
-            a = row[i + r]
-            norm = math.hypot(a, x[r])
-            cc[r] = a / norm
-            ss[r] = x[r] / norm
-            row[i + r] = norm
+    # Column k of L33 moves one place up and left and absorbs x through the k-th rotation; x carries
+    # what is left of l32 to the columns after it. One streaming pass over each column.
+    for k in range(m):
+        src = U[i + 1 + k]
+        dst = U[i + k]
+        a = src[i + 1 + k]
+        norm = math.hypot(a, x[k])
+        c = a / norm
+        s = x[k] / norm
+        cc[k] = c
+        ss[k] = s
+        dst[i + k] = norm
+        _rotate(src[i + 2 + k : n], dst[i + 1 + k : n - 1], x[k + 1 : m], c, s)
+        dst[n - 1] = 0.0
+    for c in range(n):
+        U[n - 1, c] = 0.0
     return cc, ss
 
 

@@ -8,6 +8,7 @@ active-learning query probability.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -158,7 +159,7 @@ class GPC(BoundedLearner):
     @property
     def threshold(self) -> float:
         """σ_thres = ½·√σ²_m (Alg. 3, with the fraction from the config)."""
-        return self.config.threshold * float(np.sqrt(self.config.policy_variance))
+        return self.config.threshold * math.sqrt(self.config.policy_variance)
 
     def dictionary_size(self) -> int:
         """Points in the policy dictionaries, summed over action dimensions."""
@@ -168,14 +169,19 @@ class GPC(BoundedLearner):
     def act(self, state: np.ndarray) -> Action:
         """Alg. 2, line 3: a = P(s) with σ_p(s), and σ_h at z = (s, a)."""
         s = self._state(state)
-        k = self.action_dim
-        action, policy_std, human_std = np.empty(k), np.empty(k), np.empty(k)
-        for j in range(k):
-            mean, policy_std[j] = self.policies[j].predict_one(s)
-            action[j] = min(max(mean, self.action_low[j]), self.action_high[j])
-            human_std[j] = self.human_models[j].predict_one(self._z(s, action[j]))[1]
-        query = np.clip(self.config.query_gain * human_std + self.config.query_floor, 0.0, 1.0)  # eq. 9
-        return Action(action=action, policy_std=policy_std, human_std=human_std, query_probability=query)
+        gain, floor = self.config.query_gain, self.config.query_floor
+        action, policy_std, human_std, query = [], [], [], []
+        # Python floats, not numpy scalars, for the per-dimension arithmetic: this runs on every step.
+        for j, (low, high) in enumerate(self._bounds):
+            mean, sigma_p = self.policies[j].predict_one(s)
+            a_j = min(max(mean, low), high)
+            sigma_h = self.human_models[j].predict_one(self._z(s, a_j))[1]
+            action.append(a_j)
+            policy_std.append(sigma_p)
+            human_std.append(sigma_h)
+            query.append(min(max(gain * sigma_h + floor, 0.0), 1.0))  # eq. 9
+        return Action(action=np.array(action), policy_std=np.array(policy_std), human_std=np.array(human_std),
+                      query_probability=np.array(query))
 
     def correct(self, state: np.ndarray, action: np.ndarray, h: np.ndarray) -> Update:
         """Alg. 2, lines 5–13, with Alg. 3 for the policy's dictionary, for each dimension with h_j ≠ 0."""
@@ -185,26 +191,30 @@ class GPC(BoundedLearner):
         rate, target = np.full(k, np.nan), np.full(k, np.nan)
         replaced, index = np.zeros(k, dtype=bool), np.full(k, -1)
         corrected = np.flatnonzero(h)
-        for j in corrected:
+        threshold = self.threshold
+        for j in corrected.tolist():
             policy, human = self.policies[j], self.human_models[j]
-            z = self._z(s, a[j])  # line 6
+            a_j, h_j = float(a[j]), float(h[j])
+            low, high = self._bounds[j]
+            z = self._z(s, a_j)  # line 6
             sigma_p = policy.predict_one(s)[1]
             sigma_h = human.predict_one(z)[1]  # line 7: only σ_h is used
-            rate[j] = sigma_p + sigma_h + cfg.constant_rate if cfg.adaptive_rate else cfg.fixed_rate  # line 8
-            target[j] = np.clip(a[j] + rate[j] * h[j], self.action_low[j], self.action_high[j])  # line 9
+            r = sigma_p + sigma_h + cfg.constant_rate if cfg.adaptive_rate else cfg.fixed_rate  # line 8
+            a_new = min(max(a_j + r * h_j, low), high)  # line 9
+            rate[j], target[j] = r, a_new
             # Line 10 with Alg. 3: where the policy is already sure (σ_p < σ_thres), the new action
             # supersedes the most similar entry instead of being averaged with it; a full budget always replaces.
             full = len(policy) >= cfg.max_policy_points
-            if len(policy) and ((cfg.sparsify and sigma_p < self.threshold) or full):
-                index[j] = policy.replace(policy.nearest(s), s, target[j])
+            if len(policy) and ((cfg.sparsify and sigma_p < threshold) or full):
+                index[j] = policy.replace(policy.nearest(s), s, a_new)
                 replaced[j] = True
             else:
-                index[j] = policy.add(s, target[j])
+                index[j] = policy.add(s, a_new)
             # Line 11: the human model keeps every correction up to its budget.
             if len(human) >= cfg.max_human_points:
-                human.replace(human.nearest(z), z, float(h[j]))
+                human.replace(human.nearest(z), z, h_j)
             else:
-                human.add(z, float(h[j]))
+                human.add(z, h_j)
         if corrected.size:
             self._update_scaling(s, a, corrected)  # line 12 (GPC-NS only)
             self.corrections += 1
@@ -306,7 +316,10 @@ class GPC(BoundedLearner):
 
     @staticmethod
     def _z(s: np.ndarray, a_j: float) -> np.ndarray:
-        return np.append(s, a_j)
+        z = np.empty(s.size + 1)
+        z[:-1] = s
+        z[-1] = a_j
+        return z
 
     @staticmethod
     def _weights(weights: tuple[float, ...] | None, size: int, name: str) -> np.ndarray:

@@ -20,7 +20,7 @@ import math
 import numpy as np
 from scipy.linalg import cholesky, solve_triangular
 
-from gpc._linalg import cholesky_delete, forward_solve, kernel_solve, nearest_index, rotate_rows, rotate_vector
+from gpc._linalg import cholesky_delete, forward_solve, nearest_index, point_solve, rotate_rows, rotate_vector
 from gpc.kernels import Kernel
 
 __all__ = ["OnlineGP", "TrackedGrid"]
@@ -58,11 +58,14 @@ class OnlineGP:
         self._cap = max(int(capacity), 1)
         self._X = np.empty((0, 0))
         self._y = np.empty(self._cap)
-        self._L = np.zeros((self._cap, self._cap))
+        # Column-major, so that each column of L (each row of Lᵀ, what ``gpc._linalg`` works on) is contiguous.
+        self._L = np.zeros((self._cap, self._cap), order="F")
         self._beta = np.zeros(self._cap)
         self._grids: list[TrackedGrid] = []
         self._version = 0
-        self._cache: tuple[int, bytes, np.ndarray] | None = None
+        # The latest single-point solve: (version, input bytes, (l, l·l, l·β)) with l = L⁻¹k(X, x).
+        self._cache: tuple[int, bytes, tuple[np.ndarray, float, float]] | None = None
+        self._inv_ls: np.ndarray | None = None  # the kernel's inverse length-scales, one per input dimension
 
     # ------------------------------------------------------------------ data access
     def __len__(self) -> int:
@@ -100,18 +103,19 @@ class OnlineGP:
     # ------------------------------------------------------------------ changes
     def add(self, x: np.ndarray, y: float) -> int:
         """Append the observation (x, y); O(N²). Returns its index (the last one)."""
-        x = self._check_input(x)
+        return self._append(self._check_input(x), float(y))
+
+    def _append(self, x: np.ndarray, y: float) -> int:
         n = self._n
         self._ensure_capacity(n + 1)
-        l_vec = self._solve_cached(x)
-        kxx = self.kernel.variance
+        l_vec, ll, lb = self._solve_cached(x)
         # The Schur complement of K + σ_n²I is at least σ_n² in exact arithmetic; clamp rounding below it.
-        d = math.sqrt(max(kxx + self._noise_var - float(l_vec @ l_vec), self._noise_var))
+        d = math.sqrt(max(self.kernel.variance + self._noise_var - ll, self._noise_var))
         self._L[n, :n] = l_vec
         self._L[n, n] = d
-        self._beta[n] = (float(y) - float(l_vec @ self._beta[:n])) / d
+        self._beta[n] = (y - lb) / d
         self._X[n] = x
-        self._y[n] = float(y)
+        self._y[n] = y
         for grid in self._grids:
             grid._append(x, l_vec, d, self._beta[n], n)
         self._n = n + 1
@@ -123,7 +127,7 @@ class OnlineGP:
         n = self._n
         i = self._check_index(index)
         cached = self._cache if self._cache is not None and self._cache[0] == self._version else None
-        cc, ss = cholesky_delete(self._L, n, i)
+        cc, ss = cholesky_delete(self._L.T, n, i)
         rotate_vector(self._beta, n, i, cc, ss)
         dropped_beta = self._beta[n - 1]
         for grid in self._grids:
@@ -136,9 +140,11 @@ class OnlineGP:
         if cached is not None:
             # L⁻¹k(X, x) for the point about to replace this one follows the deletion like any W = L⁻¹B
             # (the same rotations), in O(N) instead of a fresh O(N²) solve.
-            l_vec = cached[2].copy()
+            l_vec = cached[2][0].copy()
             rotate_vector(l_vec, n, i, cc, ss)
-            self._cache = (self._version, cached[1], l_vec[: n - 1])
+            l_vec = l_vec[: n - 1]
+            lb = float(l_vec @ self._beta[: n - 1])
+            self._cache = (self._version, cached[1], (l_vec, float(l_vec @ l_vec), lb))
 
     def replace(self, index: int, x: np.ndarray, y: float) -> int:
         """Replace observation ``index`` by (x, y); O(N²).
@@ -148,12 +154,13 @@ class OnlineGP:
         """
         x = self._check_input(x)
         self.remove(index)
-        return self.add(x, y)
+        return self._append(x, float(y))
 
     def set_kernel(self, kernel: Kernel) -> None:
         """Change the kernel and refactorise: O(N³), the one change that cannot be done in O(N²)."""
         self.kernel = kernel
         self._noise_var = max(self.noise**2, NOISE_FLOOR * kernel.variance)
+        self._inv_ls = None
         self._refactor()
         for grid in self._grids:
             grid.refresh()
@@ -213,7 +220,7 @@ class OnlineGP:
         if M <= _SMALL_BATCH:
             W = np.empty((n, M))
             for j in range(M):
-                W[:, j] = self._solve_cached(X[j])
+                W[:, j] = self._solve_cached(X[j])[0]
         else:
             Ks = self.kernel(self._X[:n], X)
             W = solve_triangular(self._L[:n, :n], Ks, lower=True, check_finite=False)
@@ -226,18 +233,17 @@ class OnlineGP:
         x = self._check_input(x)
         prior = self.kernel.variance
         if self._n == 0:
-            return 0.0, float(np.sqrt(prior))
-        l_vec = self._solve_cached(x)
-        var = prior - float(l_vec @ l_vec)
-        return float(l_vec @ self._beta[: self._n]), float(np.sqrt(min(max(var, 0.0), prior)))
+            return 0.0, math.sqrt(prior)
+        _, ll, lb = self._solve_cached(x)
+        return lb, math.sqrt(min(max(prior - ll, 0.0), prior))
 
     def nearest(self, x: np.ndarray) -> int:
         """The index of the training input with the largest kernel value k(x_i, x) (Alg. 3, line 3)."""
         if self._n == 0:
             raise ValueError("nearest() needs at least one training point; the GP is empty")
         x = self._check_input(x)
-        if self.kernel.code >= 0:  # stationary and decreasing with distance: the nearest in scaled distance
-            inv_ls = np.broadcast_to(self.kernel._inv_ls, (x.size,)).copy()
+        inv_ls = self._compiled_inv_ls()
+        if inv_ls is not None:  # stationary and decreasing with distance: the nearest in scaled distance
             return int(nearest_index(self._X, self._n, x, inv_ls))
         return int(np.argmax(self.kernel(self._X[: self._n], x[None, :])[:, 0]))
 
@@ -257,15 +263,26 @@ class OnlineGP:
 
     # ------------------------------------------------------------------ internals
     def _check_input(self, x: np.ndarray) -> np.ndarray:
-        x = np.asarray(x, dtype=np.float64).reshape(-1)
+        # On the hot path x is already a float64 vector: skip the conversions, which cost as much as a
+        # small solve. x·x is finite exactly when every entry is, unless it overflows (|x| > 1e154).
+        if not (type(x) is np.ndarray and x.dtype == np.float64 and x.ndim == 1):
+            x = np.asarray(x, dtype=np.float64).reshape(-1)
         if self._dim is None:
             self._dim = x.size
             self._X = np.empty((self._cap, self._dim))
         elif x.size != self._dim:
             raise ValueError(f"expected an input of dimension {self._dim}, got one of dimension {x.size}")
-        if not np.all(np.isfinite(x)):
+        if not math.isfinite(x.dot(x)) and not np.isfinite(x).all():
             raise ValueError(f"GP inputs must be finite, got {x}")
         return x
+
+    def _compiled_inv_ls(self) -> np.ndarray | None:
+        """The inverse length-scales per input dimension if the compiled path knows the kernel, else None."""
+        if self._inv_ls is None and self.kernel.code >= 0 and self._dim is not None:
+            ils = self.kernel._inv_ls
+            if ils.size in (1, self._dim):
+                self._inv_ls = np.broadcast_to(ils, (self._dim,)).copy()
+        return self._inv_ls
 
     def _check_index(self, index: int) -> int:
         i = int(index)
@@ -273,26 +290,28 @@ class OnlineGP:
             raise IndexError(f"index {index} is out of range for a GP with {self._n} points")
         return i
 
-    def _solve_cached(self, x: np.ndarray) -> np.ndarray:
-        """L⁻¹k(X, x), reused when the same x comes again before the data change.
+    def _solve_cached(self, x: np.ndarray) -> tuple[np.ndarray, float, float]:
+        """(l, l·l, l·β) with l = L⁻¹k(X, x), reused when the same x comes again before the data change.
 
         Alg. 2 predicts at the very state it then appends, so the append's triangular solve is free.
         """
         key = x.tobytes()
-        if self._cache is not None and self._cache[0] == self._version and self._cache[1] == key:
-            return self._cache[2]
+        cache = self._cache
+        if cache is not None and cache[0] == self._version and cache[1] == key:
+            return cache[2]
         n = self._n
-        code = self.kernel.code
+        inv_ls = self._compiled_inv_ls()
         if n == 0:
-            l_vec = np.empty(0)
-        elif code >= 0 and self.kernel._inv_ls.size in (1, x.size):
-            inv_ls = np.broadcast_to(self.kernel._inv_ls, (x.size,)).copy()
-            l_vec = kernel_solve(self._L, self._X, n, x, inv_ls, code, float(self.kernel.variance))
+            entry = (np.empty(0), 0.0, 0.0)
+        elif inv_ls is not None:
+            kernel = self.kernel
+            entry = point_solve(self._L.T, self._X, self._beta, n, x, inv_ls, kernel.code, float(kernel.variance))
         else:
             k = self.kernel(self._X[:n], x[None, :])[:, 0]
-            l_vec = forward_solve(self._L, n, k)
-        self._cache = (self._version, key, l_vec)
-        return l_vec
+            l_vec = forward_solve(self._L.T, n, k)
+            entry = (l_vec, float(l_vec @ l_vec), float(l_vec @ self._beta[:n]))
+        self._cache = (self._version, key, entry)
+        return entry
 
     def _changed(self) -> None:
         self._version += 1
@@ -302,7 +321,7 @@ class OnlineGP:
         if size <= self._cap:
             return
         cap = max(2 * self._cap, size)
-        L = np.zeros((cap, cap))
+        L = np.zeros((cap, cap), order="F")
         L[: self._n, : self._n] = self._L[: self._n, : self._n]
         self._L = L
         for name in ("_y", "_beta"):

@@ -103,6 +103,8 @@ class BoundedLearner:
         self.action_high = np.asarray(action_high, dtype=np.float64).reshape(-1)
         if self.action_low.shape != self.action_high.shape or np.any(self.action_low >= self.action_high):
             raise ValueError(f"action bounds must satisfy low < high, got {self.action_low} and {self.action_high}")
+        # The bounds as Python floats, for per-step arithmetic that numpy scalars would slow down.
+        self._bounds = list(zip(self.action_low.tolist(), self.action_high.tolist(), strict=True))
 
     @property
     def action_dim(self) -> int:
@@ -149,7 +151,7 @@ class BoundedLearner:
             raise ValueError(
                 f"expected an action and feedback of {self.action_dim} dimension(s), got {a.size} and {h.size}"
             )
-        if not np.all(np.isin(h, (-1, 0, 1))):
+        if not set(h.tolist()) <= {-1, 0, 1}:
             raise ValueError(f"feedback must be -1, 0 or +1 per action dimension, got {h}")
         return s, a, h
 
