@@ -20,15 +20,20 @@ import math
 import numpy as np
 from numba import njit
 
+from gpc.kernels import UNDERFLOW
+
 __all__ = [
     "KERNEL_CODES",
+    "backward_solve",
     "cholesky_delete",
     "forward_solve",
+    "kernel_row",
     "kernel_solve",
     "nearest_index",
     "point_solve",
     "rotate_rows",
     "rotate_vector",
+    "store_row",
 ]
 
 # Kernels the fused single-point path knows: squared exponential and the closed-form Matérns.
@@ -48,13 +53,15 @@ def forward_solve(U: np.ndarray, n: int, b: np.ndarray) -> np.ndarray:  # pragma
     """Solve L[:n, :n] x = b[:n] for x, given U = Lᵀ (column-oriented forward substitution).
 
     Four columns of L at a time: each pass over the remaining right-hand side subtracts four of them,
-    so the vector is read a quarter as often while L itself is read exactly once.
+    so the vector is read a quarter as often while L itself is read exactly once. Entries of x below
+    UNDERFLOW in magnitude are set to 0, so that nothing subnormal reaches the factor (see gpc.kernels).
     """
     x = b[:n].copy()
     j = 0
     while j + 3 < n:
         for q in range(4):
             v = x[j + q] / U[j + q, j + q]
+            v = v if abs(v) >= UNDERFLOW else 0.0
             x[j + q] = v
             for p in range(q + 1, 4):
                 x[j + p] -= U[j + q, j + p] * v
@@ -63,10 +70,25 @@ def forward_solve(U: np.ndarray, n: int, b: np.ndarray) -> np.ndarray:  # pragma
         j += 4
     while j < n:
         v = x[j] / U[j, j]
+        v = v if abs(v) >= UNDERFLOW else 0.0
         x[j] = v
         for t in range(j + 1, n):
             x[t] -= U[j, t] * v
         j += 1
+    return x
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def backward_solve(U: np.ndarray, n: int, b: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """Solve L[:n, :n]ᵀ x = b[:n] for x, given U = Lᵀ: row j of U is a contiguous dot product."""
+    x = np.empty(n)
+    for j in range(n - 1, -1, -1):
+        row = U[j, j + 1 : n]
+        tail = x[j + 1 : n]
+        acc = 0.0
+        for t in range(row.size):
+            acc += row[t] * tail[t]
+        x[j] = (b[j] - acc) / U[j, j]
     return x
 
 
@@ -80,6 +102,7 @@ def kernel_solve(
     overhead is comparable to the O(N²) solve itself for N in the hundreds.
     """
     d = x.size
+    tiny = UNDERFLOW * variance
     k = np.empty(n)
     for i in range(n):
         r2 = 0.0
@@ -98,6 +121,8 @@ def kernel_solve(
             else:
                 t = math.sqrt(5.0) * r
                 k[i] = variance * (1.0 + t + t * t / 3.0) * math.exp(-t)
+        if k[i] < tiny:  # as gpc.kernels does: no subnormals in the solve
+            k[i] = 0.0
     return forward_solve(U, n, k)
 
 
@@ -127,6 +152,45 @@ def point_solve(
 
 
 @njit(cache=True, nogil=True, fastmath=True)
+def kernel_row(
+    G: np.ndarray, x: np.ndarray, inv_ls: np.ndarray, code: int, variance: float, out: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """k(x, G) into ``out`` ``(M,)`` for a kernel of KERNEL_CODES: one pass, no temporaries."""
+    for t in range(G.shape[0]):
+        r2 = 0.0
+        for c in range(x.size):
+            u = (G[t, c] - x[c]) * inv_ls[c]
+            r2 += u * u
+        if code == 0:
+            out[t] = variance * math.exp(-0.5 * r2)
+        else:
+            r = math.sqrt(r2)
+            if code == 1:
+                out[t] = variance * math.exp(-r)
+            elif code == 2:
+                u = math.sqrt(3.0) * r
+                out[t] = variance * (1.0 + u) * math.exp(-u)
+            else:
+                u = math.sqrt(5.0) * r
+                out[t] = variance * (1.0 + u + u * u / 3.0) * math.exp(-u)
+        if out[t] < UNDERFLOW * variance:
+            out[t] = 0.0
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def store_row(
+    row: np.ndarray, r: np.ndarray, d: float, sumsq: np.ndarray, tiny: float
+) -> None:  # pragma: no cover - compiled
+    """Write w = r / d to ``row`` (entries below ``tiny`` in magnitude as 0) and add w² to ``sumsq``."""
+    for t in range(r.size):
+        w = r[t] / d
+        w = w if abs(w) >= tiny else 0.0
+        row[t] = w
+        w = np.float64(row[t])  # what the grid stores, so that the sums match it exactly
+        sumsq[t] += w * w
+
+
+@njit(cache=True, nogil=True, fastmath=True)
 def nearest_index(X: np.ndarray, n: int, x: np.ndarray, inv_ls: np.ndarray) -> int:  # pragma: no cover
     """The row of X[:n] closest to x in the scaled distance.
 
@@ -147,12 +211,17 @@ def nearest_index(X: np.ndarray, n: int, x: np.ndarray, inv_ls: np.ndarray) -> i
 
 
 @njit(cache=True, nogil=True, fastmath=True, inline="always")
-def _rotate(src: np.ndarray, dst: np.ndarray, x: np.ndarray, c: float, s: float) -> None:  # pragma: no cover
-    # dst may be src shifted by one row and column in the same buffer; they never overlap element-wise.
+def _rotate_flush(
+    src: np.ndarray, dst: np.ndarray, x: np.ndarray, c: float, s: float, tiny: float
+) -> None:  # pragma: no cover - compiled
+    # The Givens rotation (c, s) of src against x, into dst and x; entries below tiny in magnitude become 0.
+    # dst may be src shifted by one row and column in the same buffer: they never overlap element-wise.
     for t in range(x.size):
         a = src[t]
-        dst[t] = c * a + s * x[t]
-        x[t] = c * x[t] - s * a
+        b = c * a + s * x[t]
+        v = c * x[t] - s * a
+        dst[t] = b if abs(b) >= tiny else 0.0
+        x[t] = v if abs(v) >= tiny else 0.0
 
 
 @njit(cache=True, nogil=True)
@@ -184,32 +253,28 @@ def cholesky_delete(U: np.ndarray, n: int, i: int) -> tuple[np.ndarray, np.ndarr
         cc[k] = c
         ss[k] = s
         dst[i + k] = norm
-        _rotate(src[i + 2 + k : n], dst[i + 1 + k : n - 1], x[k + 1 : m], c, s)
+        _rotate_flush(src[i + 2 + k : n], dst[i + 1 + k : n - 1], x[k + 1 : m], c, s, UNDERFLOW)
         dst[n - 1] = 0.0
     for c in range(n):
         U[n - 1, c] = 0.0
     return cc, ss
 
 
-@njit(cache=True, nogil=True)
-def rotate_rows(V: np.ndarray, n: int, i: int, cc: np.ndarray, ss: np.ndarray) -> None:  # pragma: no cover
+@njit(cache=True, nogil=True, fastmath=True)
+def rotate_rows(
+    V: np.ndarray, n: int, i: int, cc: np.ndarray, ss: np.ndarray, tiny: float = 0.0
+) -> None:  # pragma: no cover - compiled
     """Carry a deletion of point i over to W = L⁻¹B stored in V[:n]: the result fills V[:n-1], in place.
 
-    The row that the rotations push out (what the deleted point contributed) is left in V[n-1].
+    The row that the rotations push out (what the deleted point contributed) is left in V[n-1]. Each row
+    moves up by one and takes its rotation in the same pass, so V is read and written once. Entries below
+    ``tiny`` in magnitude become 0: in float32, values under 1.2e-38 are subnormal, which the squared
+    exponential's far tails produce, and every operation on them is about a hundred times slower.
     """
     m = n - 1 - i
-    cols = V.shape[1]
     v = V[i].copy()
-    for r in range(i, n - 1):
-        V[r] = V[r + 1]
     for kk in range(m):
-        row = V[i + kk]
-        c = cc[kk]
-        s = ss[kk]
-        for t in range(cols):
-            a = row[t]
-            row[t] = c * a + s * v[t]
-            v[t] = c * v[t] - s * a
+        _rotate_flush(V[i + kk + 1], V[i + kk], v, cc[kk], ss[kk], tiny)
     V[n - 1] = v
 
 

@@ -20,8 +20,18 @@ import math
 import numpy as np
 from scipy.linalg import cholesky, solve_triangular
 
-from gpc._linalg import cholesky_delete, forward_solve, nearest_index, point_solve, rotate_rows, rotate_vector
-from gpc.kernels import Kernel
+from gpc._linalg import (
+    backward_solve,
+    cholesky_delete,
+    forward_solve,
+    kernel_row,
+    nearest_index,
+    point_solve,
+    rotate_rows,
+    rotate_vector,
+    store_row,
+)
+from gpc.kernels import UNDERFLOW, Kernel
 
 __all__ = ["OnlineGP", "TrackedGrid"]
 
@@ -32,6 +42,11 @@ NOISE_FLOOR = 1e-10
 _SMALL_BATCH = 8
 # Tracked grids accumulate their mean and variance incrementally; refresh them exactly this often.
 _GRID_REFRESH_EVERY = 256
+# Tracked grids keep W in float32. Its entries below this magnitude are stored as 0 (each adds < 1e-30 to Σ W²,
+# far below float32's resolution): then no product of two stored values is subnormal (< 1.2e-38). The squared
+# exponential's far tails otherwise fill W with tiny values, and products that underflow are ~100× slower
+# (a 70 × 220 × 2048 product: 79 ms instead of 0.6 ms).
+_FLUSH32 = 1e-15
 
 
 class OnlineGP:
@@ -66,6 +81,7 @@ class OnlineGP:
         # The latest single-point solve: (version, input bytes, (l, l·l, l·β)) with l = L⁻¹k(X, x).
         self._cache: tuple[int, bytes, tuple[np.ndarray, float, float]] | None = None
         self._inv_ls: np.ndarray | None = None  # the kernel's inverse length-scales, one per input dimension
+        self._alpha: tuple[int, np.ndarray] | None = None  # (version, α = (K + σ_n²I)⁻¹y)
 
     # ------------------------------------------------------------------ data access
     def __len__(self) -> int:
@@ -223,7 +239,7 @@ class OnlineGP:
                 W[:, j] = self._solve_cached(X[j])[0]
         else:
             Ks = self.kernel(self._X[:n], X)
-            W = solve_triangular(self._L[:n, :n], Ks, lower=True, check_finite=False)
+            W = _solve_lower(self._L[:n, :n], Ks)
         mean = W.T @ self._beta[:n]
         var = np.clip(prior_var - np.einsum("ij,ij->j", W, W), 0.0, prior_var)
         return mean, np.sqrt(var)
@@ -250,8 +266,8 @@ class OnlineGP:
     def track(self, X: np.ndarray, with_mean: bool = True) -> TrackedGrid:
         """Keep the posterior at the fixed inputs X ``(M, d)`` up to date through every change.
 
-        ``with_mean=False`` keeps only σ, in float32: half the memory traffic, and σ's accuracy does not
-        suffer (the mean would: β = L⁻¹y has large entries where inputs nearly coincide).
+        σ is kept in float32 (to about 1e-6 of the prior σ); the mean, exact in float64, costs one more row of
+        M kernel values per point and an O(N·M) product when read. ``with_mean=False`` skips it.
         """
         grid = TrackedGrid(self, X, with_mean=with_mean)
         self._grids.append(grid)
@@ -313,6 +329,12 @@ class OnlineGP:
         self._cache = (self._version, key, entry)
         return entry
 
+    def _weights(self) -> np.ndarray:
+        """α = (K + σ_n²I)⁻¹y = L⁻ᵀβ ``(N,)``, computed once per change of the data (O(N²))."""
+        if self._alpha is None or self._alpha[0] != self._version:
+            self._alpha = (self._version, backward_solve(self._L.T, self._n, self._beta))
+        return self._alpha[1]
+
     def _changed(self) -> None:
         self._version += 1
         self._cache = None
@@ -341,26 +363,57 @@ class OnlineGP:
         if n == 0:
             return
         K = self.kernel(self._X[:n]) + self._noise_var * np.eye(n)
-        self._L[:n, :n] = cholesky(K, lower=True, check_finite=False)
+        L = cholesky(K, lower=True, check_finite=False)
+        L[np.abs(L) < UNDERFLOW] = 0.0  # as the online updates do (see gpc.kernels.UNDERFLOW)
+        self._L[:n, :n] = L
         self._beta[:n] = solve_triangular(self._L[:n, :n], self._y[:n], lower=True, check_finite=False)
+
+
+def _solve_lower(L: np.ndarray, B: np.ndarray, block: int = 64) -> np.ndarray:
+    """L⁻¹B for a lower-triangular L ``(n, n)`` and B ``(n, m)``, by blocks of rows.
+
+    Between blocks, entries below ``UNDERFLOW`` are set to 0. Far from the data, the solution's entries
+    shrink row after row into subnormal floats, and one LAPACK call over them ran 2× slower than this
+    (the Pendulum σ_h map: 16 ms against 7.7 ms); the result differs from it by rounding only.
+    """
+    X = np.array(B, dtype=np.float64)
+    n = L.shape[0]
+    for j0 in range(0, n, block):
+        j1 = min(j0 + block, n)
+        part = solve_triangular(L[j0:j1, j0:j1], X[j0:j1], lower=True, check_finite=False)
+        part[np.abs(part) < UNDERFLOW] = 0.0
+        X[j0:j1] = part
+        if j1 < n:
+            X[j1:] -= L[j1:, j0:j1] @ part
+    return X
 
 
 class TrackedGrid:
     """The posterior of an ``OnlineGP`` at fixed inputs, kept current in O(N·M) per change, applied when read.
 
     Create it with ``OnlineGP.track(X)``; read ``mean`` and ``std`` at any time.
+
+    σ comes from W = L⁻¹K(X, X*) in float32 (Σ W² per column), which halves the memory each change streams.
+    The mean is not taken from W: Wᵀβ in float32 loses digits where inputs nearly coincide (β is large there
+    and a new row of W is a difference of nearly equal terms). It is K(X*, X)·α with α = L⁻ᵀβ instead, from
+    the kernel rows k(x_i, X*) kept in float64 — exact, and only computed when read. Each point's row sits in
+    a slot that a deletion frees, so deleting moves no data.
     """
 
     def __init__(self, gp: OnlineGP, X: np.ndarray, with_mean: bool = True) -> None:
         self._gp = gp
         self.with_mean = bool(with_mean)
-        self._dtype = np.float64 if self.with_mean else np.float32
         self.inputs = np.atleast_2d(np.asarray(X, dtype=np.float64)).copy()
         self.inputs.flags.writeable = False
+        M = self.inputs.shape[0]
         self._prior_var = gp.kernel.diag(self.inputs)
-        self._W = np.zeros((gp._cap, self.inputs.shape[0]), dtype=self._dtype)
-        self._mean = np.zeros(self.inputs.shape[0])
-        self._sumsq = np.zeros(self.inputs.shape[0])
+        self._W = np.zeros((gp._cap, M), dtype=np.float32)
+        self._sumsq = np.zeros(M)
+        # Kernel rows by slot, the slot of each point (in the GP's order) and the free slots.
+        self._K = np.zeros((gp._cap if self.with_mean else 0, M))
+        self._slots: list[int] = []
+        self._free: list[int] = []
+        self._mean: np.ndarray | None = None  # computed on demand
         self._changes = 0
         self._pending: list[tuple] = []
         self.refresh()
@@ -371,6 +424,17 @@ class TrackedGrid:
         if not self.with_mean:
             raise AttributeError("this grid tracks σ only (created with with_mean=False)")
         self._sync()
+        if self._mean is None:
+            gp = self._gp
+            n = gp._n
+            if n == 0:
+                self._mean = np.zeros(self.inputs.shape[0])
+            else:
+                alpha = gp._weights()
+                used = len(self._slots) + len(self._free)  # slots are handed out from 0 up
+                by_slot = np.zeros(used)
+                by_slot[self._slots] = alpha
+                self._mean = by_slot @ self._K[:used]
         return self._mean.copy()
 
     @property
@@ -388,33 +452,38 @@ class TrackedGrid:
         if self._W.shape[0] < gp._cap:
             self._grow(gp._cap)
         self._W[:] = 0.0
+        self._slots, self._free = list(range(n)), []
         if n:
             Ks = gp.kernel(gp._X[:n], self.inputs)
-            self._W[:n] = solve_triangular(gp._L[:n, :n], Ks, lower=True, check_finite=False)
+            if self.with_mean:
+                self._K[:n] = Ks
+            self._W[:n] = _flushed(_solve_lower(gp._L[:n, :n], Ks))
         self._recompute_moments(n)
 
     def _recompute_moments(self, n: int) -> None:
         W = self._W[:n]
-        if self.with_mean:
-            self._mean = W.T @ self._gp._beta[:n]
+        self._mean = None
         self._sumsq = np.einsum("ij,ij->j", W, W, dtype=np.float64)
         self._changes = 0
 
     # The GP reports every change at once; the grid replays them when it is read. Consecutive appends then
     # become one matrix product (BLAS-3, the grid's rows read once) instead of one gemv per append.
     def _append(self, x: np.ndarray, l_vec: np.ndarray, d: float, beta_new: float, n: int) -> None:
-        self._pending.append(("add", x.copy(), l_vec, d, beta_new, n))
+        self._pending.append(("add", x.copy(), l_vec, d, n))
 
     def _delete(self, n: int, i: int, cc: np.ndarray, ss: np.ndarray, dropped_beta: float) -> None:
-        self._pending.append(("del", n, i, cc, ss, dropped_beta))
+        self._pending.append(("del", n, i, cc, ss))
 
     def _sync(self) -> None:
         pending, self._pending = self._pending, []
+        if not pending:
+            return
+        self._mean = None
         start = 0
         while start < len(pending):
             if pending[start][0] == "del":
-                _, n, i, cc, ss, dropped_beta = pending[start]
-                self._replay_delete(n, i, cc, ss, dropped_beta)
+                _, n, i, cc, ss = pending[start]
+                self._replay_delete(n, i, cc, ss)
                 start += 1
                 continue
             stop = start
@@ -425,36 +494,65 @@ class TrackedGrid:
         if self._changes >= _GRID_REFRESH_EVERY:
             self._recompute_moments(self._gp._n)
 
+    def _new_slot(self) -> int:
+        slot = self._free.pop() if self._free else len(self._slots)
+        self._slots.append(slot)
+        return slot
+
     def _replay_appends(self, adds: list) -> None:
-        n0 = adds[0][5]
+        n0 = adds[0][4]
         b = len(adds)
+        gp = self._gp
+        inv_ls = gp._compiled_inv_ls()
+        if b == 1 and inv_ls is not None:
+            # One append (the common case: a read after every correction): the new row of W is
+            # (k(x, X*) − W[:n0]ᵀl) / d, the kernel row in one compiled pass and the product in BLAS.
+            _, x, l_vec, d, _ = adds[0]
+            k = self._K[self._new_slot()] if self.with_mean else np.empty(self._W.shape[1])
+            kernel_row(self.inputs, x, inv_ls, gp.kernel.code, float(gp.kernel.variance), k)
+            r = k - l_vec.astype(np.float32) @ self._W[:n0] if n0 else k
+            store_row(self._W[n0], r, d, self._sumsq, _FLUSH32)
+            self._changes += 1
+            return
         X = np.array([a[1] for a in adds])
         L_ba = np.array([a[2][:n0] for a in adds]).reshape(b, n0)
         L_bb = np.zeros((b, b))
         for t, a in enumerate(adds):
             L_bb[t, :t] = a[2][n0 : n0 + t]
             L_bb[t, t] = a[3]
-        R = self._gp.kernel(X, self.inputs)
-        if n0:
-            R -= L_ba.astype(self._dtype) @ self._W[:n0]
-        W_b = solve_triangular(L_bb, R, lower=True, check_finite=False).astype(self._dtype, copy=False)
-        self._W[n0 : n0 + b] = W_b
+        R = gp.kernel(X, self.inputs)
         if self.with_mean:
-            self._mean += W_b.T @ np.array([a[4] for a in adds])
+            for t in range(b):
+                self._K[self._new_slot()] = R[t]
+        if n0:
+            R -= _flushed(L_ba) @ self._W[:n0]
+        W_b = _flushed(solve_triangular(L_bb, R, lower=True, check_finite=False))
+        self._W[n0 : n0 + b] = W_b
         self._sumsq += np.einsum("ij,ij->j", W_b, W_b, dtype=np.float64)
         self._changes += b
 
-    def _replay_delete(self, n: int, i: int, cc: np.ndarray, ss: np.ndarray, dropped_beta: float) -> None:
-        rotate_rows(self._W, n, i, cc, ss)
+    def _replay_delete(self, n: int, i: int, cc: np.ndarray, ss: np.ndarray) -> None:
+        rotate_rows(self._W, n, i, cc, ss, _FLUSH32)
         # The rotations are orthogonal over rows i..n-1, so the sums only lose the row that falls off.
         dropped = self._W[n - 1].astype(np.float64)
-        if self.with_mean:
-            self._mean -= dropped_beta * dropped
         self._sumsq -= dropped * dropped
         self._W[n - 1] = 0.0
+        if self.with_mean:
+            self._free.append(self._slots.pop(i))
         self._changes += 1
 
     def _grow(self, cap: int) -> None:
-        W = np.zeros((cap, self._W.shape[1]), dtype=self._dtype)
+        W = np.zeros((cap, self._W.shape[1]), dtype=np.float32)
         W[: self._W.shape[0]] = self._W
         self._W = W
+        if self.with_mean:
+            K = np.zeros((cap, self._K.shape[1]))
+            K[: self._K.shape[0]] = self._K
+            self._K = K
+
+
+def _flushed(W: np.ndarray) -> np.ndarray:
+    """W in float32 with entries below ``_FLUSH32`` in magnitude set to 0."""
+    W = W.astype(np.float32)
+    W[np.abs(W) < _FLUSH32] = 0.0
+    return W

@@ -15,7 +15,14 @@ import numpy as np
 from scipy.spatial.distance import cdist
 from scipy.special import gamma, kv
 
-__all__ = ["Kernel", "Matern", "SquaredExponential"]
+__all__ = ["UNDERFLOW", "Kernel", "Matern", "SquaredExponential"]
+
+# Covariances below UNDERFLOW·σ² are returned as 0. They change no prediction (by less than 1e-150 of its
+# scale), but multiplied together in a solve they underflow into subnormal floats, which cost about a
+# hundred times a normal operation. A squared exponential gives them between inputs more than 26
+# length-scales apart (r² > 690): the Pendulum human model (length-scale 0.1, θ̇ spanning ±8) had 615
+# in its factor, and its solve took 43 µs instead of 18.
+UNDERFLOW = 1e-150
 
 
 def _as_2d(X: np.ndarray) -> np.ndarray:
@@ -76,7 +83,9 @@ class Kernel:
 
     def __call__(self, X: np.ndarray, Y: np.ndarray | None = None) -> np.ndarray:
         """Covariance matrix between the rows of X ``(n, d)`` and Y ``(m, d)``: ``(n, m)``."""
-        return self.of_distance(self.scaled_distance(X, X if Y is None else Y))
+        cov = self.of_distance(self.scaled_distance(X, X if Y is None else Y))
+        cov[cov < UNDERFLOW * self.variance] = 0.0
+        return cov
 
     def diag(self, X: np.ndarray) -> np.ndarray:
         """k(x, x) for each row of X: ``(n,)``, the signal variance for a stationary kernel."""

@@ -5,7 +5,7 @@ from hypothesis import strategies as st
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process import kernels as sk
 
-from gpc.gp import OnlineGP
+from gpc.gp import OnlineGP, _solve_lower
 from gpc.kernels import Matern, SquaredExponential
 
 
@@ -73,8 +73,8 @@ def test_tracked_grid_follows_every_change():
     for chunk in (1, 7, 150, 450):  # read between changes of every size: replays of one and of many
         random_session(gp, rng, chunk, 3, 0.5, 0.05)
         ref_mean, ref_std = gp.predict(grid.inputs)
-        assert rel_err(grid.mean, ref_mean) < 1e-8
-        np.testing.assert_allclose(grid.std, ref_std, atol=1e-8 * kernel.prior_std)
+        assert rel_err(grid.mean, ref_mean) < 1e-8  # the mean is exact; σ is kept in float32
+        np.testing.assert_allclose(grid.std, ref_std, atol=1e-5 * kernel.prior_std)
         np.testing.assert_allclose(sigma_only.std, gp.predict(sigma_only.inputs)[1], atol=1e-5 * kernel.prior_std)
 
 
@@ -162,3 +162,32 @@ def test_replace_reuses_the_prediction_at_the_new_point_exactly():
     ref_mean, ref_std = dense_posterior(kernel, 1e-3, gp.inputs, gp.targets, Xs)
     mean, std = gp.predict(Xs)
     assert rel_err(mean, ref_mean) < 1e-8 and np.max(np.abs(std - ref_std)) < 1e-8
+
+
+def test_no_subnormal_floats_reach_the_factor_or_the_grids():
+    # A narrow squared exponential over a wide input range (the Pendulum human model's case): covariances
+    # between far inputs fall below 1e-308, where floats are subnormal and every operation on them is about
+    # a hundred times slower. They must not reach the factor, the solves or the grids.
+    rng = np.random.default_rng(5)
+    kernel = SquaredExponential(0.7, 0.1)
+    gp = OnlineGP(kernel, noise=0.07)
+    grid = gp.track(rng.uniform(-3, 3, size=(400, 2)), with_mean=False)
+    with_mean = gp.track(rng.uniform(-3, 3, size=(100, 2)))
+    r2 = np.square(rng.uniform(-3, 3, size=(2000, 2)) / 0.1).sum(axis=1)
+    assert np.any((r2 > 1416) & (r2 < 1490)), "the set-up must produce subnormal covariances"
+    for _ in range(250):
+        gp.add(rng.uniform(-3, 3, size=2), float(rng.choice([-1.0, 1.0])))
+    for _ in range(60):
+        gp.replace(int(rng.integers(len(gp))), rng.uniform(-3, 3, size=2), 1.0)
+    assert np.all(np.isfinite(grid.std)) and np.all(np.isfinite(with_mean.mean))  # both replayed
+    f64, f32 = np.finfo(np.float64).tiny, np.finfo(np.float32).tiny
+    batch = _solve_lower(gp.factor, kernel(gp.inputs, grid.inputs))  # what predict() uses for many inputs
+    for name, array, tiny in (("factor", gp.factor, f64), ("grid", grid._W, f32), ("grid", with_mean._W, f32),
+                              ("batched solve", batch, f64)):
+        assert not np.any((array != 0) & (np.abs(array) < tiny)), f"subnormal values in the {name}"
+    Xs = grid.inputs
+    ref_mean, ref_std = dense_posterior(kernel, 0.07, gp.inputs, gp.targets, Xs)
+    mean, std = gp.predict(Xs)
+    assert np.max(np.abs(mean - ref_mean)) < 1e-8 and np.max(np.abs(std - ref_std)) < 1e-8
+    np.testing.assert_allclose(grid.std, ref_std, atol=1e-5 * kernel.prior_std)
+    assert rel_err(with_mean.mean, dense_posterior(kernel, 0.07, gp.inputs, gp.targets, with_mean.inputs)[0]) < 1e-8
