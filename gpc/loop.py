@@ -7,6 +7,7 @@ bit, with or without them.
 
 from __future__ import annotations
 
+import gc
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -199,6 +200,10 @@ def teach(
     def should_stop() -> bool:
         return bool((stop and stop()) or getattr(teacher, "end_session", False))
 
+    # Every step allocates small objects, and each full collection would walk every object that the imports
+    # and the set-up created (over 10⁵ with Rerun and Box2D loaded). Frozen, they are left out of collections
+    # for the session (gc.freeze); a pendulum session with the dashboard spent about 10 % of its time there.
+    gc.freeze()
     try:
         for episode in range(episodes):
             state, _ = env.reset(seed=episode_seed(seed, episode, 0))
@@ -262,7 +267,10 @@ def teach(
                 history.interrupted = True
                 break
     finally:
-        _emit(observers, "on_session_end", history)
+        try:
+            _emit(observers, "on_session_end", history)
+        finally:
+            gc.unfreeze()
     return history
 
 

@@ -11,6 +11,7 @@ human_state_action}/a{j}``; overlays ``maps/trajectory``, ``maps/dictionary/a{j}
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from pathlib import Path
@@ -88,6 +89,7 @@ class RerunDashboard(Observer):
         self._maps: LearnerMaps | None = None
         self._closed = False
         self._env = None
+        self._renders = False
         self._learner = None
         self._started = 0.0
         self._last_map = -np.inf
@@ -104,6 +106,7 @@ class RerunDashboard(Observer):
     def on_session_start(self, info: SessionInfo) -> None:
         """Open the sinks, send the blueprint and the static parts."""
         self._env, self._learner = info.env, info.learner
+        self._renders = getattr(info.env, "render_mode", None) == "rgb_array"
         k = info.learner.action_low.size
         blueprint = make_blueprint(self.spec, k, is_gp=hasattr(info.learner, "human_models"),
                                    with_keys=bool(self.keys_text))
@@ -142,11 +145,14 @@ class RerunDashboard(Observer):
 
     def on_step(self, event: StepEvent) -> None:
         """Frame, trajectory, corrections and (when due) the maps."""
+        # This runs on every step of sessions that go at thousands of steps a second: no numpy call that
+        # can be avoided, and rows are queued as plain tuples until a batch is sent.
         self._pending_time = (event.step, event.episode)  # stamped only if this step logs anything
-        self._trajectory.append(np.asarray(event.next_state, dtype=np.float64))
-        self.log_frame(event)
-        q = np.asarray(event.action.query_probability, dtype=np.float64)
-        if np.all(np.isfinite(q)):
+        self._trajectory.append(np.array(event.next_state, dtype=np.float64))  # a copy: envs may reuse buffers
+        if self._renders:
+            self.log_frame(event)
+        q = event.action.query_probability
+        if math.isfinite(q.sum()):
             self._query.append((event.step, event.episode, time.perf_counter() - self._started, q))
         if event.update is not None:
             self.log_correction(event)
@@ -244,7 +250,7 @@ class RerunDashboard(Observer):
 
     def log_frame(self, event: StepEvent) -> None:
         """The env's rendered frame, JPEG-compressed, every ``frame_every`` steps and at most ``frame_hz``."""
-        if self._env is None or getattr(self._env, "render_mode", None) != "rgb_array":
+        if self._env is None or not self._renders:
             return
         if event.step % self.frame_every:
             return
@@ -291,8 +297,7 @@ class RerunDashboard(Observer):
             return
         steps, episodes, wall, texts, rates = zip(*self._corrections, strict=True)
         self._corrections = []
-        indexes = [rr.TimeColumn("step", sequence=steps), rr.TimeColumn("episode", sequence=episodes),
-                   rr.TimeColumn("wall", duration=wall)]
+        indexes = _time_columns(steps, episodes, wall)
         self.rec.send_columns("events/feedback", indexes=indexes, columns=rr.TextLog.columns(text=list(texts)))
         self.rec.send_columns("curves/learning_rate", indexes=indexes,
                               columns=rr.Scalars.columns(scalars=np.array(rates)))
@@ -314,12 +319,8 @@ class RerunDashboard(Observer):
             return
         steps, episodes, wall, values = zip(*self._query, strict=True)
         self._query = []
-        self.rec.send_columns(
-            "curves/query_probability",
-            indexes=[rr.TimeColumn("step", sequence=steps), rr.TimeColumn("episode", sequence=episodes),
-                     rr.TimeColumn("wall", duration=wall)],
-            columns=rr.Scalars.columns(scalars=np.array(values)),
-        )
+        self.rec.send_columns("curves/query_probability", indexes=_time_columns(steps, episodes, wall),
+                              columns=rr.Scalars.columns(scalars=np.array(values, dtype=np.float64)))
 
     def log_maps(self, force: bool = False) -> None:
         """Policy, uncertainty and learning-rate maps with trajectory and dictionary overlays."""
@@ -386,3 +387,10 @@ class RerunDashboard(Observer):
             self.rec.set_time("step", sequence=step)
         self.rec.set_time("episode", sequence=episode)
         self.rec.set_time("wall", duration=time.perf_counter() - self._started)
+
+
+def _time_columns(steps: tuple, episodes: tuple, wall: tuple) -> list[rr.TimeColumn]:
+    """The three timelines of a batch of rows, as numpy arrays (Python sequences convert about 20× slower)."""
+    return [rr.TimeColumn("step", sequence=np.array(steps, dtype=np.int64)),
+            rr.TimeColumn("episode", sequence=np.array(episodes, dtype=np.int64)),
+            rr.TimeColumn("wall", duration=np.array(wall, dtype=np.float64))]
