@@ -7,16 +7,25 @@ gpc envs
 
 from __future__ import annotations
 
-import argparse
-import json
-import math
-import signal
-import sys
-from collections.abc import Callable, Sequence
-from pathlib import Path
-from types import FrameType
+import os
 
-import numpy as np
+# One BLAS thread, set before numpy loads (``gpc/__init__`` imports nothing heavy, so this runs first).
+# numpy and scipy each bring an OpenBLAS; on two cores their idle threads spin against the loop, Rerun and
+# each other, and with them a dashboard session of 30 Pendulum episodes took 2.45 s instead of 1.9 s. The
+# GP's products are small enough that a second thread gains nothing. A variable already set is respected.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import signal  # noqa: E402
+import sys  # noqa: E402
+from collections.abc import Callable, Sequence  # noqa: E402
+from pathlib import Path  # noqa: E402
+from types import FrameType  # noqa: E402
+
+import numpy as np  # noqa: E402
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130

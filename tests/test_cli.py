@@ -128,3 +128,21 @@ def test_policy_in_refuses_settings_it_would_ignore(tmp_path):
     assert run.returncode == 2 and "drop --set, --no-alr" in run.stderr
     run = gpc_cli("teach", "pendulum", "--policy-in", str(policy), "--active-learning", "--no-record")
     assert run.returncode == 2 and "COACH does not have" in run.stderr
+
+
+def test_the_command_runs_blas_on_one_thread_and_respects_a_choice():
+    # numpy and scipy each load an OpenBLAS; the command must have set both to one thread before loading
+    # them, which works only if `import gpc` itself imports nothing heavy.
+    probe = (
+        "import sys, gpc; assert 'numpy' not in sys.modules\n"
+        "import gpc.cli, scipy.linalg\n"
+        "from threadpoolctl import threadpool_info\n"
+        "print(sorted({i['num_threads'] for i in threadpool_info() if i['internal_api'] == 'openblas'}))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[1]"
+    env["OPENBLAS_NUM_THREADS"] = "2"
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=60)
+    assert out.stdout.strip() == "[2]", out.stderr
