@@ -47,6 +47,9 @@ _GRID_REFRESH_EVERY = 256
 # exponential's far tails otherwise fill W with tiny values, and products that underflow are ~100× slower
 # (a 70 × 220 × 2048 product: 79 ms instead of 0.6 ms).
 _FLUSH32 = 1e-15
+# Appends between two reads of a grid are replayed one by one while the extra passes over W that this costs,
+# (b − 1)·N·M entries, stay below this (≈ 0.25 ms of memory traffic); beyond it as one matrix product.
+_ONE_BY_ONE = 1 << 21
 
 
 class OnlineGP:
@@ -369,15 +372,18 @@ class OnlineGP:
         self._beta[:n] = solve_triangular(self._L[:n, :n], self._y[:n], lower=True, check_finite=False)
 
 
-def _solve_lower(L: np.ndarray, B: np.ndarray, block: int = 64) -> np.ndarray:
+def _solve_lower(L: np.ndarray, B: np.ndarray) -> np.ndarray:
     """L⁻¹B for a lower-triangular L ``(n, n)`` and B ``(n, m)``, by blocks of rows.
 
     Between blocks, entries below ``UNDERFLOW`` are set to 0. Far from the data, the solution's entries
     shrink row after row into subnormal floats, and one LAPACK call over them ran 2× slower than this
-    (the Pendulum σ_h map: 16 ms against 7.7 ms); the result differs from it by rounding only.
+    (the Pendulum σ_h map: 16 ms against 8 ms with blocks of 64); the result differs from it by rounding
+    only. Blocks of n/8 rows for large n keep the products efficient (N = 3000, 4096 inputs: LAPACK
+    0.82 s, blocks of 64 1.22 s, of 375 0.93 s).
     """
     X = np.array(B, dtype=np.float64)
     n = L.shape[0]
+    block = max(64, n // 8)
     for j0 in range(0, n, block):
         j1 = min(j0 + block, n)
         part = solve_triangular(L[j0:j1, j0:j1], X[j0:j1], lower=True, check_finite=False)
@@ -504,15 +510,17 @@ class TrackedGrid:
         b = len(adds)
         gp = self._gp
         inv_ls = gp._compiled_inv_ls()
-        if b == 1 and inv_ls is not None:
-            # One append (the common case: a read after every correction): the new row of W is
-            # (k(x, X*) − W[:n0]ᵀl) / d, the kernel row in one compiled pass and the product in BLAS.
-            _, x, l_vec, d, _ = adds[0]
-            k = self._K[self._new_slot()] if self.with_mean else np.empty(self._W.shape[1])
-            kernel_row(self.inputs, x, inv_ls, gp.kernel.code, float(gp.kernel.variance), k)
-            r = k - l_vec.astype(np.float32) @ self._W[:n0] if n0 else k
-            store_row(self._W[n0], r, d, self._sumsq, _FLUSH32)
-            self._changes += 1
+        M = self._W.shape[1]
+        if inv_ls is not None and (b - 1) * n0 * M <= _ONE_BY_ONE:
+            # One append (the common case: a read after every correction), or a few on a small grid: the new
+            # row of W is (k(x, X*) − W[:n]ᵀl) / d, the kernel row in one compiled pass and the product in
+            # BLAS. The batched form below reads W once for all of them but costs ~0.25 ms in numpy calls.
+            for _, x, l_vec, d, n in adds:
+                k = self._K[self._new_slot()] if self.with_mean else np.empty(M)
+                kernel_row(self.inputs, x, inv_ls, gp.kernel.code, float(gp.kernel.variance), k)
+                r = k - l_vec.astype(np.float32) @ self._W[:n] if n else k
+                store_row(self._W[n], r, d, self._sumsq, _FLUSH32)
+            self._changes += b
             return
         X = np.array([a[1] for a in adds])
         L_ba = np.array([a[2][:n0] for a in adds]).reshape(b, n0)

@@ -99,6 +99,8 @@ class RerunDashboard(Observer):
         self._trajectory: list[np.ndarray] = []
         self._feedback: list[list[tuple[np.ndarray, int]]] = []
         self._query: list[tuple[int, int, float, np.ndarray]] = []
+        self._episodes: list[tuple[int, int, float, float, np.ndarray, float]] = []
+        self._last_step = 0
         self._corrections: list[tuple[int, int, float, str, np.ndarray]] = []
         self._marks_dirty = False
 
@@ -148,6 +150,7 @@ class RerunDashboard(Observer):
         # This runs on every step of sessions that go at thousands of steps a second: no numpy call that
         # can be avoided, and rows are queued as plain tuples until a batch is sent.
         self._pending_time = (event.step, event.episode)  # stamped only if this step logs anything
+        self._last_step = event.step
         self._trajectory.append(np.array(event.next_state, dtype=np.float64))  # a copy: envs may reuse buffers
         if self._renders:
             self.log_frame(event)
@@ -169,12 +172,11 @@ class RerunDashboard(Observer):
             self.log_feedback()
 
     def on_episode_end(self, record: EpisodeRecord) -> None:
-        """Per-episode curves."""
-        self._stamp()
-        self._set_time(step=None, episode=record.episode)
-        self.rec.log("curves/return", rr.Scalars([record.ret]))
-        self.rec.log("curves/corrections", rr.Scalars(record.corrections.astype(np.float64)))
-        self.rec.log("curves/dictionary_size", rr.Scalars([float(record.dictionary_size)]))
+        """Per-episode curves, queued like the per-step columns and sent with them."""
+        self._episodes.append((self._last_step, record.episode, time.perf_counter() - self._started, record.ret,
+                               record.corrections.astype(np.float64), float(record.dictionary_size)))
+        if len(self._episodes) >= 64:
+            self.log_episodes()
 
     def on_session_end(self, history: History) -> None:
         """Close the stream (the file gets its footer); safe to call more than once."""
@@ -187,6 +189,7 @@ class RerunDashboard(Observer):
         self._closed = True
         self.log_query_probability()
         self.log_feedback()
+        self.log_episodes()
         if self._maps is not None and self._learner is not None:
             self._stamp()
             self.log_maps(force=True)  # the final state, σ_h included
@@ -313,6 +316,19 @@ class RerunDashboard(Observer):
                 colors = [PLUS if s > 0 else MINUS for _, s in marks]
                 self.rec.log(f"maps/feedback/a{j}", rr.Points2D(points, colors=colors, radii=0.9))
 
+    def log_episodes(self) -> None:
+        """The queued episodes' return, corrections and dictionary size, as columns."""
+        if not self._episodes:
+            return
+        steps, episodes, wall, returns, corrections, sizes = zip(*self._episodes, strict=True)
+        self._episodes = []
+        indexes = _time_columns(steps, episodes, wall)
+        self.rec.send_columns("curves/return", indexes=indexes, columns=rr.Scalars.columns(scalars=np.array(returns)))
+        self.rec.send_columns("curves/corrections", indexes=indexes,
+                              columns=rr.Scalars.columns(scalars=np.array(corrections)))
+        self.rec.send_columns("curves/dictionary_size", indexes=indexes,
+                              columns=rr.Scalars.columns(scalars=np.array(sizes)))
+
     def log_query_probability(self) -> None:
         """The per-step query probabilities, sent as columns (one message per batch, not per step)."""
         if not self._query:
@@ -329,6 +345,7 @@ class RerunDashboard(Observer):
         self._stamp()
         self.log_feedback()
         self.log_query_probability()
+        self.log_episodes()
         self._last_map = time.perf_counter()
         self._maps_dirty = False
         maps = self._maps
