@@ -378,11 +378,14 @@ def _solve_lower(L: np.ndarray, B: np.ndarray) -> np.ndarray:
     Between blocks, entries below ``UNDERFLOW`` are set to 0. Far from the data, the solution's entries
     shrink row after row into subnormal floats, and one LAPACK call over them ran 2× slower than this
     (the Pendulum σ_h map: 16 ms against 8 ms with blocks of 64); the result differs from it by rounding
-    only. Blocks of n/8 rows for large n keep the products efficient (N = 3000, 4096 inputs: LAPACK
-    0.82 s, blocks of 64 1.22 s, of 375 0.93 s).
+    only. That happens where covariances have underflowed to 0 (see ``gpc.kernels.UNDERFLOW``); without
+    any, this is one LAPACK call. Blocks of n/8 rows for large n keep the products efficient (N = 3000,
+    4096 inputs: LAPACK 0.82 s, blocks of 64 1.22 s, of 375 0.93 s).
     """
-    X = np.array(B, dtype=np.float64)
     n = L.shape[0]
+    if np.all(B):  # no covariance underflowed (a Matérn's never do): nothing will decay that far
+        return solve_triangular(L, B, lower=True, check_finite=False)
+    X = np.array(B, dtype=np.float64)
     block = max(64, n // 8)
     for j0 in range(0, n, block):
         j1 = min(j0 + block, n)
