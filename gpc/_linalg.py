@@ -93,6 +93,35 @@ def backward_solve(U: np.ndarray, n: int, b: np.ndarray) -> np.ndarray:  # pragm
 
 
 @njit(cache=True, nogil=True, fastmath=True)
+def kernel_row(
+    G: np.ndarray, x: np.ndarray, inv_ls: np.ndarray, code: int, variance: float, out: np.ndarray
+) -> None:  # pragma: no cover - compiled
+    """k(x, G) into ``out`` ``(M,)`` for a kernel of KERNEL_CODES: one pass, no temporaries.
+
+    Values below UNDERFLOW·σ² are 0, as in ``gpc.kernels``: no subnormals reach a solve.
+    """
+    for t in range(G.shape[0]):
+        r2 = 0.0
+        for c in range(x.size):
+            u = (G[t, c] - x[c]) * inv_ls[c]
+            r2 += u * u
+        if code == 0:
+            out[t] = variance * math.exp(-0.5 * r2)
+        else:
+            r = math.sqrt(r2)
+            if code == 1:
+                out[t] = variance * math.exp(-r)
+            elif code == 2:
+                u = math.sqrt(3.0) * r
+                out[t] = variance * (1.0 + u) * math.exp(-u)
+            else:
+                u = math.sqrt(5.0) * r
+                out[t] = variance * (1.0 + u + u * u / 3.0) * math.exp(-u)
+        if out[t] < UNDERFLOW * variance:
+            out[t] = 0.0
+
+
+@njit(cache=True, nogil=True, fastmath=True)
 def kernel_solve(
     U: np.ndarray, X: np.ndarray, n: int, x: np.ndarray, inv_ls: np.ndarray, code: int, variance: float
 ) -> np.ndarray:  # pragma: no cover - compiled
@@ -101,28 +130,8 @@ def kernel_solve(
     This is the whole cost of a single-point prediction; fusing it avoids a handful of numpy calls whose
     overhead is comparable to the O(N²) solve itself for N in the hundreds.
     """
-    d = x.size
-    tiny = UNDERFLOW * variance
     k = np.empty(n)
-    for i in range(n):
-        r2 = 0.0
-        for c in range(d):
-            t = (X[i, c] - x[c]) * inv_ls[c]
-            r2 += t * t
-        if code == 0:
-            k[i] = variance * math.exp(-0.5 * r2)
-        else:
-            r = math.sqrt(r2)
-            if code == 1:
-                k[i] = variance * math.exp(-r)
-            elif code == 2:
-                t = math.sqrt(3.0) * r
-                k[i] = variance * (1.0 + t) * math.exp(-t)
-            else:
-                t = math.sqrt(5.0) * r
-                k[i] = variance * (1.0 + t + t * t / 3.0) * math.exp(-t)
-        if k[i] < tiny:  # as gpc.kernels does: no subnormals in the solve
-            k[i] = 0.0
+    kernel_row(X[:n], x, inv_ls, code, variance, k)
     return forward_solve(U, n, k)
 
 
@@ -149,32 +158,6 @@ def point_solve(
         ll += l_vec[i] * l_vec[i]
         lb += l_vec[i] * beta[i]
     return l_vec, ll, lb
-
-
-@njit(cache=True, nogil=True, fastmath=True)
-def kernel_row(
-    G: np.ndarray, x: np.ndarray, inv_ls: np.ndarray, code: int, variance: float, out: np.ndarray
-) -> None:  # pragma: no cover - compiled
-    """k(x, G) into ``out`` ``(M,)`` for a kernel of KERNEL_CODES: one pass, no temporaries."""
-    for t in range(G.shape[0]):
-        r2 = 0.0
-        for c in range(x.size):
-            u = (G[t, c] - x[c]) * inv_ls[c]
-            r2 += u * u
-        if code == 0:
-            out[t] = variance * math.exp(-0.5 * r2)
-        else:
-            r = math.sqrt(r2)
-            if code == 1:
-                out[t] = variance * math.exp(-r)
-            elif code == 2:
-                u = math.sqrt(3.0) * r
-                out[t] = variance * (1.0 + u) * math.exp(-u)
-            else:
-                u = math.sqrt(5.0) * r
-                out[t] = variance * (1.0 + u + u * u / 3.0) * math.exp(-u)
-        if out[t] < UNDERFLOW * variance:
-            out[t] = 0.0
 
 
 @njit(cache=True, nogil=True, fastmath=True)
