@@ -186,6 +186,9 @@ def teach(
     (end the current episode) and ``end_session`` (end the session as ``stop`` does), as the keyboard
     teacher's Space, Backspace and Escape do; and ``last_sources`` names who gave each feedback.
 
+    Objects that exist when the session starts are kept out of garbage collection until it ends
+    (``gc.freeze`` and ``gc.unfreeze``), so that collections during the session only walk its own objects.
+
     Returns:
         The ``History`` of the session; ``history.interrupted`` tells whether ``stop`` ended it.
     """
