@@ -40,7 +40,7 @@ __all__ = ["OnlineGP", "TrackedGrid"]
 NOISE_FLOOR = 1e-10
 # Single-point predictions solve with a compiled loop; larger batches copy L once and call LAPACK.
 _SMALL_BATCH = 8
-# Tracked grids accumulate their mean and variance incrementally; refresh them exactly this often.
+# Tracked grids accumulate Σ W² incrementally; recompute it exactly after this many changes.
 _GRID_REFRESH_EVERY = 256
 # Tracked grids keep W in float32. Its entries below this magnitude are stored as 0 (each adds < 1e-30 to Σ W²,
 # far below float32's resolution): then no product of two stored values is subnormal (< 1.2e-38). The squared
@@ -136,7 +136,7 @@ class OnlineGP:
         self._X[n] = x
         self._y[n] = y
         for grid in self._grids:
-            grid._append(x, l_vec, d, self._beta[n], n)
+            grid._append(x, l_vec, d, n)
         self._n = n + 1
         self._changed()
         return n
@@ -148,9 +148,8 @@ class OnlineGP:
         cached = self._cache if self._cache is not None and self._cache[0] == self._version else None
         cc, ss = cholesky_delete(self._L.T, n, i)
         rotate_vector(self._beta, n, i, cc, ss)
-        dropped_beta = self._beta[n - 1]
         for grid in self._grids:
-            grid._delete(n, i, cc, ss, dropped_beta)
+            grid._delete(n, i, cc, ss)
         self._beta[n - 1] = 0.0
         self._X[i : n - 1] = self._X[i + 1 : n]
         self._y[i : n - 1] = self._y[i + 1 : n]
@@ -477,10 +476,10 @@ class TrackedGrid:
 
     # The GP reports every change at once; the grid replays them when it is read. Consecutive appends then
     # become one matrix product (BLAS-3, the grid's rows read once) instead of one gemv per append.
-    def _append(self, x: np.ndarray, l_vec: np.ndarray, d: float, beta_new: float, n: int) -> None:
+    def _append(self, x: np.ndarray, l_vec: np.ndarray, d: float, n: int) -> None:
         self._pending.append(("add", x.copy(), l_vec, d, n))
 
-    def _delete(self, n: int, i: int, cc: np.ndarray, ss: np.ndarray, dropped_beta: float) -> None:
+    def _delete(self, n: int, i: int, cc: np.ndarray, ss: np.ndarray) -> None:
         self._pending.append(("del", n, i, cc, ss))
 
     def _sync(self) -> None:

@@ -21,7 +21,7 @@ __all__ = ["UNDERFLOW", "Kernel", "Matern", "SquaredExponential"]
 # scale), but multiplied together in a solve they underflow into subnormal floats, which cost about a
 # hundred times a normal operation. A squared exponential gives them between inputs more than 26
 # length-scales apart (r² > 690): the Pendulum human model (length-scale 0.1, θ̇ spanning ±8) had 615
-# in its factor, and its solve took 43 µs instead of 18.
+# in its factor, and its solve took 43 µs instead of 11.
 UNDERFLOW = 1e-150
 
 

@@ -147,8 +147,8 @@ class RerunDashboard(Observer):
 
     def on_step(self, event: StepEvent) -> None:
         """Frame, trajectory, corrections and (when due) the maps."""
-        # This runs on every step of sessions that go at thousands of steps a second: no numpy call that
-        # can be avoided, and rows are queued as plain tuples until a batch is sent.
+        # This runs on every step of sessions that go at thousands of steps a second: as few numpy calls as
+        # possible, and rows are queued as plain tuples until a batch is sent.
         self._pending_time = (event.step, event.episode)  # stamped only if this step logs anything
         self._last_step = event.step
         self._trajectory.append(np.array(event.next_state, dtype=np.float64))  # a copy: envs may reuse buffers
