@@ -11,10 +11,9 @@
 
 from __future__ import annotations
 
-import os
+from gpc._threads import one_blas_thread
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+one_blas_thread()
 
 import argparse  # noqa: E402
 import json  # noqa: E402
@@ -25,18 +24,25 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 import gpc  # noqa: E402
+from gpc.app.sinks import Sinks, open_stream  # noqa: E402
 from gpc.envs import ENVS  # noqa: E402
 from gpc.gp import OnlineGP  # noqa: E402
 from teachers import REFERENCES, OracleTeacher  # noqa: E402
 from viz import LearnerMaps, RerunDashboard  # noqa: E402
+from viz.blueprint import make_blueprint  # noqa: E402
+
+
+def recording(spec: gpc.EnvSpec, learner: gpc.Learner, path: Path) -> RerunDashboard:
+    """The dashboard of ``gpc teach``, recording to ``path`` only."""
+    blueprint = make_blueprint(spec, learner.action_low.size, is_gp=learner.has_gp_maps)
+    return RerunDashboard(spec, open_stream(Sinks(save=path), blueprint))
 
 
 def pendulum_session(record: Path | None, episodes: int = 30) -> float:
     env = gpc.make_env("pendulum", render_mode="rgb_array" if record else None)
     learner = gpc.make_learner("gpc", env)
-    teacher = OracleTeacher(REFERENCES["pendulum"], env.action_space.low, env.action_space.high,
-                            feedback_rate=0.2, seed=0)
-    observers = [RerunDashboard(ENVS["pendulum"], record, viewer="none")] if record else []
+    teacher = OracleTeacher.for_env("pendulum", env, feedback_rate=0.2, seed=0)
+    observers = [recording(ENVS["pendulum"], learner, record)] if record else []
     started = time.perf_counter()
     gpc.teach(env, learner, teacher, episodes, seed=0, observers=observers)
     elapsed = time.perf_counter() - started
@@ -71,9 +77,8 @@ def filled_lunar_learner(points: int) -> gpc.GPC:
 def lunar_steps_per_second(points: int, steps: int, dashboard: bool, tmp: Path) -> float:
     env = gpc.make_env("lunarlander", render_mode="rgb_array" if dashboard else None)
     learner = filled_lunar_learner(points)
-    teacher = OracleTeacher(REFERENCES["lunarlander"], env.action_space.low, env.action_space.high,
-                            feedback_rate=0.2, seed=0)
-    observers = [RerunDashboard(ENVS["lunarlander"], tmp / "lunar.rrd", viewer="none")] if dashboard else []
+    teacher = OracleTeacher.for_env("lunarlander", env, feedback_rate=0.2, seed=0)
+    observers = [recording(ENVS["lunarlander"], learner, tmp / "lunar.rrd")] if dashboard else []
     started = time.perf_counter()
     history = gpc.teach(env, learner, teacher, 50, seed=0, observers=observers, stop=_after(steps))
     elapsed = time.perf_counter() - started

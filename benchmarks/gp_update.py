@@ -11,13 +11,13 @@ change (``OnlineGP.track``, what the dashboard uses) and predicted from scratch.
 
 from __future__ import annotations
 
-import os
+from gpc._threads import one_blas_thread
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")  # one BLAS thread, set before numpy is imported
+one_blas_thread()  # set before numpy is imported
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import os  # noqa: E402
 import platform  # noqa: E402
 import time  # noqa: E402
 

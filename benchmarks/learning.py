@@ -8,14 +8,13 @@ mean over training seeds of the evaluation mean. Runs cells in parallel processe
 
 from __future__ import annotations
 
-import os
+from gpc._threads import one_blas_thread
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")  # before numpy: parallel processes on 2 cores must not oversubscribe
+one_blas_thread()  # before numpy: parallel processes on 2 cores must not oversubscribe
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import time  # noqa: E402
+import os  # noqa: E402
 from concurrent.futures import ProcessPoolExecutor  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -35,24 +34,17 @@ CELLS = [
 def run_one(args: tuple) -> dict:
     """Teach one seed of one cell and evaluate the result."""
     env_name, learner_name, rate, error, episodes, seed, variant, overrides = args
-    import gpc
-    from teachers import REFERENCES, OracleTeacher
+    from gpc.app.studies import oracle_session
 
-    env = gpc.make_env(env_name)
-    learner = gpc.make_learner(learner_name, env, variant=variant, **overrides)
-    teacher = OracleTeacher(
-        REFERENCES[env_name], env.action_space.low, env.action_space.high,
-        feedback_rate=rate, error_rate=error, seed=seed,
-    )
-    started = time.perf_counter()
-    history = gpc.teach(env, learner, teacher, episodes, seed=seed)
-    returns = gpc.evaluate(env, learner, episodes=10, seed=1_000 + seed)
-    env.close()
+    result = oracle_session(env_name, learner_name, feedback_rate=rate, error_rate=error, seed=seed,
+                            episodes=episodes, eval_episodes=10, eval_seed=1_000 + seed, variant=variant,
+                            overrides=overrides)
+    returns = result.eval_returns
     return {
         "env": env_name, "learner": learner_name, "rate": rate, "error": error, "episodes": episodes,
         "seed": seed, "eval_mean": float(returns.mean()), "eval_min": float(returns.min()),
-        "corrections": int(sum(int(e.corrections.sum()) for e in history.episodes)),
-        "dictionary": learner.dictionary_size(), "seconds": time.perf_counter() - started,
+        "corrections": int(sum(int(e.corrections.sum()) for e in result.history.episodes)),
+        "dictionary": result.learner.dictionary_size(), "seconds": result.seconds,
     }
 
 

@@ -11,7 +11,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from gpc import experiments as ex
+from gpc.app import studies as ex
 from viz.curves import write_curves
 from viz.screenshots import capture
 

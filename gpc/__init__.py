@@ -1,8 +1,10 @@
 """Gaussian Process Coach: learn a policy from corrective feedback (Wout, Scholten, Celemin and Kober).
 
-The learner and the loop; ``viz`` observes and ``teachers`` advise, and ``gpc.cli`` wires them together.
+The core is the learner and the loop; ``viz`` observes and ``teachers`` advise, and ``gpc.app`` (the command
+line) wires them together. The contracts are ``gpc.Learner`` and ``gpc.Teacher``; ``gpc.check_learner`` checks
+a learner against its contract, and ``gpc.make_learner`` builds any registered learner for an environment.
 
-The names below are loaded on first use (PEP 562), so that ``import gpc.cli`` can configure the process
+The names below are loaded on first use (PEP 562), so that ``import gpc.app`` can configure the process
 (BLAS threads) before numpy is imported.
 """
 
@@ -13,41 +15,64 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from gpc.agent import GPC, GPCConfig
-    from gpc.envs import ENVS, make_env, make_learner
+    from gpc.check import LearnerContractError, check_learner
+    from gpc.coach import Coach, CoachConfig
+    from gpc.envs import ENVS, EnvSpec, make_env
     from gpc.gp import OnlineGP
     from gpc.kernels import Matern, SquaredExponential
-    from gpc.learner import Action, Update, load_learner
     from gpc.loop import History, Observer, evaluate, teach
+    from gpc.protocols import Action, Feedback, Learner, SessionControl, Teacher, Update
+    from gpc.registry import LEARNERS, load_learner, make_learner
 
 _EXPORTS = {
     "ENVS": "gpc.envs",
     "GPC": "gpc.agent",
-    "Action": "gpc.learner",
+    "LEARNERS": "gpc.registry",
+    "Action": "gpc.protocols",
+    "Coach": "gpc.coach",
+    "CoachConfig": "gpc.coach",
+    "EnvSpec": "gpc.envs",
+    "Feedback": "gpc.protocols",
     "GPCConfig": "gpc.agent",
     "History": "gpc.loop",
+    "Learner": "gpc.protocols",
+    "LearnerContractError": "gpc.check",
     "Matern": "gpc.kernels",
     "Observer": "gpc.loop",
     "OnlineGP": "gpc.gp",
+    "SessionControl": "gpc.protocols",
     "SquaredExponential": "gpc.kernels",
-    "Update": "gpc.learner",
+    "Teacher": "gpc.protocols",
+    "Update": "gpc.protocols",
+    "check_learner": "gpc.check",
     "evaluate": "gpc.loop",
-    "load_learner": "gpc.learner",
+    "load_learner": "gpc.registry",
     "make_env": "gpc.envs",
-    "make_learner": "gpc.envs",
+    "make_learner": "gpc.registry",
     "teach": "gpc.loop",
 }
 
 __all__ = [
-    "ENVS",
-    "GPC",
     "Action",
+    "Coach",
+    "CoachConfig",
+    "ENVS",
+    "EnvSpec",
+    "Feedback",
+    "GPC",
     "GPCConfig",
     "History",
+    "LEARNERS",
+    "Learner",
+    "LearnerContractError",
     "Matern",
     "Observer",
     "OnlineGP",
+    "SessionControl",
     "SquaredExponential",
+    "Teacher",
     "Update",
+    "check_learner",
     "evaluate",
     "load_learner",
     "make_env",

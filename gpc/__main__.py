@@ -1,7 +1,7 @@
-"""``python -m gpc`` is the ``gpc`` command."""
+"""``python -m gpc``: the ``gpc`` command."""
 
 import sys
 
-from gpc.cli import main
+from gpc.app.cli import main
 
 sys.exit(main())

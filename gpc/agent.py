@@ -17,110 +17,68 @@ import numpy as np
 
 from gpc.gp import OnlineGP
 from gpc.kernels import Matern, SquaredExponential
-from gpc.learner import (
-    Action,
-    BoundedLearner,
-    PolicyFileError,
-    Update,
-    replace_config,
-)
+from gpc.learner import BoundedLearner, PolicyFileError
+from gpc.protocols import Action, Update
 from gpc.scaling import CustomScaling, NormalizedScaling, Scaling
+from gpc.settings import Boolean, Integer, Options, Real, Settings, Vector, setting
 
 __all__ = ["GPC", "GPCConfig"]
 
 
-@dataclass(frozen=True)
-class GPCConfig:
-    """Hyper-parameters of GPC; the paper's Table II gives them per task (see ``gpc.envs``).
+_POSITIVE = Real(0.0, None, low_open=True, log=True)
+_RATE = Real(0.0, None)
+_WEIGHTS = Vector(Real(0.0, None, low_open=True), optional=True)
 
-    Attributes:
-        policy_variance: c_p, the signal variance σ²_m of the policy's Matérn kernel.
-        policy_lengthscale: l_p, the policy's length-scale (on inputs scaled by the weights).
-        policy_nu: ν_p, the Matérn smoothness.
-        policy_noise: σ_n of the policy GP; small, so that the policy passes through its dictionary.
-        human_variance: c_h, the signal variance of the human model's SE kernel.
-        human_lengthscale: l_h, the human model's length-scale.
-        human_noise: σ_n of the human model: how much one correction at z lowers σ_h there.
-        constant_rate: c_r, the constant part of the learning rate (eq. 8).
-        adaptive_rate: use the ALR r = σ_p + σ_h + c_r; False uses ``fixed_rate`` (the paper's ablation).
-        fixed_rate: r_c, the learning rate when the ALR is off.
-        scaling: "custom" (GPC-CS, fixed weights) or "normalized" (GPC-NS, running standard deviations).
-        policy_weights: GPC-CS weights w per state dimension (None: all ones).
-        human_weights: GPC-CS weights per dimension of z = (state..., action_j) (None: all ones).
-        sparsify: apply Alg. 3 (replace the nearest entry when σ_p is below the threshold).
-        threshold: σ_thres as a fraction of the policy's prior σ (the paper: ½·√σ²_m).
-        query_gain: c_a, the active-learning gain on σ_h (eq. 9).
-        query_floor: γ_c, the smallest query probability.
-        max_policy_points: dictionary budget per action dimension; when full, every correction replaces.
-        max_human_points: the human model's budget per action dimension; when full, the nearest is replaced.
-        rebuild_tolerance: GPC-NS only: refactorise a GP when a weight has drifted by more than this relative
-            amount since its kernel was last set (0 follows Alg. 2, line 12 to the letter: every correction).
+
+@dataclass(frozen=True)
+class GPCConfig(Settings):
+    """Hyper-parameters of GPC; the paper's Table II gives them per task (see ``gpc.presets``).
+
+    Each field declares its constraint and meaning where it is defined (``gpc.settings``); ``validate`` checks
+    them all, and ``gpc teach --help-settings`` lists them.
     """
 
-    policy_variance: float = 0.01
-    policy_lengthscale: float = 0.7
-    policy_nu: float = 1.5
-    policy_noise: float = 1e-3
-    human_variance: float = 0.7
-    human_lengthscale: float = 0.1
-    human_noise: float = 0.1
-    constant_rate: float = 0.01
-    adaptive_rate: bool = True
-    fixed_rate: float = 0.4
-    scaling: str = "custom"
-    policy_weights: tuple[float, ...] | None = None
-    human_weights: tuple[float, ...] | None = None
-    sparsify: bool = True
-    threshold: float = 0.5
-    query_gain: float = 1.0
-    query_floor: float = 0.01
-    max_policy_points: int = 3000
-    max_human_points: int = 5000
-    rebuild_tolerance: float = 0.05
+    policy_variance: float = setting(0.01, _POSITIVE, "c_p, the signal variance σ²_m of the policy's Matérn kernel")
+    policy_lengthscale: float = setting(0.7, _POSITIVE, "l_p, the policy's length-scale (on inputs scaled by the "
+                                        "weights)")
+    # ν beyond 100 overflows the Bessel-function form of the Matérn kernel (it is then the SE kernel anyway).
+    policy_nu: float = setting(1.5, Real(0.0, 100.0, low_open=True), "ν_p, the Matérn smoothness")
+    policy_noise: float = setting(1e-3, _POSITIVE, "σ_n of the policy GP; small, so that the policy passes "
+                                  "through its dictionary")
+    human_variance: float = setting(0.7, _POSITIVE, "c_h, the signal variance of the human model's SE kernel")
+    human_lengthscale: float = setting(0.1, _POSITIVE, "l_h, the human model's length-scale")
+    human_noise: float = setting(0.1, _POSITIVE, "σ_n of the human model: how much one correction at z lowers "
+                                 "σ_h there")
+    constant_rate: float = setting(0.01, _RATE, "c_r, the constant part of the adaptive learning rate "
+                                   "r = σ_p + σ_h + c_r (eq. 8)")
+    adaptive_rate: bool = setting(True, Boolean(), "use the ALR; false uses fixed_rate (the paper's ablation)")
+    fixed_rate: float = setting(0.4, _RATE, "r_c, the constant learning rate used when adaptive_rate is false "
+                                "(what --no-alr uses)")
+    scaling: str = setting("custom", Options(("custom", "normalized")),
+                           "custom (GPC-CS, fixed weights) or normalized (GPC-NS, running standard deviations)")
+    policy_weights: tuple[float, ...] | None = setting(None, _WEIGHTS, "GPC-CS weights w per state dimension "
+                                                       "(null: all ones)")
+    human_weights: tuple[float, ...] | None = setting(None, _WEIGHTS, "GPC-CS weights per dimension of "
+                                                      "z = (state..., action_j) (null: all ones)")
+    sparsify: bool = setting(True, Boolean(), "apply Alg. 3: replace the nearest entry when σ_p is below the "
+                             "threshold")
+    threshold: float = setting(0.5, _RATE, "σ_thres as a fraction of the policy's prior σ (the paper: ½·√σ²_m)")
+    query_gain: float = setting(1.0, _RATE, "c_a, the active-learning gain on σ_h (eq. 9)")
+    query_floor: float = setting(0.01, Real(0.0, 1.0), "γ_c, the smallest active-learning query probability")
+    max_policy_points: int = setting(3000, Integer(1), "dictionary budget per action dimension; when full, every "
+                                     "correction replaces")
+    max_human_points: int = setting(5000, Integer(1), "the human model's budget per action dimension; when full, "
+                                    "the nearest point is replaced")
+    rebuild_tolerance: float = setting(0.05, _RATE, "GPC-NS only: refactorise a GP when a weight has drifted by "
+                                       "more than this relative amount (0: every correction, as Alg. 2, line 12)")
 
-    def __post_init__(self) -> None:
-        positive = (
-            "policy_variance", "policy_lengthscale", "policy_nu", "policy_noise",
-            "human_variance", "human_lengthscale", "human_noise",
-        )
-        numeric = (*positive, "constant_rate", "fixed_rate", "threshold", "query_gain", "query_floor",
-                   "rebuild_tolerance", "max_policy_points", "max_human_points")
-        for name in numeric:
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float | np.number):
-                raise ValueError(f"GPCConfig.{name} must be a number, got {value!r}")
-        for name in positive:
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"GPCConfig.{name} must be a positive number, got {value!r}")
-        for name in ("constant_rate", "fixed_rate", "threshold", "query_gain", "query_floor", "rebuild_tolerance"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value >= 0):
-                raise ValueError(f"GPCConfig.{name} must be a non-negative number, got {value!r}")
-        if self.scaling not in ("custom", "normalized"):
-            raise ValueError(f"GPCConfig.scaling must be 'custom' or 'normalized', got {self.scaling!r}")
-        for name in ("max_policy_points", "max_human_points"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"GPCConfig.{name} must be at least 1, got {getattr(self, name)!r}")
-        for name in ("policy_weights", "human_weights"):
-            value = getattr(self, name)
-            if value is not None:
-                object.__setattr__(self, name, tuple(float(v) for v in value))
-
-    def replace(self, **changes: Any) -> GPCConfig:
-        """A copy with some fields changed (unknown names are an error that lists the known ones)."""
-        return replace_config(self, "GPC", changes)
 
 
 class GPC(BoundedLearner):
     """The GPC learner for any number of action dimensions.
 
     Args:
-        config: the hyper-parameters.
-        observation_dim: the state dimension d.
-        action_low: lower action bounds ``(k,)``.
-        action_high: upper action bounds ``(k,)``.
-        env_id: the environment the learner is for (stored in its policy file, checked when loaded).
+        config: the hyper-parameters; the other arguments are ``BoundedLearner``'s.
 
     Attributes:
         policies: one ``OnlineGP`` per action dimension over states: the policy P_j (read-only use).
@@ -129,16 +87,10 @@ class GPC(BoundedLearner):
         corrections: how many corrections (steps with any h ≠ 0) the learner has taken.
     """
 
-    def __init__(
-        self,
-        config: GPCConfig,
-        observation_dim: int,
-        action_low: np.ndarray,
-        action_high: np.ndarray,
-        env_id: str = "",
-    ) -> None:
-        super().__init__(observation_dim, action_low, action_high, env_id)
-        self.config = config
+    config: GPCConfig
+
+    def _setup(self) -> None:
+        config = self.config
         k, d = self.action_dim, self.observation_dim
         policy_w = self._weights(config.policy_weights, d, "policy_weights")
         human_w = self._weights(config.human_weights, d + 1, "human_weights")
@@ -153,8 +105,8 @@ class GPC(BoundedLearner):
         self.policies = tuple(OnlineGP(self._policy_kernel(), config.policy_noise) for _ in range(k))
         self.human_models = tuple(OnlineGP(self._human_kernel(j), config.human_noise) for j in range(k))
         self.name = "gpc-ns" if config.scaling == "normalized" else "gpc"
-        self.last_update: Update | None = None
-        self.corrections = 0
+
+    has_gp_maps = True
 
     @property
     def threshold(self) -> float:
@@ -164,6 +116,14 @@ class GPC(BoundedLearner):
     def dictionary_size(self) -> int:
         """Points in the policy dictionaries, summed over action dimensions."""
         return sum(len(p) for p in self.policies)
+
+    def learning_rate_range(self) -> tuple[float, float]:
+        """[c_r, √c_p + √c_h + c_r] with the ALR (σ_p and σ_h never exceed their priors), [r_c, r_c] without."""
+        cfg = self.config
+        if not cfg.adaptive_rate:
+            return float(cfg.fixed_rate), float(cfg.fixed_rate)
+        top = math.sqrt(cfg.policy_variance) + math.sqrt(cfg.human_variance) + cfg.constant_rate
+        return float(cfg.constant_rate), float(top)
 
     # ------------------------------------------------------------------ the algorithm
     def act(self, state: np.ndarray) -> Action:

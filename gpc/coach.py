@@ -14,7 +14,6 @@ which is what makes COACH hard to set up beyond a few dimensions (the paper's Lu
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections import deque
 from collections.abc import Callable
@@ -24,15 +23,11 @@ from typing import Any
 
 import numpy as np
 
-from gpc.learner import (
-    Action,
-    BoundedLearner,
-    PolicyFileError,
-    Update,
-    replace_config,
-)
+from gpc.learner import BoundedLearner, PolicyFileError
+from gpc.protocols import Action, Update
+from gpc.settings import Boolean, Integer, Options, Real, SettingError, Settings, Vector, replace, setting
 
-__all__ = ["COACH_PRESETS", "FEATURE_MAPS", "MAX_FEATURES", "Coach", "CoachConfig", "make_coach"]
+__all__ = ["FEATURE_MAPS", "MAX_FEATURES", "Coach", "CoachConfig", "default_config"]
 
 MAX_FEATURES = 1_000_000
 """The largest grid a ``CoachConfig`` accepts: θ and ψ take 16 bytes per feature and action dimension."""
@@ -55,105 +50,62 @@ FEATURE_MAPS: dict[str, tuple[Callable[[np.ndarray], np.ndarray], int | None]] =
 (None: any, and D = d). Named, not callables, so that a config stays serialisable."""
 
 
-@dataclass(frozen=True)
-class CoachConfig:
-    """Hyper-parameters of COACH: the RBF grid and the three rates of Alg. 1 (see ``COACH_PRESETS``).
+_RATE = Real(0.0, None)
 
-    Attributes:
-        centers_per_dim: RBF centres along each grid coordinate; the grid has their product of features.
-        low: the first centre along each grid coordinate (the grid's lower extent).
-        high: the last centre along each grid coordinate (a coordinate with one centre has it midway).
-        width: σ of the Gaussian memberships as a multiple of the centre spacing (COACH-gym: 1), one value
-            for all coordinates or one per coordinate. Narrow RBFs learn locally, wide ones generalise.
-        error_magnitude: e, the policy learning rate: the size of the assumed action error (Alg. 1, line 11),
-            in action units.
-        human_rate: β, the human model's learning rate (Alg. 1, line 8).
-        constant_rate: c_c, the constant part of the learning rate α = |H| + c_c (Alg. 1, line 10).
-        max_rate: the cap on α (COACH-gym caps it at 1).
-        rate_from_updated_model: False (Alg. 1): α uses H(s) as computed on line 7, before the human model's
-            update; True: α uses H(s) recomputed after it, as COACH-gym does. They differ by β·(h − H)·‖φ‖².
-        credit_assignment: how many recent steps a correction is credited to (0: off, the paper's setting:
-            only the corrected state). When on, the feature vector in the update is the uniform average of
-            φ over those steps, modelling a teacher who reacts to what happened a moment ago (COACH's credit
-            assigner; COACH-gym averages the 10 steps before the 5 most recent ones).
-        credit_delay: how many of the most recent steps the credited window skips (the human's reaction
-            delay in steps): the window is steps t − delay − credit_assignment + 1 … t − delay, t being the
-            corrected step. COACH-gym's credit assigner is ``credit_assignment=10, credit_delay=5``.
-        to_features: the name of a map in ``FEATURE_MAPS`` from observations to grid coordinates:
-            "identity" or "pendulum_angle" (Pendulum-v1's (cos θ, sin θ, θ̇) → (θ, θ̇)).
+
+@dataclass(frozen=True)
+class CoachConfig(Settings):
+    """Hyper-parameters of COACH: the RBF grid and the three rates of Alg. 1 (presets in ``gpc.presets``).
+
+    Each field declares its constraint and meaning (``gpc.settings``); ``__post_init__`` adds the checks that
+    span fields (one value per grid coordinate, low < high, the grid's size).
     """
 
-    centers_per_dim: tuple[int, ...] = (5,)
-    low: tuple[float, ...] = (-1.0,)
-    high: tuple[float, ...] = (1.0,)
-    width: float | tuple[float, ...] = 1.0
-    error_magnitude: float = 1.0
-    human_rate: float = 0.3
-    constant_rate: float = 0.05
-    max_rate: float = 1.0
-    rate_from_updated_model: bool = False
-    credit_assignment: int = 0
-    credit_delay: int = 0
-    to_features: str = "identity"
+    centers_per_dim: tuple[int, ...] = setting((5,), Vector(Integer(1)), "RBF centres along each grid coordinate; "
+                                               "the grid has their product of features")
+    low: tuple[float, ...] = setting((-1.0,), Vector(Real()), "the first centre along each grid coordinate")
+    high: tuple[float, ...] = setting((1.0,), Vector(Real()), "the last centre along each grid coordinate (a "
+                                      "coordinate with one centre has it midway)")
+    width: float | tuple[float, ...] = setting(
+        1.0, Vector(Real(0.0, None, low_open=True), scalar=True),
+        "σ of the Gaussian memberships as a multiple of the centre spacing (COACH-gym: 1), one value or one per "
+        "coordinate; narrow RBFs learn locally, wide ones generalise")
+    error_magnitude: float = setting(1.0, _RATE, "e, the policy learning rate: the size of the assumed action "
+                                     "error in action units (Alg. 1, line 11)")
+    human_rate: float = setting(0.3, _RATE, "β, the human model's learning rate (Alg. 1, line 8)")
+    constant_rate: float = setting(0.05, _RATE, "c_c, the constant part of the learning rate α = |H| + c_c "
+                                   "(Alg. 1, line 10)")
+    max_rate: float = setting(1.0, Real(0.0, None, low_open=True), "the cap on α (COACH-gym caps it at 1)")
+    rate_from_updated_model: bool = setting(
+        False, Boolean(), "false (Alg. 1): α uses H(s) from line 7, before the human model's update; true: H(s) "
+        "recomputed after it, as COACH-gym does (they differ by β·(h − H)·‖φ‖²)")
+    credit_assignment: int = setting(
+        0, Integer(0), "how many recent steps a correction is credited to (0: off, the paper's setting); when on, "
+        "φ in the update is the average over those steps (COACH's credit assigner; COACH-gym uses 10)")
+    credit_delay: int = setting(
+        0, Integer(0), "how many of the most recent steps the credited window skips (the reaction delay in steps; "
+        "COACH-gym uses 5): the window is steps t − delay − credit_assignment + 1 … t − delay")
+    to_features: str = setting("identity", Options(tuple(FEATURE_MAPS)),
+                               "the map from observations to grid coordinates: identity, or pendulum_angle "
+                               "(Pendulum-v1's (cos θ, sin θ, θ̇) → (θ, θ̇))")
 
     def __post_init__(self) -> None:
-        # Accept lists (a config read back from JSON) and store tuples, so that configs compare and hash.
-        try:
-            centers = tuple(_integer(v) for v in np.atleast_1d(self.centers_per_dim).tolist())
-            low = tuple(float(v) for v in np.atleast_1d(self.low).tolist())
-            high = tuple(float(v) for v in np.atleast_1d(self.high).tolist())
-        except (TypeError, ValueError) as exc:
-            raise ValueError(
-                f"CoachConfig: centers_per_dim, low and high must be sequences of numbers ({exc})"
-            ) from exc
-        if not (len(centers) == len(low) == len(high)) or not centers:
-            raise ValueError(
+        super().__post_init__()
+        centers, low, high = self.centers_per_dim, self.low, self.high
+        if not (len(centers) == len(low) == len(high)):
+            raise SettingError(
                 "CoachConfig.centers_per_dim, low and high need one value per grid coordinate, got "
                 f"{len(centers)}, {len(low)} and {len(high)} values"
             )
-        for d, (n, lo, hi) in enumerate(zip(centers, low, high, strict=True)):
-            if n < 1:
-                raise ValueError(f"CoachConfig.centers_per_dim[{d}] must be at least 1, got {n}")
-            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-                raise ValueError(f"CoachConfig: grid coordinate {d} needs finite low < high, got {lo} and {hi}")
-        width: float | tuple[float, ...]
-        if np.ndim(self.width) == 0:
-            width = float(self.width)
-            widths: tuple[float, ...] = (width,)
-        else:
-            width = widths = tuple(float(v) for v in self.width)
-            if len(widths) != len(centers):
-                raise ValueError(
-                    f"CoachConfig.width needs one value or one per grid coordinate ({len(centers)}), got {len(widths)}"
-                )
-        if not all(math.isfinite(w) and w > 0 for w in widths):
-            raise ValueError(f"CoachConfig.width must be positive, got {self.width!r}")
-        for name, value in (("centers_per_dim", centers), ("low", low), ("high", high), ("width", width)):
-            object.__setattr__(self, name, value)
-        for name in ("error_magnitude", "human_rate", "constant_rate", "max_rate"):
-            value = getattr(self, name)
-            number = _real(value)
-            if number is None or number < 0 or (name == "max_rate" and number == 0):
-                kind = "positive" if name == "max_rate" else "non-negative"
-                raise ValueError(f"CoachConfig.{name} must be a {kind} number, got {value!r}")
-            object.__setattr__(self, name, number)
-        for name in ("credit_assignment", "credit_delay"):
-            value = getattr(self, name)
-            try:
-                steps = _integer(value)
-            except (TypeError, ValueError) as exc:
-                raise ValueError(f"CoachConfig.{name} must be a whole number of steps, got {value!r}") from exc
-            if steps < 0:
-                raise ValueError(f"CoachConfig.{name} must be zero or more steps, got {steps}")
-            object.__setattr__(self, name, steps)
-        flag = self.rate_from_updated_model
-        if not isinstance(flag, bool | np.bool_):
-            raise ValueError(f"CoachConfig.rate_from_updated_model must be True or False, got {flag!r}")
-        object.__setattr__(self, "rate_from_updated_model", bool(flag))
-        if self.to_features not in FEATURE_MAPS:
-            raise ValueError(f"CoachConfig.to_features must be one of {sorted(FEATURE_MAPS)}, got {self.to_features!r}")
+        for d, (lo, hi) in enumerate(zip(low, high, strict=True)):
+            if not lo < hi:
+                raise SettingError(f"CoachConfig: grid coordinate {d} needs low < high, got {lo} and {hi}")
+        if isinstance(self.width, tuple) and len(self.width) != len(centers):
+            raise SettingError(
+                f"CoachConfig.width needs one value or one per grid coordinate ({len(centers)}), got {len(self.width)}"
+            )
         if self.feature_count > MAX_FEATURES:
-            raise ValueError(
+            raise SettingError(
                 f"a COACH grid of {' × '.join(map(str, centers))} = {self.feature_count:,} features exceeds the limit "
                 f"of {MAX_FEATURES:,}: the grid grows exponentially with the state dimension; use fewer "
                 "centres per dimension (centers_per_dim=...) or GPC, which needs no grid"
@@ -169,37 +121,13 @@ class CoachConfig:
         """N, the number of RBF centres (features): the product of ``centers_per_dim``."""
         return math.prod(self.centers_per_dim)
 
-    def replace(self, **changes: Any) -> CoachConfig:
-        """A copy with some fields changed (unknown names are an error that lists the known ones)."""
-        return replace_config(self, "COACH", changes)
-
-
-def _real(value: Any) -> float | None:
-    """``value`` as a finite float, or None."""
-    if isinstance(value, bool | str):
-        return None
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        return None
-    return number if math.isfinite(number) else None
-
-
-def _integer(value: Any) -> int:
-    if isinstance(value, bool) or not float(value).is_integer():
-        raise ValueError(f"{value!r} is not a whole number")
-    return int(value)
 
 
 class Coach(BoundedLearner):
     """The COACH learner (Alg. 1) for any number of action dimensions, with the contract of ``gpc.agent.GPC``.
 
     Args:
-        config: the hyper-parameters.
-        observation_dim: the state dimension d.
-        action_low: lower action bounds ``(k,)``.
-        action_high: upper action bounds ``(k,)``.
-        env_id: the environment the learner is for (stored in its policy file).
+        config: the hyper-parameters; the other arguments are ``BoundedLearner``'s.
 
     Attributes:
         centers: the RBF centres along each grid coordinate, one ``(n_d,)`` array per coordinate; feature i is
@@ -212,16 +140,10 @@ class Coach(BoundedLearner):
 
     name = "coach"
 
-    def __init__(
-        self,
-        config: CoachConfig,
-        observation_dim: int,
-        action_low: np.ndarray,
-        action_high: np.ndarray,
-        env_id: str = "",
-    ) -> None:
-        super().__init__(observation_dim, action_low, action_high, env_id)
-        self.config = config
+    config: CoachConfig
+
+    def _setup(self) -> None:
+        config = self.config
         self._to_features, needs = FEATURE_MAPS[config.to_features]
         grid_input = self.observation_dim if needs is None else needs
         if needs is not None and self.observation_dim != needs:
@@ -248,12 +170,14 @@ class Coach(BoundedLearner):
         k, n = self.action_dim, config.feature_count
         self.policy_weights = np.zeros((k, n))
         self.human_weights = np.zeros((k, n))
-        self.last_update: Update | None = None
-        self.corrections = 0
         window = config.credit_delay + config.credit_assignment if config.credit_assignment else 0
         self._trace: deque[np.ndarray] = deque(maxlen=max(window, 1))
         self._last_state: np.ndarray | None = None
         self._last_features: np.ndarray | None = None
+
+    def learning_rate_range(self) -> tuple[float, float]:
+        """[min(c_c, cap), cap]: α = min(|H(s)| + c_c, max_rate) (Alg. 1, line 10)."""
+        return min(self.config.constant_rate, self.config.max_rate), self.config.max_rate
 
     def dictionary_size(self) -> int:
         """Policy weights: RBF centres × action dimensions.
@@ -308,8 +232,8 @@ class Coach(BoundedLearner):
     def new_episode(self) -> None:
         """Forget the recent steps that credit assignment spreads a correction over.
 
-        The teaching loop does not call this; without it the first steps of an episode credit the last ones of
-        the previous episode (at most ``credit_delay + credit_assignment`` steps).
+        The teaching loop calls this at every episode's start, so that the first steps of an episode never
+        credit the last ones of the previous episode.
         """
         self._trace.clear()
         self._last_state = self._last_features = None
@@ -427,55 +351,39 @@ class Coach(BoundedLearner):
         return np.mean(window, axis=0)
 
 
-# Presets: the grid a careful user would lay out for each task, over the region the reference controller's
-# episodes visit. The rates are shared: narrow RBFs (σ = ½ spacing), β = 0.5, c_c = 0.2; e is the action range
-# (¾ of it on the pendulum). They come from a small oracle sweep (γ = 0.05 and 0.2, 2–3 seeds); COACH-gym's
-# σ = 1 spacing, e = 1 and c_c = 0.05 spread each correction so thinly (‖φ‖² ≈ 0.08 on the 15 × 15 grid) that
-# the pendulum is still at about -1000 after 30 episodes. Measured with the oracle, no erroneous feedback, mean
-# evaluation return over 10 fresh episodes per seed: pendulum -262 (γ = 0.05) and -159 (γ = 0.2) after 30
-# episodes (3 seeds); cart-pole 110 after 10 episodes and 200 on every seed after 20 (γ = 0.05); lunar lander
-# 107 after 50 episodes (γ = 0.2, 2 seeds; the heuristic pilot scores 283).
-COACH_PRESETS: dict[str, CoachConfig] = {
-    # 15 × 15 over angle θ ∈ [-π, π] × angular velocity θ̇ ∈ [-8, 8] (the whole reachable state space):
-    # 225 features.
-    "pendulum": CoachConfig(
-        centers_per_dim=(15, 15), low=(-math.pi, -8.0), high=(math.pi, 8.0), width=0.5,
-        error_magnitude=3.0, human_rate=0.5, constant_rate=0.2, to_features="pendulum_angle",
-    ),
-    # COACH-gym's 4⁴ grid over (x, ẋ, θ, θ̇), with extents covering the states the task allows (cart ±2.4 m,
-    # pole ±0.7 rad = the 40° limit) rather than COACH-gym's narrow ones: 256 features.
-    "cartpole": CoachConfig(
-        centers_per_dim=(4, 4, 4, 4), low=(-2.4, -2.0, -0.7, -2.0), high=(2.4, 2.0, 0.7, 2.0), width=0.5,
-        error_magnitude=2.0, human_rate=0.5, constant_rate=0.2,
-    ),
-    # (x, y, ẋ, ẏ, angle, angular velocity, left leg, right leg): 3 centres on each continuous coordinate over
-    # the region a landing visits (a little wider than the heuristic pilot's), 2 on each leg contact (0 or 1):
-    # 3⁶ · 2² = 2,916 features. Finer grids learn more slowly from the same feedback: with 4 centres per
-    # coordinate (16,384 features) ‖φ‖² is 6× smaller, and so is what one correction changes where it is given.
-    "lunarlander": CoachConfig(
-        centers_per_dim=(3, 3, 3, 3, 3, 3, 2, 2),
-        low=(-1.0, 0.0, -1.0, -1.5, -0.6, -1.0, 0.0, 0.0),
-        high=(1.0, 1.5, 1.0, 0.5, 0.6, 1.0, 1.0, 1.0),
-        width=0.5, error_magnitude=2.0, human_rate=0.5, constant_rate=0.2,
-    ),
-}
-
 _DEFAULT_CENTERS = 5
 _UNBOUNDED = 1e6  # observation bounds this large (gymnasium's float32 max for "unbounded") are not an extent
 
 
-def make_coach(spec: Any, env: Any, **overrides: Any) -> Coach:
-    """Build COACH for an environment: from ``COACH_PRESETS[spec.name]``, or a default grid.
+def default_config(env: Any, name: str = "", **overrides: Any) -> CoachConfig:
+    """A COACH grid for an environment without a preset, checked for what COACH needs of the env.
 
-    The default grid has 5 centres per observation dimension over the observation space's bounds where they
-    are finite (and below 1e6 in magnitude), over [-1, 1] elsewhere, with the "identity" feature map.
+    The grid has 5 centres per observation dimension over the observation space's bounds where they are
+    finite (and below 1e6 in magnitude), over [-1, 1] elsewhere, with the "identity" feature map.
 
     Args:
-        spec: the env's ``EnvSpec`` (only ``spec.name`` is read).
         env: a gymnasium env with a flat ``Box`` observation space and a ``Box`` action space.
-        **overrides: fields of ``CoachConfig`` to change.
+        name: the env's name, for messages.
+        **overrides: fields of ``CoachConfig`` to change (checked before the default grid is built, which they
+            may be there to shrink).
     """
-    name = str(getattr(spec, "name", spec))
+    check_env_spaces(env, name)
+    observations = env.observation_space
+    for key in overrides:
+        if key not in CoachConfig.__dataclass_fields__:
+            replace(CoachConfig(), {key: overrides[key]})  # raises the error that lists the known settings
+    lows, highs = [], []
+    for lo, hi in zip(np.asarray(observations.low, dtype=np.float64), np.asarray(observations.high, dtype=np.float64),
+                      strict=True):
+        bounded = math.isfinite(lo) and math.isfinite(hi) and max(abs(lo), abs(hi)) < _UNBOUNDED and lo < hi
+        lows.append(float(lo) if bounded else -1.0)
+        highs.append(float(hi) if bounded else 1.0)
+    default = {"centers_per_dim": (_DEFAULT_CENTERS,) * len(lows), "low": tuple(lows), "high": tuple(highs)}
+    return CoachConfig(**{**default, **overrides})
+
+
+def check_env_spaces(env: Any, name: str = "") -> None:
+    """Refuse an environment whose states are not a flat Box (COACH's grid) or whose actions are not a Box."""
     observations = getattr(env, "observation_space", None)
     obs_low = getattr(observations, "low", None)
     if obs_low is None or np.ndim(obs_low) != 1:
@@ -486,18 +394,3 @@ def make_coach(spec: Any, env: Any, **overrides: Any) -> Coach:
     actions = getattr(env, "action_space", None)
     if getattr(actions, "low", None) is None:
         raise ValueError(f"COACH corrects continuous actions and needs a Box action space; {name} has {actions}")
-    unknown = set(overrides) - {f.name for f in dataclasses.fields(CoachConfig)}
-    if unknown:  # checked before building a default grid, which the overrides may be there to shrink
-        replace_config(CoachConfig(), "COACH", overrides)
-    if name in COACH_PRESETS:
-        config = COACH_PRESETS[name].replace(**overrides)
-    else:
-        lows, highs = [], []
-        for lo, hi in zip(np.asarray(obs_low, dtype=np.float64), np.asarray(observations.high, dtype=np.float64),
-                          strict=True):
-            bounded = math.isfinite(lo) and math.isfinite(hi) and max(abs(lo), abs(hi)) < _UNBOUNDED and lo < hi
-            lows.append(float(lo) if bounded else -1.0)
-            highs.append(float(hi) if bounded else 1.0)
-        default = {"centers_per_dim": (_DEFAULT_CENTERS,) * len(lows), "low": tuple(lows), "high": tuple(highs)}
-        config = CoachConfig(**{**default, **overrides})
-    return Coach(config, int(np.size(obs_low)), actions.low, actions.high, env_id=name)

@@ -1,4 +1,4 @@
-"""The benchmark environments and a preset per (environment, learner): the paper's Table II in code.
+"""The benchmark environments: how to make each one and how the dashboard draws it (presets: ``gpc.presets``).
 
 ``pendulum`` is gymnasium's ``Pendulum-v1``, ``cartpole`` the continuous Cart-Pole of the COACH code
 (registered here as ``gpc/ContinuousCartPole-v0``), ``lunarlander`` gymnasium's ``LunarLander-v3`` with
@@ -18,8 +18,6 @@ from dataclasses import dataclass, field
 import gymnasium as gym
 import numpy as np
 
-from gpc.agent import GPC, GPCConfig
-
 __all__ = [
     "CARTPOLE_ID",
     "ENVS",
@@ -27,7 +25,6 @@ __all__ = [
     "UnknownEnvironment",
     "UnsupportedEnvironment",
     "make_env",
-    "make_learner",
     "resolve",
 ]
 
@@ -68,8 +65,6 @@ class EnvSpec:
         name: the short name used on the command line.
         gym_id: the gymnasium id.
         make_kwargs: keyword arguments for ``gymnasium.make``.
-        presets: learner name → ``GPCConfig`` (the tuned defaults).
-        paper_presets: learner name → ``GPCConfig`` with the paper's Table II values and unit weights.
         view_labels: names (with units) of the view coordinates the maps are drawn in.
         action_labels: a name per action dimension.
         slice_base: the view coordinates at which the dimensions off the slice are held (None: zeros). The
@@ -85,8 +80,6 @@ class EnvSpec:
     name: str
     gym_id: str
     make_kwargs: dict = field(default_factory=dict)
-    presets: dict[str, GPCConfig] = field(default_factory=dict)
-    paper_presets: dict[str, GPCConfig] = field(default_factory=dict)
     view_labels: tuple[str, ...] = ()
     action_labels: tuple[str, ...] = ()
     slice_base: tuple[float, ...] | None = None
@@ -97,75 +90,11 @@ class EnvSpec:
     reference_return: str = ""
     description: str = ""
 
-    def config(self, learner: str, variant: str = "tuned") -> GPCConfig:
-        """The preset for ``learner`` ("gpc" or "gpc-ns"), tuned or as in the paper."""
-        table = self.presets if variant == "tuned" else self.paper_presets
-        if learner not in table:
-            raise ValueError(f"no {variant} preset for learner {learner!r} on {self.name}; have {sorted(table)}")
-        return table[learner]
-
-
-# Table II of the paper: (c_h, l_h, c_p, l_p, ν_p, c_r) per task and scaling.
-_TABLE_II = {
-    ("pendulum", "gpc"): (0.7, 0.1, 0.01, 0.7, 0.5, 0.01),
-    ("pendulum", "gpc-ns"): (0.45, 0.1, 0.03, 0.5, 1.5, 0.02),
-    ("cartpole", "gpc"): (0.01, 0.2, 0.01, 0.2, 1.5, 0.02),
-    ("cartpole", "gpc-ns"): (0.08, 0.5, 1e-3, 0.7, 1.5, 0.05),
-    ("lunarlander", "gpc"): (0.01, 0.2, 0.01, 0.4, 1.5, 0.02),
-    ("lunarlander", "gpc-ns"): (0.08, 0.2, 1e-3, 0.6, 1.5, 0.05),
-}
-
-
-def _paper(env: str, learner: str, **extra: object) -> GPCConfig:
-    """Table II's values; the noise levels (which the table leaves open) follow its variances; then ``extra``."""
-    c_h, l_h, c_p, l_p, nu, c_r = _TABLE_II[(env, learner)]
-    return GPCConfig(
-        human_variance=c_h,
-        human_lengthscale=l_h,
-        policy_variance=c_p,
-        policy_lengthscale=l_p,
-        policy_nu=nu,
-        constant_rate=c_r,
-        policy_noise=0.01 * math.sqrt(c_p),
-        human_noise=0.1 * math.sqrt(c_h),
-        scaling="normalized" if learner == "gpc-ns" else "custom",
-    ).replace(**extra)
-
-
-def _both(env: str) -> dict[str, GPCConfig]:
-    return {learner: _paper(env, learner) for learner in ("gpc", "gpc-ns")}
-
-
-# Typical magnitudes of each observation during a good episode: the GPC-CS weights. Dividing by these,
-# rather than by the observation space's range, keeps the kernel about as wide as the region the states
-# really visit; a kernel far wider makes σ_p small everywhere, so sparsification replaces nearly every
-# correction and the dictionary (and learning) stalls.
-_LUNAR_WEIGHTS = (0.5, 1.0, 0.5, 0.5, 0.3, 0.3, 1.0, 1.0)
-# Cart-Pole: widths roughly matching how much each state must change to move the reference's action by one
-# unit (3.6, 1.9, 0.22, 0.83); Table II's l_p = 0.2 on raw states is far narrower along x and ẋ than that.
-_CARTPOLE_WEIGHTS = (4.0, 4.0, 0.1, 0.5)
-
-# Tuned presets: what changed from Table II and why (measured with benchmarks/learning.py; see the README).
-# - Pendulum: the reference is bang-bang (±2 while swinging up); c_h 1.5 and c_r 0.3 lift the rate from
-#   ≈0.8 to ≈1.5 so one or two corrections reach full torque; weight 2 on θ̇ widens the kernel along its
-#   ±8 range; threshold 0.3 replaces less often, so a flipped correction overwrites fewer good entries.
-# - Cart-Pole: the widths above, ν 0.5, l_p 0.8, c_h 0.2 (rate ≈0.2 → ≈0.5), c_r 0.05, threshold 0.25.
-# - Lunar Lander: the rate was barely above the 5 % dead-zone (0.15 against δ = 0.1); c_r 0.1 and
-#   c_h 0.05 raise it to ≈0.3, and l_p 0.8 lets each correction cover more of the state space.
-_TUNED = {
-    "pendulum": dict(policy_weights=(1.0, 1.0, 2.0), human_variance=1.5, constant_rate=0.3, threshold=0.3),
-    "cartpole": dict(policy_weights=_CARTPOLE_WEIGHTS, human_weights=(*_CARTPOLE_WEIGHTS, 1.0),
-                     policy_lengthscale=0.8, policy_nu=0.5, human_variance=0.2, constant_rate=0.05, threshold=0.25),
-    "lunarlander": dict(policy_weights=_LUNAR_WEIGHTS, human_weights=(*_LUNAR_WEIGHTS, 1.0), constant_rate=0.1,
-                        human_variance=0.05, policy_lengthscale=0.8),
-}
 
 ENVS: dict[str, EnvSpec] = {
     "pendulum": EnvSpec(
         name="pendulum",
         gym_id="Pendulum-v1",
-        presets={"gpc": _paper("pendulum", "gpc", **_TUNED["pendulum"]), "gpc-ns": _paper("pendulum", "gpc-ns")},
-        paper_presets=_both("pendulum"),
         view_labels=("angle θ [rad]", "angular velocity dθ/dt [rad/s]"),
         action_labels=("torque",),
         slice_dims=(0, 1),
@@ -178,8 +107,6 @@ ENVS: dict[str, EnvSpec] = {
     "cartpole": EnvSpec(
         name="cartpole",
         gym_id=CARTPOLE_ID,
-        presets={"gpc": _paper("cartpole", "gpc", **_TUNED["cartpole"]), "gpc-ns": _paper("cartpole", "gpc-ns")},
-        paper_presets=_both("cartpole"),
         view_labels=("cart position x [m]", "cart velocity dx/dt [m/s]", "pole angle θ [rad]",
                      "pole angular velocity dθ/dt [rad/s]"),
         action_labels=("force a (×10 N)",),
@@ -192,11 +119,6 @@ ENVS: dict[str, EnvSpec] = {
         name="lunarlander",
         gym_id="LunarLander-v3",
         make_kwargs={"continuous": True},
-        presets={
-            "gpc": _paper("lunarlander", "gpc", **_TUNED["lunarlander"]),
-            "gpc-ns": _paper("lunarlander", "gpc-ns"),
-        },
-        paper_presets=_both("lunarlander"),
         view_labels=("x position", "y position", "x velocity", "y velocity", "angle [rad]",
                      "angular velocity", "left leg contact", "right leg contact"),
         action_labels=("main engine", "lateral engine"),
@@ -271,47 +193,3 @@ def make_env(spec: EnvSpec | str, render_mode: str | None = None) -> gym.Env:
             f"{spec.gym_id} has observations of type {env.observation_space}; GPC needs a flat Box of states"
         )
     return env
-
-
-def make_learner(
-    name: str, env: gym.Env | str, variant: str = "tuned", **overrides: object
-) -> GPC:
-    """Build ``gpc``, ``gpc-ns`` or ``coach`` for an environment, from its preset or from defaults.
-
-    Args:
-        name: the learner: "gpc" (custom scaling), "gpc-ns" (normalized scaling) or "coach".
-        env: a gymnasium env (or our name / a gymnasium id, made and closed here).
-        variant: "tuned" (our presets) or "paper" (Table II with unit weights).
-        **overrides: fields of the learner's config to change.
-    """
-    if isinstance(env, str):
-        made = make_env(env)
-        try:
-            return make_learner(name, made, variant, **overrides)
-        finally:
-            made.close()
-    if not isinstance(env.action_space, gym.spaces.Box):
-        raise UnsupportedEnvironment(
-            f"this environment has a {type(env.action_space).__name__} action space; GPC needs a Box"
-        )
-    gym_id = env.spec.id if env.spec is not None else ""
-    spec = resolve(gym_id) if gym_id else EnvSpec(name="custom", gym_id="")
-    env_name = spec.name
-    if name == "coach":
-        from gpc.coach import make_coach
-
-        return make_coach(spec, env, **overrides)  # type: ignore[return-value]
-    if name not in ("gpc", "gpc-ns"):
-        raise ValueError(f"unknown learner {name!r}: use gpc, gpc-ns or coach")
-    table = spec.presets if variant == "tuned" else spec.paper_presets
-    if variant not in ("tuned", "paper"):
-        raise ValueError(f"unknown preset variant {variant!r}: use tuned or paper")
-    # Without a preset: GPC-NS needs no per-task tuning; GPC-CS falls back to unit weights.
-    default = GPCConfig(scaling="normalized" if name == "gpc-ns" else "custom")
-    config = table.get(name, default)
-    config = config.replace(**overrides) if overrides else config
-    space = env.action_space
-    obs_dim = int(np.prod(env.observation_space.shape))
-    if config.policy_weights is not None and len(config.policy_weights) != obs_dim:
-        raise ValueError(f"policy_weights has {len(config.policy_weights)} values, {env_name} has {obs_dim} states")
-    return GPC(config, obs_dim, space.low, space.high, env_id=env_name)

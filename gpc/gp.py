@@ -44,11 +44,11 @@ _SMALL_BATCH = 8
 _GRID_REFRESH_EVERY = 256
 # Tracked grids keep W in float32. Its entries below this magnitude are stored as 0 (each adds < 1e-30 to Σ W²,
 # far below float32's resolution): then no product of two stored values is subnormal (< 1.2e-38). The squared
-# exponential's far tails otherwise fill W with tiny values, and products that underflow are ~100× slower
-# (a 70 × 220 × 2048 product: 79 ms instead of 0.6 ms).
+# exponential's far tails otherwise fill W with tiny values, and products that underflow into subnormal floats
+# run far slower (the README's results give the measurement).
 _FLUSH32 = 1e-15
 # Appends between two reads of a grid are replayed one by one while the extra passes over W that this costs,
-# (b − 1)·N·M entries, stay below this (≈ 0.25 ms of memory traffic); beyond it as one matrix product.
+# (b − 1)·N·M entries, cost less than the batched product's numpy calls; beyond it as one matrix product.
 _ONE_BY_ONE = 1 << 21
 
 
@@ -516,7 +516,7 @@ class TrackedGrid:
         if inv_ls is not None and (b - 1) * n0 * M <= _ONE_BY_ONE:
             # One append (the common case: a read after every correction), or a few on a small grid: the new
             # row of W is (k(x, X*) − W[:n]ᵀl) / d, the kernel row in one compiled pass and the product in
-            # BLAS. The batched form below reads W once for all of them but costs ~0.25 ms in numpy calls.
+            # BLAS. The batched form below reads W once for all of them but pays for several numpy calls.
             for _, x, l_vec, d, n in adds:
                 k = self._K[self._new_slot()] if self.with_mean else np.empty(M)
                 kernel_row(self.inputs, x, inv_ls, gp.kernel.code, float(gp.kernel.variance), k)

@@ -20,8 +20,8 @@ __all__ = ["UNDERFLOW", "Kernel", "Matern", "SquaredExponential"]
 # Covariances below UNDERFLOW·σ² are returned as 0. They change no prediction (by less than 1e-150 of its
 # scale), but multiplied together in a solve they underflow into subnormal floats, which cost about a
 # hundred times a normal operation. A squared exponential gives them between inputs more than 26
-# length-scales apart (r² > 690): the Pendulum human model (length-scale 0.1, θ̇ spanning ±8) had 615
-# in its factor, and its solve took 43 µs instead of 11.
+# length-scales apart (r² > 690), as the Pendulum human model (length-scale 0.1, θ̇ spanning ±8) does;
+# the README's results give what they cost.
 UNDERFLOW = 1e-150
 
 

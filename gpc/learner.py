@@ -1,110 +1,73 @@
-"""What every learner (GPC, GPC-NS, COACH) shares: its results, its contract and its policy files."""
+"""What every learner (GPC, GPC-NS, COACH) shares: its bounds, its input checks and its policy files.
+
+The contract itself (``Learner``, ``Action``, ``Update``) is in ``gpc.protocols``; which learners there are, and
+how a policy file is loaded back, is in ``gpc.registry``.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import zipfile
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import numpy as np
 
+from gpc.protocols import Update
+
 __all__ = [
     "FORMAT_VERSION",
-    "Action",
     "BoundedLearner",
-    "Learner",
     "PolicyFileError",
-    "Update",
-    "load_learner",
     "read_policy_file",
-    "replace_config",
     "write_policy_file",
 ]
 
 FORMAT_VERSION = 1
 
 
-@dataclass(frozen=True)
-class Action:
-    """What a learner does in a state. Every field has one entry per action dimension ``(k,)``.
-
-    Attributes:
-        action: the action sent to the environment, clipped to its bounds.
-        policy_std: σ_p(s), the policy's uncertainty (NaN where a learner has no such notion).
-        human_std: σ_h(s, a), the human model's uncertainty at the action taken (NaN where not applicable).
-        query_probability: the active-learning probability c_a·σ_h + γ_c of asking for feedback.
-    """
-
-    action: np.ndarray
-    policy_std: np.ndarray
-    human_std: np.ndarray
-    query_probability: np.ndarray
-
-
-@dataclass(frozen=True)
-class Update:
-    """What a correction did, per action dimension ``(k,)``; dimensions without feedback hold NaN / False / -1.
-
-    Attributes:
-        rate: the learning rate r used (Alg. 2, line 8).
-        replaced: True where the new dictionary entry replaced the nearest one (Alg. 3), False where appended.
-        index: the entry's index in the policy dictionary after the update.
-        target: the corrected action a + r·h that entered the dictionary.
-    """
-
-    rate: np.ndarray
-    replaced: np.ndarray
-    index: np.ndarray
-    target: np.ndarray
-
-
-@runtime_checkable
-class Learner(Protocol):
-    """The contract between the teaching loop and any learner."""
-
-    name: str
-    action_low: np.ndarray
-    action_high: np.ndarray
-
-    def act(self, state: np.ndarray) -> Action:
-        """The action in ``state`` and the uncertainties that go with it."""
-        ...
-
-    def correct(self, state: np.ndarray, action: np.ndarray, h: np.ndarray) -> Update:
-        """Learn from feedback h ∈ {-1, 0, +1}ᵏ on ``action`` taken in ``state``."""
-        ...
-
-    def save(self, path: str | Path) -> None:
-        """Write the learner to a ``.npz`` policy file."""
-        ...
-
-    def dictionary_size(self) -> int:
-        """The number of points in the policy's dictionary (summed over action dimensions)."""
-        ...
-
-
 class BoundedLearner:
-    """What every learner keeps about its environment: its id, the state dimension and the action bounds.
+    """What every learner keeps: its settings, its environment's id, the state dimension and the action bounds.
+
+    A learner builds its models in ``_setup``, which the constructor calls once these are set.
 
     Args:
+        config: the learner's settings (a frozen dataclass).
         observation_dim: the state dimension d.
         action_low: lower action bounds ``(k,)``.
         action_high: upper action bounds ``(k,)``.
         env_id: the environment the learner is for (stored in its policy file, checked when loaded).
     """
 
-    def __init__(self, observation_dim: int, action_low: np.ndarray, action_high: np.ndarray, env_id: str = "") -> None:
+    has_gp_maps = False
+
+    def __init__(self, config: Any, observation_dim: int, action_low: np.ndarray, action_high: np.ndarray,
+                 env_id: str = "") -> None:
+        self.config = config
         self.env_id = env_id
         self.observation_dim = int(observation_dim)
         self.action_low = np.asarray(action_low, dtype=np.float64).reshape(-1)
         self.action_high = np.asarray(action_high, dtype=np.float64).reshape(-1)
-        if self.action_low.shape != self.action_high.shape or np.any(self.action_low >= self.action_high):
-            raise ValueError(f"action bounds must satisfy low < high, got {self.action_low} and {self.action_high}")
+        if (self.action_low.shape != self.action_high.shape
+                or not np.all(np.isfinite(self.action_low) & np.isfinite(self.action_high))
+                or np.any(self.action_low >= self.action_high)):
+            raise ValueError(
+                f"action bounds must be finite with low < high, got {self.action_low} and {self.action_high}"
+            )
         # The bounds as Python floats, for per-step arithmetic that numpy scalars would slow down.
         self._bounds = list(zip(self.action_low.tolist(), self.action_high.tolist(), strict=True))
+        self.last_update: Update | None = None
+        self.corrections = 0
+        self._setup()
+
+    def _setup(self) -> None:
+        """Build the learner's models from ``self.config`` (each learner has its own)."""
+        raise NotImplementedError
+
+    def new_episode(self) -> None:
+        """An episode starts; a learner whose corrections reach back over recent steps forgets them here."""
 
     @property
     def action_dim(self) -> int:
@@ -115,6 +78,8 @@ class BoundedLearner:
         s = np.asarray(state, dtype=np.float64).reshape(-1)
         if s.size != self.observation_dim:
             raise ValueError(f"expected a state of dimension {self.observation_dim}, got one of dimension {s.size}")
+        if not math.isfinite(s.dot(s)) and not np.isfinite(s).all():
+            raise ValueError(f"states must be finite, got {s}")
         return s
 
     def _save_with(self, path: str | Path, arrays: dict[str, np.ndarray]) -> Path:
@@ -153,16 +118,10 @@ class BoundedLearner:
             )
         if not set(h.tolist()) <= {-1, 0, 1}:
             raise ValueError(f"feedback must be -1, 0 or +1 per action dimension, got {h}")
+        # Checked in every dimension before any model changes, so a bad value never leaves half an update.
+        if not np.isfinite(a).all():
+            raise ValueError(f"actions must be finite, got {a}")
         return s, a, h
-
-
-def replace_config(config: Any, what: str, changes: dict[str, Any]) -> Any:
-    """``dataclasses.replace`` that refuses unknown names with a list of the known ones."""
-    known = [f.name for f in dataclasses.fields(config)]
-    unknown = set(changes) - set(known)
-    if unknown:
-        raise ValueError(f"unknown {what} setting(s) {sorted(unknown)}; known: {', '.join(known)}")
-    return dataclasses.replace(config, **changes)
 
 
 class PolicyFileError(ValueError):
@@ -207,18 +166,3 @@ def read_policy_file(path: str | Path) -> tuple[dict[str, Any], dict[str, np.nda
             "re-create the policy with this version"
         )
     return header, arrays
-
-
-def load_learner(path: str | Path) -> Learner:
-    """Load a learner of any kind from its policy file."""
-    header, _ = read_policy_file(path)
-    kind = header.get("learner")
-    if kind in ("gpc", "gpc-ns"):
-        from gpc.agent import GPC
-
-        return GPC.load(path)
-    if kind == "coach":
-        from gpc.coach import Coach
-
-        return Coach.load(path)
-    raise PolicyFileError(f"{path}: unknown learner {kind!r} (expected gpc, gpc-ns or coach)")

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import gymnasium as gym
 import numpy as np
 
-from gpc.learner import Action, Learner, Update
+from gpc.protocols import Action, Learner, SessionControl, Teacher, Update
 
 __all__ = [
     "CorrectionRecord",
@@ -41,7 +41,7 @@ class SessionInfo:
 
     env: gym.Env
     learner: Learner
-    teacher: object
+    teacher: Teacher
     episodes: int
     seed: int
 
@@ -161,7 +161,7 @@ class Observer:
 def teach(
     env: gym.Env,
     learner: Learner,
-    teacher: object,
+    teacher: Teacher,
     episodes: int,
     seed: int = 0,
     observers: Sequence[Observer] = (),
@@ -174,17 +174,14 @@ def teach(
     Args:
         env: a gymnasium environment with a Box action space.
         learner: the learner (GPC, GPC-NS or COACH).
-        teacher: anything with the ``Teacher`` methods (``reset``, ``advise``).
+        teacher: the teacher (``gpc.Teacher``): it advises on every step and steers the session through its
+            ``control`` (pause, end the episode, end the session), as the keyboard's Space, Backspace and Escape do.
         episodes: how many episodes (≥ 0).
         seed: seeds every episode's reset and the teacher's generator.
         observers: receive the session's events.
         stop: polled after every step; when it returns True the session ends after that step.
         max_steps: an optional cap on each episode's length (beyond the env's own time limit).
         fps: pace the loop in real time at this many steps per second (for a person); None runs flat out.
-
-    A teacher may steer the loop through attributes: ``paused`` (wait without stepping), ``end_episode``
-    (end the current episode) and ``end_session`` (end the session as ``stop`` does), as the keyboard
-    teacher's Space, Backspace and Escape do; and ``last_sources`` names who gave each feedback.
 
     Objects that exist when the session starts are kept out of garbage collection until it ends
     (``gc.freeze`` and ``gc.unfreeze``), so that collections during the session only walk its own objects.
@@ -200,19 +197,21 @@ def teach(
     global_step = 0
     period = 1.0 / fps if fps else 0.0
 
+    control = teacher.control
+
     def should_stop() -> bool:
-        return bool((stop and stop()) or getattr(teacher, "end_session", False))
+        return bool((stop and stop()) or control.end_session)
 
     # Every step allocates small objects, and each full collection would walk every object that the imports
     # and the set-up created (over 10⁵ with Rerun and Box2D loaded). Frozen, they are left out of collections
-    # for the session (gc.freeze); a pendulum session with the dashboard spent about 10 % of its time there.
+    # for the session (gc.freeze).
     gc.freeze()
     try:
         for episode in range(episodes):
             state, _ = env.reset(seed=episode_seed(seed, episode, 0))
             teacher.reset(episode_seed(seed, episode, 1))
-            if hasattr(learner, "new_episode"):  # e.g. COACH's credit assigner must not reach into the last one
-                learner.new_episode()
+            control.end_episode = False
+            learner.new_episode()  # e.g. COACH's credit assigner must not reach into the last episode
             _emit(observers, "on_episode_start", episode, state)
             started = time.perf_counter()
             ret, t, feedback_steps = 0.0, 0, 0
@@ -222,31 +221,32 @@ def teach(
             late = 0
             deadline = time.perf_counter()
             while not done:
-                if getattr(teacher, "paused", False):
-                    stopped = _wait_while_paused(teacher, should_stop)
+                if control.paused:
+                    stopped = _wait_while_paused(control, should_stop)
                     deadline = time.perf_counter()
                     if stopped:
                         break
                 action = learner.act(state)
-                h = np.asarray(teacher.advise(state, action), dtype=int).reshape(-1)
+                feedback = teacher.advise(state, action)
+                h = np.asarray(feedback.h, dtype=int).reshape(-1)
                 update = None
+                sources: tuple[str, ...] = ()
                 if h.any():
+                    sources = tuple(feedback.sources)
                     update = learner.correct(state, action.action, h)
                     feedback_steps += 1
                     corrections += h != 0
                     rates.extend(update.rate[h != 0].tolist())
                     history.corrections.append(
                         CorrectionRecord(episode, global_step, np.array(state), action.action.copy(), h.copy(),
-                                         update.rate.copy(), tuple(getattr(teacher, "last_sources", ())))
+                                         update.rate.copy(), sources)
                     )
                 next_state, reward, terminated, truncated, _ = env.step(action.action.astype(env.action_space.dtype))
                 ret += float(reward)
                 t += 1
                 stopped = should_stop()
-                ended_by_teacher = bool(getattr(teacher, "end_episode", False))
-                done = (terminated or truncated or stopped or ended_by_teacher
+                done = (terminated or truncated or stopped or control.end_episode
                         or (max_steps is not None and t >= max_steps))
-                sources = tuple(getattr(teacher, "last_sources", ())) if h.any() else ()
                 _emit(observers, "on_step", StepEvent(episode, global_step, t - 1, np.asarray(state), action, h,
                                                       update, float(reward), np.asarray(next_state), done, sources))
                 state = next_state
@@ -292,9 +292,9 @@ def evaluate(env: gym.Env, learner: Learner, episodes: int = 10, seed: int = 10_
     return returns
 
 
-def _wait_while_paused(teacher: object, should_stop: Callable[[], bool]) -> bool:
+def _wait_while_paused(control: SessionControl, should_stop: Callable[[], bool]) -> bool:
     """Sleep while the teacher holds the session paused; True if the session was ended meanwhile."""
-    while getattr(teacher, "paused", False):
+    while control.paused:
         if should_stop():
             return True
         time.sleep(0.02)

@@ -1,7 +1,9 @@
-"""Teachers: where corrective feedback comes from (a simulated oracle, or a person on the keyboard)."""
+"""Teachers: where corrective feedback comes from (a simulated oracle, or a person on the keyboard).
 
-from teachers.base import Teacher
+Each follows ``gpc.Teacher``: ``advise(state, action)`` returns a ``gpc.Feedback``.
+"""
+
 from teachers.oracle import FeedbackSchedule, OracleTeacher, parse_schedule
 from teachers.references import REFERENCES
 
-__all__ = ["REFERENCES", "FeedbackSchedule", "OracleTeacher", "Teacher", "parse_schedule"]
+__all__ = ["REFERENCES", "FeedbackSchedule", "OracleTeacher", "parse_schedule"]

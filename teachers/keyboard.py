@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpc.learner import Action
+from gpc.protocols import Action, Feedback, SessionControl
 
 __all__ = [
     "CONTROL_KEYS",
@@ -184,7 +184,7 @@ class KeyboardTeacher:
         listen: start pynput's listener (False for tests that feed ``press``/``release`` directly).
 
     Attributes:
-        paused, end_episode, end_session: set by Space, Backspace and Escape; the loop reads them.
+        control: Space toggles ``control.paused``, Backspace sets ``end_episode`` and Escape ``end_session``.
     """
 
     def __init__(self, keymap: KeyMap, correction_hz: float = 10.0, clock=time.monotonic, listen: bool = True) -> None:
@@ -198,9 +198,7 @@ class KeyboardTeacher:
         self._by_vk: dict[int, str] = {}
         self._taps: set[str] = set()
         self._last_given: dict[int, float] = {}
-        self.paused = False
-        self.end_episode = False
-        self.end_session = False
+        self.control = SessionControl()
         self.presses = 0
         self._listener = None
         if listen:
@@ -223,11 +221,11 @@ class KeyboardTeacher:
             if name in self.keymap.bindings:
                 self._taps.add(name)
             elif name == "space":
-                self.paused = not self.paused
+                self.control.paused = not self.control.paused
             elif name == "backspace":
-                self.end_episode = True
+                self.control.end_episode = True
             elif name == "esc":
-                self.end_session = True
+                self.control.end_session = True
 
     def release(self, key: object) -> None:
         """A key went up."""
@@ -240,11 +238,9 @@ class KeyboardTeacher:
 
     # the Teacher protocol ------------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> None:
-        """A new episode: forget an episode-end request."""
-        with self._lock:
-            self.end_episode = False
+        """A new episode (the loop clears the episode-end request itself)."""
 
-    def advise(self, state: np.ndarray, action: Action) -> np.ndarray:
+    def advise(self, state: np.ndarray, action: Action) -> Feedback:
         """Feedback from the keys: a fresh press at once, a held key every ``1 / correction_hz`` seconds."""
         now = self._clock()
         with self._lock:
@@ -258,7 +254,7 @@ class KeyboardTeacher:
                 h[dim] = 0  # held: wait for the next beat
             else:
                 self._last_given[int(dim)] = now
-        return h
+        return Feedback(h, tuple("person" if v else "" for v in h.tolist()))
 
     def close(self) -> None:
         """Stop listening."""
@@ -268,47 +264,32 @@ class KeyboardTeacher:
 
 
 class MixedTeacher:
-    """An oracle teaches and a person may override it; ``last_sources`` tells who gave each feedback.
+    """An oracle teaches and a person may override it; each ``Feedback`` says who gave each dimension's.
 
     Args:
         oracle: the simulated teacher.
-        person: the keyboard teacher; where it gives feedback, it wins.
+        person: the keyboard teacher; where it gives feedback, it wins. Its keys steer the session.
     """
 
     def __init__(self, oracle: object, person: KeyboardTeacher) -> None:
         self.oracle = oracle
         self.person = person
-        self.last_sources: tuple[str, ...] = ()
-
-    @property
-    def paused(self) -> bool:
-        """The person's pause."""
-        return self.person.paused
-
-    @property
-    def end_episode(self) -> bool:
-        """The person's episode end."""
-        return self.person.end_episode
-
-    @property
-    def end_session(self) -> bool:
-        """The person's session end."""
-        return self.person.end_session
+        self.control = person.control
 
     def reset(self, seed: int | None = None) -> None:
         """Both teachers start an episode."""
         self.oracle.reset(seed)
         self.person.reset(seed)
 
-    def advise(self, state: np.ndarray, action: Action) -> np.ndarray:
+    def advise(self, state: np.ndarray, action: Action) -> Feedback:
         """The person's feedback where given, the oracle's elsewhere."""
-        from_oracle = np.asarray(self.oracle.advise(state, action), dtype=int)
-        from_person = self.person.advise(state, action)
+        from_oracle = np.asarray(self.oracle.advise(state, action).h, dtype=int)
+        from_person = self.person.advise(state, action).h
         h = np.where(from_person != 0, from_person, from_oracle)
-        self.last_sources = tuple(
+        sources = tuple(
             "person" if p else ("oracle" if o else "") for p, o in zip(from_person, from_oracle, strict=True)
         )
-        return h
+        return Feedback(h, sources)
 
     def close(self) -> None:
         """Stop the person's listener."""

@@ -11,12 +11,16 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from gpc.learner import Action
+from gpc.protocols import Action, Feedback, SessionControl
+from gpc.settings import Options, Real, check
 
 __all__ = ["FeedbackSchedule", "OracleTeacher", "parse_schedule"]
+
+_PROBABILITY = Real(0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -37,12 +41,10 @@ class FeedbackSchedule:
     horizon: float = 1.0
 
     def __post_init__(self) -> None:
-        if self.kind not in ("constant", "exponential", "linear"):
-            raise ValueError(f"feedback schedule must be constant, exponential or linear, got {self.kind!r}")
-        if not 0.0 <= self.rate <= 1.0:
-            raise ValueError(f"a feedback rate must lie in [0, 1], got {self.rate}")
-        if self.tau < 0 or self.horizon <= 0:
-            raise ValueError(f"decay parameters must be tau >= 0 and horizon > 0, got {self.tau}, {self.horizon}")
+        check("the feedback schedule", self.kind, Options(("constant", "exponential", "linear")))
+        object.__setattr__(self, "rate", check("a feedback rate", self.rate, _PROBABILITY))
+        object.__setattr__(self, "tau", check("the decay rate tau", self.tau, Real(0.0, None)))
+        object.__setattr__(self, "horizon", check("the decay horizon", self.horizon, Real(0.0, None, low_open=True)))
 
     def at(self, episode: int) -> float:
         """γ in episode ``episode`` (0-based)."""
@@ -108,14 +110,13 @@ class OracleTeacher:
         if not isinstance(feedback_rate, FeedbackSchedule):
             feedback_rate = FeedbackSchedule("constant", float(feedback_rate))
         self.schedule = feedback_rate
-        if not 0.0 <= error_rate <= 1.0:
-            raise ValueError(f"the error rate must lie in [0, 1], got {error_rate}")
-        self.error_rate = float(error_rate)
+        self.error_rate = check("the error rate", error_rate, _PROBABILITY)
         delta_arr = np.asarray(delta, dtype=np.float64)
         self.delta = delta_arr * (high - low) if delta_arr.ndim == 0 else delta_arr.reshape(-1)
-        if self.delta.shape != low.shape or np.any(self.delta < 0):
+        if self.delta.shape != low.shape or not np.all(self.delta >= 0):
             raise ValueError(f"delta must be a fraction or one non-negative value per action dimension, got {delta}")
         self.active_learning = bool(active_learning)
+        self.control = SessionControl()
         self.episode = -1
         self.wrong_actions = 0
         self.asked_probability = 0.0
@@ -129,7 +130,25 @@ class OracleTeacher:
         if seed is not None:
             self._rng = np.random.default_rng(seed)
 
-    def advise(self, state: np.ndarray, action: Action) -> np.ndarray:
+    @classmethod
+    def for_env(cls, env_name: str, env: Any, **options: Any) -> OracleTeacher:
+        """The oracle of one of our environments, with its reference controller and the env's action bounds.
+
+        Args:
+            env_name: pendulum, cartpole or lunarlander (the tasks with a reference controller).
+            env: the gymnasium env (its action space gives the bounds).
+            **options: the constructor's other arguments (``feedback_rate``, ``error_rate``, ``seed``, ...).
+        """
+        from teachers.references import REFERENCES
+
+        if env_name not in REFERENCES:
+            raise ValueError(
+                f"the oracle needs a reference controller and {env_name} has none (have: {', '.join(REFERENCES)}); "
+                "pass one through the Python API: OracleTeacher(reference=...)"
+            )
+        return cls(REFERENCES[env_name], env.action_space.low, env.action_space.high, **options)
+
+    def advise(self, state: np.ndarray, action: Action) -> Feedback:
         """H = sign(a* − a) where |a − a*| > δ, given with probability γ (or q), flipped with probability e."""
         a = np.asarray(action.action, dtype=np.float64).reshape(-1)
         target = np.asarray(self.reference(state), dtype=np.float64).reshape(-1)
@@ -145,7 +164,7 @@ class OracleTeacher:
         self.wrong_actions += int(wrong.sum())
         self.asked_probability += float(np.sum(np.clip(probability, 0.0, 1.0)[wrong]))
         h = np.where(wrong & (ask < probability), np.sign(target - a), 0.0).astype(int)
-        return np.where(flip < self.error_rate, -h, h)
+        return Feedback(np.where(flip < self.error_rate, -h, h))
 
     def close(self) -> None:
         """Nothing to release."""

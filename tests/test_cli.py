@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gpc.learner import load_learner
+from gpc.registry import load_learner
 from viz.inspect import summarize
 
 
@@ -111,7 +111,8 @@ def test_interrupt_saves_policy_and_a_valid_recording_and_exits_130(tmp_path, si
     "args, message",
     [
         (["teach", "pendulum", "--seed", "-1"], "expected a whole number ≥ 0"),
-        (["teach", "pendulum", "--set", "policy_variance=abc"], "GPCConfig.policy_variance must be a number"),
+        (["teach", "pendulum", "--set", "policy_variance=abc"],
+         "--set policy_variance must be a number > 0, got 'abc'"),
         (["evaluate", "p.npz", "--episodes", "0"], "--episodes must be at least 1"),
     ],
 )
@@ -135,7 +136,7 @@ def test_the_command_runs_blas_on_one_thread_and_respects_a_choice():
     # them, which works only if `import gpc` itself imports nothing heavy.
     probe = (
         "import sys, gpc; assert 'numpy' not in sys.modules\n"
-        "import gpc.cli, scipy.linalg\n"
+        "import gpc.app.cli, scipy.linalg\n"
         "from threadpoolctl import threadpool_info\n"
         "print(sorted({i['num_threads'] for i in threadpool_info() if i['internal_api'] == 'openblas'}))\n"
     )

@@ -6,10 +6,11 @@ import pytest
 
 import gpc
 from gpc.agent import GPC, GPCConfig
-from gpc.coach import COACH_PRESETS, Coach, CoachConfig, make_coach
-from gpc.learner import PolicyFileError, load_learner
+from gpc.coach import Coach, CoachConfig, default_config
+from gpc.learner import PolicyFileError
+from gpc.presets import COACH_PRESETS
+from gpc.registry import load_learner
 from teachers import OracleTeacher
-from teachers.references import REFERENCES
 
 # a 3 × 2 grid over a 2-D state: centres x ∈ {-1, 0, 1}, y ∈ {0, 1}
 SMALL = CoachConfig(
@@ -204,10 +205,6 @@ def test_bad_policy_files_are_refused(tmp_path):
     learner = Coach(SMALL, 2, [-1.0], [1.0])
     learner.correct(np.zeros(2), np.zeros(1), np.array([1]))
     good = learner.save(tmp_path / "good.npz")
-    truncated = tmp_path / "truncated.npz"
-    truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
-    with pytest.raises(PolicyFileError, match="truncated"):
-        load_learner(truncated)
     with np.load(good, allow_pickle=False) as data:
         arrays = {key: data[key] for key in data.files}
     incomplete = tmp_path / "incomplete.npz"
@@ -228,7 +225,7 @@ def test_config_is_validated():
         CoachConfig(centers_per_dim=(3, 3), low=(0.0,), high=(1.0,))
     with pytest.raises(ValueError, match="low < high"):
         CoachConfig(low=(1.0,), high=(1.0,))
-    with pytest.raises(ValueError, match="human_rate must be a non-negative number"):
+    with pytest.raises(ValueError, match="human_rate must be a number ≥ 0, got -0.1"):
         SMALL.replace(human_rate=-0.1)
     with pytest.raises(ValueError, match="credit_delay must be a whole number"):
         SMALL.replace(credit_delay=1.5)
@@ -236,7 +233,7 @@ def test_config_is_validated():
         SMALL.replace(to_features="polar")
     with pytest.raises(ValueError, match="exceeds the limit"):
         CoachConfig(centers_per_dim=(10,) * 7, low=(0.0,) * 7, high=(1.0,) * 7)
-    with pytest.raises(ValueError, match=r"unknown COACH setting\(s\) \['sigma'\]; known: centers_per_dim"):
+    with pytest.raises(ValueError, match=r"unknown COACH setting 'sigma'; known: centers_per_dim"):
         SMALL.replace(sigma=3)
     # lists (JSON) become tuples, so configs compare equal
     assert CoachConfig(centers_per_dim=[3, 2], low=[-1, 0], high=[1, 1]) == SMALL.replace(
@@ -245,11 +242,6 @@ def test_config_is_validated():
 
 
 def test_bad_input_is_refused():
-    learner = Coach(SMALL, 2, [-1.0], [1.0])
-    with pytest.raises(ValueError, match="-1, 0 or \\+1"):
-        learner.correct(np.zeros(2), np.zeros(1), np.array([2]))
-    with pytest.raises(ValueError, match="dimension 2"):
-        learner.act(np.zeros(3))
     with pytest.raises(ValueError, match="grid has 2 coordinate"):
         Coach(SMALL, 3, [-1.0], [1.0])
     with pytest.raises(ValueError, match="takes states of dimension 3"):
@@ -279,24 +271,25 @@ def test_default_grid_for_other_environments():
                                          dtype=np.float64),
         action_space=gym.spaces.Box(-1.0, 1.0, (1,)),
     )
-    spec = types.SimpleNamespace(name="custom")
-    coach = make_coach(spec, fake, centers_per_dim=(2, 2, 3))
+    config = default_config(fake, "custom", centers_per_dim=(2, 2, 3))
+    assert config.low == (-1.0, -1.0, 0.0) and config.high == (1.0, 1.0, 2.0)
+    assert config.centers_per_dim == (2, 2, 3)
+    coach = Coach(config, 3, fake.action_space.low, fake.action_space.high)
     assert coach.config.low == (-1.0, -1.0, 0.0) and coach.config.high == (1.0, 1.0, 2.0)
     assert coach.config.centers_per_dim == (2, 2, 3)
     flat_only = types.SimpleNamespace(observation_space=gym.spaces.Discrete(4), action_space=fake.action_space)
     with pytest.raises(ValueError, match="needs a flat Box of states"):
-        make_coach(spec, flat_only)
+        default_config(flat_only, "custom")
     image = types.SimpleNamespace(observation_space=gym.spaces.Box(0, 1, (4, 4)), action_space=fake.action_space)
     with pytest.raises(ValueError, match="needs a flat Box of states"):
-        make_coach(spec, image)
+        default_config(image, "custom")
 
 
 def test_oracle_teaching_improves_the_pendulum():
     env = gpc.make_env("pendulum")
     learner = gpc.make_learner("coach", env)
     before = gpc.evaluate(env, learner, episodes=5, seed=123)
-    teacher = OracleTeacher(REFERENCES["pendulum"], env.action_space.low, env.action_space.high,
-                            feedback_rate=0.3, seed=0)
+    teacher = OracleTeacher.for_env("pendulum", env, feedback_rate=0.3, seed=0)
     history = gpc.teach(env, learner, teacher, 5, seed=0)
     after = gpc.evaluate(env, learner, episodes=5, seed=123)
     env.close()

@@ -6,21 +6,28 @@ import numpy as np
 import pytest
 
 import gpc
+from gpc.app.sinks import Sinks, open_stream
 from gpc.envs import ENVS
 from teachers import REFERENCES, OracleTeacher
 from viz import LearnerMaps, RerunDashboard
+from viz.blueprint import make_blueprint
 from viz.inspect import read_scalars, summarize
 
 RERUN = str(Path(sys.executable).with_name("rerun"))
 
 
+def recording_to(path, learner, env_name="pendulum", **kwargs):
+    """The dashboard as `gpc teach` builds it, recording to ``path``."""
+    blueprint = make_blueprint(ENVS[env_name], learner.action_low.size, is_gp=learner.has_gp_maps)
+    return RerunDashboard(ENVS[env_name], open_stream(Sinks(save=path), blueprint), **kwargs)
+
+
 def record(tmp_path, env_name="pendulum", episodes=2, rate=0.3, max_steps=None, **kwargs):
     env = gpc.make_env(env_name, render_mode="rgb_array")
     learner = gpc.make_learner("gpc", env)
-    teacher = OracleTeacher(REFERENCES[env_name], env.action_space.low, env.action_space.high,
-                            feedback_rate=rate, seed=0)
+    teacher = OracleTeacher.for_env(env_name, env, feedback_rate=rate, seed=0)
     path = tmp_path / f"{env_name}.rrd"
-    dashboard = RerunDashboard(ENVS[env_name], path, viewer="none", frame_hz=0, **kwargs)
+    dashboard = recording_to(path, learner, env_name, frame_hz=0, **kwargs)
     history = gpc.teach(env, learner, teacher, episodes, seed=0, observers=[dashboard], max_steps=max_steps)
     env.close()
     return path, history, learner
@@ -84,8 +91,7 @@ def test_maps_equal_the_learner_evaluated_on_the_slice():
     env = gpc.make_env("cartpole")
     learner = gpc.make_learner("gpc", env)
     maps = LearnerMaps(learner, ENVS["cartpole"], size=16)
-    teacher = OracleTeacher(REFERENCES["cartpole"], env.action_space.low, env.action_space.high,
-                            feedback_rate=0.5, seed=1)
+    teacher = OracleTeacher.for_env("cartpole", env, feedback_rate=0.5, seed=1)
     gpc.teach(env, learner, teacher, 2, seed=1)
     frame = maps.frames(force_human=True)[0]
     states = maps.grid.states
@@ -171,7 +177,7 @@ def test_an_exception_mid_session_still_leaves_a_valid_recording(tmp_path):
     teacher = Failing(REFERENCES["pendulum"], env.action_space.low, env.action_space.high, feedback_rate=0.3, seed=0)
     path = tmp_path / "failed.rrd"
     with pytest.raises(RuntimeError, match="fell over"):
-        gpc.teach(env, learner, teacher, 3, seed=0, observers=[RerunDashboard(ENVS["pendulum"], path)])
+        gpc.teach(env, learner, teacher, 3, seed=0, observers=[recording_to(path, learner)])
     verify = subprocess.run([RERUN, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
     assert verify.returncode == 0, verify.stderr
     assert summarize(path)["feedback_events"] > 0
@@ -210,7 +216,7 @@ def test_without_the_alr_the_rate_map_shows_the_constant_rate():
     learner.correct(np.array([1.0, 0.0, 0.0]), np.array([0.0]), np.array([1]))
     frame = maps.frames(force_human=True)[0]
     np.testing.assert_allclose(frame.learning_rate, 0.4)
-    assert maps.max_rate() == 0.4
+    assert learner.learning_rate_range() == (0.4, 0.4)
 
 
 def test_an_env_without_a_preset_gets_a_slice_over_its_bounds():

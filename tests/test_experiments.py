@@ -1,12 +1,11 @@
 import csv
-import json
 import os
 import subprocess
 import sys
 
 import pytest
 
-from gpc import experiments as ex
+from gpc.app import studies as ex
 
 
 def reproduce(*args, cwd):
@@ -61,7 +60,7 @@ def test_tiny_reproduce_end_to_end_and_resume(tmp_path):
 def test_claims_are_judged_from_the_numbers():
     def result(study, env, learner, error, rate, final, returns, case="", lr=None):
         run = ex.Run(study, env, learner, error, rate, 0, len(returns), case=case)
-        return {"run": vars(run) if False else {**run.__dict__}, "key": run.key, "eval_return": final,
+        return {"run": {**run.__dict__}, "key": run.key, "eval_return": final,
                 "episodes": [{"return": r, "corrections": 1, "feedback_rate": 0.1, "mean_learning_rate": 0.1,
                               "normalised_learning_rate": (lr or [0.5] * len(returns))[i], "dictionary_size": 1,
                               "effective_gamma": 0.1} for i, r in enumerate(returns)]}
@@ -78,7 +77,8 @@ def test_claims_are_judged_from_the_numbers():
     assert verdicts["COACH fails on Lunar Lander (final return below the 200 that counts as solved)"] is True
     assert verdicts["GPC's learning rate decays as learning converges (first vs last 3 episodes)"] is True
     text = ex.write_summary(__import__("pathlib").Path(os.devnull), cells)
-    assert "**held**" in text and json.dumps(text)
+    assert "- **held**: GPC beats COACH in final performance on all three tasks" in text
+    assert "did NOT hold" not in text
 
 
 def test_a_failing_run_is_reported_and_the_others_are_kept(tmp_path):

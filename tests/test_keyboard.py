@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 import gpc
-from gpc.learner import Action, load_learner
+from gpc.protocols import Action, Feedback, SessionControl
+from gpc.registry import load_learner
 from teachers import REFERENCES, OracleTeacher
 from teachers.keyboard import (
     KeyboardTeacher,
@@ -107,31 +108,29 @@ def test_held_keys_correct_at_a_steady_rate_and_repeats_are_ignored():
         clock.now = step * 0.01
         if step % 3 == 0:
             teacher.press("right")  # the keyboard's auto-repeat
-        given.append(int(teacher.advise(None, action())[0]))
+        given.append(int(teacher.advise(None, action()).h[0]))
     assert given.count(1) == 3 and given[0] == 1 and set(given) <= {0, 1}
     assert teacher.presses == 1
     teacher.release("right")
-    assert teacher.advise(None, action())[0] == 0
+    assert teacher.advise(None, action()).h[0] == 0
     # a tap shorter than a step still counts, once
     teacher.press("left")
     teacher.release("left")
     clock.now += 1
-    assert teacher.advise(None, action())[0] == -1 and teacher.advise(None, action())[0] == 0
+    assert teacher.advise(None, action()).h[0] == -1 and teacher.advise(None, action()).h[0] == 0
 
 
 def test_control_keys():
     teacher = KeyboardTeacher(default_keymap("pendulum", 1), listen=False)
     teacher.press("space")
-    assert teacher.paused
+    assert teacher.control.paused
     teacher.release("space")
     teacher.press("space")
-    assert not teacher.paused
+    assert not teacher.control.paused
     teacher.press("backspace")
-    assert teacher.end_episode
-    teacher.reset()
-    assert not teacher.end_episode
+    assert teacher.control.end_episode  # the loop clears it when the next episode starts
     teacher.press("esc")
-    assert teacher.end_session
+    assert teacher.control.end_session
 
 
 def test_mixed_teacher_lets_the_person_override_and_says_who():
@@ -140,29 +139,31 @@ def test_mixed_teacher_lets_the_person_override_and_says_who():
     mixed = MixedTeacher(oracle, person)
     mixed.reset(0)
     a = Action(np.zeros(2), NAN, NAN, NAN)
-    np.testing.assert_array_equal(mixed.advise(None, a), [1, 1])
-    assert mixed.last_sources == ("oracle", "oracle")
+    feedback = mixed.advise(None, a)
+    np.testing.assert_array_equal(feedback.h, [1, 1])
+    assert feedback.sources == ("oracle", "oracle")
     person.press("left")
-    np.testing.assert_array_equal(mixed.advise(None, a), [1, -1])
-    assert mixed.last_sources == ("oracle", "person")
+    feedback = mixed.advise(None, a)
+    np.testing.assert_array_equal(feedback.h, [1, -1])
+    assert feedback.sources == ("oracle", "person")
 
 
 def test_loop_honours_pause_episode_end_and_session_end():
     class Scripted:
         def __init__(self):
-            self.paused = self.end_episode = self.end_session = False
+            self.control = SessionControl()
             self.calls = 0
 
         def reset(self, seed=None):
-            self.end_episode = False
+            pass
 
         def advise(self, state, act):
             self.calls += 1
             if self.calls == 5:
-                self.end_episode = True
+                self.control.end_episode = True
             if self.calls == 12:
-                self.end_session = True
-            return np.zeros(1, dtype=int)
+                self.control.end_session = True
+            return Feedback(np.zeros(1, dtype=int))
 
         def close(self):
             pass
@@ -230,14 +231,14 @@ def test_listener_hears_presses_holds_and_releases(xvfb, monkeypatch):
                              ("Down", "down", [-1, 0])):
             xdotool(xvfb, "keydown", key)
             assert wait_for(lambda n=name: n in teacher._held), f"{key} press not heard"
-            np.testing.assert_array_equal(teacher.advise(None, action(2)), h)
+            np.testing.assert_array_equal(teacher.advise(None, action(2)).h, h)
             time.sleep(0.01)
-            np.testing.assert_array_equal(teacher.advise(None, action(2)), h)  # still held
+            np.testing.assert_array_equal(teacher.advise(None, action(2)).h, h)  # still held
             xdotool(xvfb, "keyup", key)
             assert wait_for(lambda n=name: n not in teacher._held), f"{key} release not heard"
-            np.testing.assert_array_equal(teacher.advise(None, action(2)), [0, 0])
+            np.testing.assert_array_equal(teacher.advise(None, action(2)).h, [0, 0])
         xdotool(xvfb, "key", "Escape")
-        assert wait_for(lambda: teacher.end_session)
+        assert wait_for(lambda: teacher.control.end_session)
     finally:
         teacher.close()
 

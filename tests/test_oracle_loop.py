@@ -5,7 +5,9 @@ from gymnasium.utils.env_checker import check_env
 
 import gpc
 from gpc.envs import CARTPOLE_ID, ENVS, UnknownEnvironment, UnsupportedEnvironment, make_env, resolve
-from gpc.learner import Action
+from gpc.presets import VARIANTS, preset
+from gpc.protocols import Action
+from gpc.registry import LEARNERS
 from teachers import REFERENCES, FeedbackSchedule, OracleTeacher, parse_schedule
 
 
@@ -24,7 +26,7 @@ def test_oracle_statistics_match_their_parameters():
     reference = lambda s: np.array([1.0])  # noqa: E731
     teacher = OracleTeacher(reference, [-2.0], [2.0], feedback_rate=0.2, error_rate=0.1, seed=3)
     teacher.reset(7)
-    draws = np.array([teacher.advise(np.zeros(1), fixed_action(0.0))[0] for _ in range(40_000)])
+    draws = np.array([teacher.advise(np.zeros(1), fixed_action(0.0)).h[0] for _ in range(40_000)])
     given = draws != 0
     assert given.mean() == pytest.approx(0.2, abs=0.01)
     assert (draws[given] == -1).mean() == pytest.approx(0.1, abs=0.01)  # flipped: pointing away from a*
@@ -35,14 +37,14 @@ def test_oracle_dead_zone_and_range_fraction():
     teacher = OracleTeacher(reference, [-2.0, -1.0], [2.0, 1.0], feedback_rate=1.0, seed=0)
     np.testing.assert_allclose(teacher.delta, [0.2, 0.1])  # 5% of each range
     act = Action(np.array([0.19, 0.11]), *(np.full(2, np.nan),) * 2, np.zeros(2))
-    np.testing.assert_array_equal(teacher.advise(None, act), [0, -1])
+    np.testing.assert_array_equal(teacher.advise(None, act).h, [0, -1])
 
 
 def test_active_learning_oracle_uses_the_query_probability():
     teacher = OracleTeacher(lambda s: np.array([1.0]), [-1.0], [1.0], feedback_rate=0.0, seed=1,
                             active_learning=True)
     teacher.reset(0)
-    draws = np.array([teacher.advise(None, fixed_action(0.0))[0] for _ in range(20_000)])
+    draws = np.array([teacher.advise(None, fixed_action(0.0)).h[0] for _ in range(20_000)])
     assert (draws != 0).mean() == pytest.approx(0.3, abs=0.015)
 
 
@@ -72,8 +74,7 @@ def test_any_box_env_gets_a_default_learner():
 def _session(seed, episodes=3, env_name="pendulum", rate=0.2):
     env = gpc.make_env(env_name)
     learner = gpc.make_learner("gpc", env)
-    teacher = OracleTeacher(REFERENCES[env_name], env.action_space.low, env.action_space.high,
-                            feedback_rate=rate, error_rate=0.1, seed=seed)
+    teacher = OracleTeacher.for_env(env_name, env, feedback_rate=rate, error_rate=0.1, seed=seed)
     return env, learner, gpc.teach(env, learner, teacher, episodes, seed=seed)
 
 
@@ -93,8 +94,7 @@ def test_short_cartpole_session_clearly_improves_the_policy():
     env = gpc.make_env("cartpole")
     learner = gpc.make_learner("gpc", env)
     before = gpc.evaluate(env, learner, episodes=3).mean()
-    teacher = OracleTeacher(REFERENCES["cartpole"], env.action_space.low, env.action_space.high,
-                            feedback_rate=0.2, seed=0)
+    teacher = OracleTeacher.for_env("cartpole", env, feedback_rate=0.2, seed=0)
     gpc.teach(env, learner, teacher, 6, seed=0)
     after = gpc.evaluate(env, learner, episodes=3).mean()
     assert before < 60 and after >= 150
@@ -122,7 +122,7 @@ def test_observers_see_every_event_and_stop_ends_the_session():
 
     env = gpc.make_env("pendulum")
     learner = gpc.make_learner("gpc", env)
-    teacher = OracleTeacher(REFERENCES["pendulum"], env.action_space.low, env.action_space.high, seed=0)
+    teacher = OracleTeacher.for_env("pendulum", env, seed=0)
     rec = Recorder()
     calls = iter(range(10_000))
     history = gpc.teach(env, learner, teacher, 5, seed=0, observers=[rec], stop=lambda: next(calls) >= 250)
@@ -136,7 +136,9 @@ def test_every_benchmark_env_has_a_preset_and_a_reference(name):
     spec = ENVS[name]
     env = make_env(spec)
     obs, _ = env.reset(seed=0)
-    assert set(spec.presets) == {"gpc", "gpc-ns"} and set(spec.paper_presets) == {"gpc", "gpc-ns"}
+    for learner in LEARNERS:
+        for variant in VARIANTS:
+            assert preset(name, learner, variant) is not None, (learner, variant)
     action = REFERENCES[name](obs)
     assert env.action_space.contains(action.astype(np.float32))
     view = spec.to_view(obs[None])

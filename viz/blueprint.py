@@ -78,8 +78,8 @@ def explanation(spec: object, info: object, teacher_label: str = "") -> str:
     dims = getattr(spec, "slice_dims", (0, 1))
     u = labels[dims[0]] if labels else "state 0"
     v = labels[dims[1]] if labels else "state 1"
-    gp = hasattr(learner, "human_models")
-    cfg = getattr(learner, "config", None)
+    gp = learner.has_gp_maps
+    cfg = learner.config
     rate = (
         f"r = σ_p + σ_h + c_r with c_r = {cfg.constant_rate:g}" if gp and cfg.adaptive_rate
         else f"a constant rate r_c = {cfg.fixed_rate:g}" if gp else "COACH's |H| + c_c"

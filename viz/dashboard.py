@@ -1,7 +1,8 @@
-"""The Rerun dashboard: an observer of the teaching loop that logs every step to a recording.
+"""The Rerun dashboard: an observer of the teaching loop that logs every step into the stream it is handed.
 
-One ``log_*`` method per panel, entity paths as in DESIGN.md, styling logged once as static, and the
-blueprint built in one place (``viz.blueprint``). Logging is fire-and-forget: the loop never waits on a viewer.
+One ``log_*`` method per panel, entity paths as in the README's recording layout, styling logged once as
+static, and the blueprint built in one place (``viz.blueprint``). The entry point opens the stream and decides
+where it goes (``gpc.app.sinks``); logging is fire-and-forget: the loop never waits on a viewer.
 
 Entity paths: ``env/frame``; ``maps/{policy,policy_uncertainty,human_uncertainty,learning_rate,
 human_state_action}/a{j}``; overlays ``maps/trajectory``, ``maps/dictionary/a{j}``, ``maps/feedback/a{j}``;
@@ -12,15 +13,12 @@ human_state_action}/a{j}``; overlays ``maps/trajectory``, ``maps/dictionary/a{j}
 from __future__ import annotations
 
 import math
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import rerun as rr
 
 from gpc.loop import EpisodeRecord, History, Observer, SessionInfo, StepEvent
-from viz.blueprint import make_blueprint
 from viz.maps import LearnerMaps
 
 __all__ = ["RerunDashboard"]
@@ -36,15 +34,14 @@ class RerunDashboard(Observer):
 
     Args:
         spec: the environment's ``EnvSpec`` (names, slice, labels).
-        save: the ``.rrd`` file to write (None: no file).
-        viewer: "spawn" (the native viewer), "serve" (the web viewer on localhost) or "none".
+        rec: the recording stream to log into, its sinks already set (``gpc.app.sinks.open_stream``, or an
+            in-memory stream in tests); the dashboard closes it at the session's end.
         map_size: grid points per side of the maps.
         map_hz: the largest number of map refreshes per second of wall time (maps change only on corrections).
         frame_every: log every K-th frame of the environment.
         frame_hz: the largest number of frames per second of wall time (0: no limit); keeps fast, simulated
             sessions cheap while a session paced in real time keeps every frame.
         jpeg_quality: the frames' JPEG quality.
-        application_id: the Rerun application id.
         teacher_label: who teaches, for the explanation panel.
         keys_text: the key map, shown in a panel when a person teaches.
         frame_budget: with ``frame_hz`` > 0, the largest share of wall time that rendering frames may take
@@ -54,25 +51,20 @@ class RerunDashboard(Observer):
     def __init__(
         self,
         spec: object,
-        save: Path | None,
-        viewer: str = "none",
+        rec: rr.RecordingStream,
         map_size: int = 64,
         map_hz: float = 4.0,
         frame_every: int = 1,
         frame_hz: float = 30.0,
         jpeg_quality: int = 75,
-        application_id: str = "gpc",
         teacher_label: str = "",
         frame_budget: float = 0.03,
         keys_text: str = "",
     ) -> None:
-        if viewer not in ("spawn", "serve", "none"):
-            raise ValueError(f"viewer must be spawn, serve or none, got {viewer!r}")
         if map_size < 4 or frame_every < 1 or map_hz <= 0:
             raise ValueError("map_size must be ≥ 4, frame_every ≥ 1 and map_hz > 0")
         self.spec = spec
-        self.save = Path(save) if save is not None else None
-        self.viewer = viewer
+        self.rec = rec
         self.map_size = int(map_size)
         self.map_hz = float(map_hz)
         self.frame_every = int(frame_every)
@@ -81,11 +73,6 @@ class RerunDashboard(Observer):
         self.frame_budget = float(frame_budget)
         self.keys_text = keys_text
         self.teacher_label = teacher_label
-        # The web viewer's address (serve mode): the viewer on port 9090 reads the stream served on 9876.
-        self.url: str | None = (
-            "http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy" if viewer == "serve" else None
-        )
-        self.rec = rr.RecordingStream(application_id)
         self._maps: LearnerMaps | None = None
         self._closed = False
         self._env = None
@@ -106,30 +93,10 @@ class RerunDashboard(Observer):
 
     # ------------------------------------------------------------------ session lifecycle
     def on_session_start(self, info: SessionInfo) -> None:
-        """Open the sinks, send the blueprint and the static parts."""
+        """The static parts and the first maps."""
         self._env, self._learner = info.env, info.learner
         self._renders = getattr(info.env, "render_mode", None) == "rgb_array"
         k = info.learner.action_low.size
-        blueprint = make_blueprint(self.spec, k, is_gp=hasattr(info.learner, "human_models"),
-                                   with_keys=bool(self.keys_text))
-        sinks: list = []
-        if self.save is not None:
-            self.save.parent.mkdir(parents=True, exist_ok=True)
-            sinks.append(rr.FileSink(str(self.save)))
-        if self.viewer == "serve":
-            sinks.append(rr.GrpcServerSink())
-        elif self.viewer == "spawn":
-            # The venv's own viewer, which need not be on PATH when gpc runs as .venv/bin/gpc.
-            beside = Path(sys.executable).with_name("rerun")
-            rr.spawn(connect=False, recording=self.rec, executable_path=str(beside) if beside.exists() else None)
-            sinks.append(rr.GrpcSink())
-        if sinks:
-            self.rec.set_sinks(*sinks, default_blueprint=blueprint)
-        if self.viewer == "spawn":
-            # A native viewer restores the layout it saved last time unless told to show this one.
-            self.rec.send_blueprint(blueprint, make_active=True)
-        if self.viewer == "serve":
-            rr.serve_web_viewer(open_browser=False, connect_to="rerun+http://127.0.0.1:9876/proxy")
         self._started = time.perf_counter()
         self._feedback = [[] for _ in range(k)]
         self._maps = LearnerMaps(info.learner, self.spec, self.map_size)
@@ -287,9 +254,9 @@ class RerunDashboard(Observer):
             who = f" [{event.sources[j]}]" if j < len(event.sources) and event.sources[j] else ""
             parts.append(f"{names[j]} {'+1 (more)' if h > 0 else '−1 (less)'}{who}: a {event.action.action[j]:+.3f} → "
                          f"{update.target[j]:+.3f}, rate {update.rate[j]:.3f}, {how} #{update.index[j]}")
-        r_max = maps.max_rate()
+        r_max = self._learner.learning_rate_range()[1]
         rates = np.asarray(update.rate, dtype=np.float64)
-        normalised = rates / r_max if np.isfinite(r_max) and r_max > 0 else rates
+        normalised = rates / r_max if r_max > 0 else rates
         text = f"episode {event.episode} step {event.t}: " + "; ".join(parts)
         self._corrections.append((event.step, event.episode, time.perf_counter() - self._started, text, normalised))
 
@@ -351,20 +318,20 @@ class RerunDashboard(Observer):
         maps = self._maps
         learner = self._learner
         frames = maps.frames(force_human=force)
-        r_max = maps.max_rate()
-        cfg = getattr(learner, "config", None)
+        low_rate, r_max = learner.learning_rate_range()
+        if low_rate == r_max:  # a constant rate (the ablation's r_c): a scale from 0 keeps the map legible
+            low_rate = 0.0
         for j, frame in enumerate(frames):
             lo, hi = float(learner.action_low[j]), float(learner.action_high[j])
             self.rec.log(f"maps/policy/a{j}", rr.DepthImage(frame.policy, colormap="CyanToYellow",
                                                             depth_range=(lo, hi)))
-            if frame.human_std is not None and cfg is not None:
-                p_max = float(np.sqrt(cfg.policy_variance))
-                h_max = float(np.sqrt(cfg.human_variance))
+            if frame.human_std is not None:
+                p_max = learner.policies[j].kernel.prior_std
+                h_max = learner.human_models[j].kernel.prior_std
                 self.rec.log(f"maps/policy_uncertainty/a{j}", rr.DepthImage(frame.policy_std, colormap="Viridis",
                                                                             depth_range=(0.0, p_max)))
                 self.rec.log(f"maps/human_uncertainty/a{j}", rr.DepthImage(frame.human_std, colormap="Viridis",
                                                                            depth_range=(0.0, h_max)))
-                low_rate = cfg.constant_rate if cfg.adaptive_rate else 0.0
                 self.rec.log(f"maps/learning_rate/a{j}", rr.DepthImage(frame.learning_rate, colormap="Inferno",
                                                                        depth_range=(low_rate, r_max)))
                 self.rec.log(f"maps/human_state_action/a{j}", rr.DepthImage(
@@ -385,10 +352,9 @@ class RerunDashboard(Observer):
 
     # ------------------------------------------------------------------ helpers
     def _dictionary_states(self, j: int) -> np.ndarray | None:
-        policies = getattr(self._learner, "policies", None)
-        if policies is None:
+        if not self._learner.has_gp_maps:
             return None
-        return np.asarray(policies[j].inputs)
+        return np.asarray(self._learner.policies[j].inputs)
 
     def _action_names(self, k: int) -> list[str]:
         labels = tuple(getattr(self.spec, "action_labels", ()) or ())
@@ -407,7 +373,7 @@ class RerunDashboard(Observer):
 
 
 def _time_columns(steps: tuple, episodes: tuple, wall: tuple) -> list[rr.TimeColumn]:
-    """The three timelines of a batch of rows, as numpy arrays (Python sequences convert about 20× slower)."""
+    """The three timelines of a batch of rows, as numpy arrays (Python sequences convert far slower)."""
     return [rr.TimeColumn("step", sequence=np.array(steps, dtype=np.int64)),
             rr.TimeColumn("episode", sequence=np.array(episodes, dtype=np.int64)),
             rr.TimeColumn("wall", duration=np.array(wall, dtype=np.float64))]

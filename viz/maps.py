@@ -89,7 +89,7 @@ class LearnerMaps:
         view_dim = np.asarray(spec.to_view(np.zeros((1, obs_dim)))).shape[1]
         self.grid = SliceGrid(spec, view_dim, size)
         self.k = learner.action_low.size
-        self.is_gp = hasattr(learner, "policies") and hasattr(learner, "human_models")
+        self.is_gp = bool(learner.has_gp_maps)
         self.human_budget = float(human_budget)
         self._coarse = self.grid.coarse_index()
         self._human_cache: list[np.ndarray | None] = [None] * self.k
@@ -126,15 +126,6 @@ class LearnerMaps:
                 self.learner.policies[j].untrack(line)
                 self.learner.human_models[j].untrack(sa)
         self._tracked = []
-
-    def max_rate(self) -> float:
-        """The largest possible learning rate: √c_p + √c_h + c_r with the ALR, r_c without (the maps' scale)."""
-        cfg = getattr(self.learner, "config", None)
-        if cfg is None or not self.is_gp:
-            return float("nan")
-        if not cfg.adaptive_rate:
-            return float(cfg.fixed_rate)
-        return float(np.sqrt(cfg.policy_variance) + np.sqrt(cfg.human_variance) + cfg.constant_rate)
 
     def frames(self, force_human: bool = False) -> list[MapFrame]:
         """The maps of every action dimension now."""

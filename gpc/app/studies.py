@@ -11,7 +11,8 @@
 Every run is one seeded teaching session followed by a no-feedback evaluation of the final policy; each is
 stored as JSON under ``OUT/runs/`` as soon as it finishes, so an interrupted sweep resumes where it stopped.
 ``write_outputs`` turns the runs into ``episodes.csv`` and ``summary.md`` (with a line per paper claim);
-``viz.curves`` writes ``curves.rrd``.
+``viz.curves`` writes ``curves.rrd``. ``oracle_session`` (one seeded session with the oracle, then a no-feedback
+evaluation) is what every run, and the learning benchmark, does.
 """
 
 from __future__ import annotations
@@ -19,18 +20,25 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
-import math
 import multiprocessing
-import os
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-__all__ = ["STUDIES", "Run", "SweepError", "plan", "run_sweep", "summarize_runs", "write_outputs"]
+from gpc._threads import one_blas_thread
+from gpc.envs import make_env
+from gpc.loop import EpisodeRecord, History, Observer, StepEvent, evaluate, teach
+from gpc.protocols import Action, Feedback, Learner, Teacher
+from gpc.registry import make_learner
+from teachers import FeedbackSchedule, OracleTeacher
+
+__all__ = ["STUDIES", "Run", "SessionResult", "SweepError", "oracle_session", "plan", "run_sweep", "summarize_runs",
+           "write_outputs"]
 
 
 class SweepError(RuntimeError):
@@ -151,63 +159,116 @@ def follow_up(runs: list[Run], results: dict[str, dict]) -> list[Run]:
     return out
 
 
+@dataclass(frozen=True)
+class SessionResult:
+    """What one oracle session produced: the taught learner, its history and its evaluation."""
+
+    learner: Learner
+    history: History
+    eval_returns: np.ndarray
+    seconds: float
+
+
+def oracle_session(
+    env_name: str,
+    learner_name: str,
+    *,
+    feedback_rate: float,
+    error_rate: float,
+    seed: int,
+    episodes: int,
+    eval_episodes: int,
+    eval_seed: int,
+    variant: str = "tuned",
+    overrides: dict[str, Any] | None = None,
+    active_learning: bool = False,
+    feedback_rates: tuple[float, ...] = (),
+    observers: Callable[[Teacher], list[Observer]] | None = None,
+) -> SessionResult:
+    """Teach one seeded session with the oracle, then evaluate the final policy without feedback.
+
+    Args:
+        env_name: the environment.
+        learner_name: a registered learner.
+        feedback_rate: γ.
+        error_rate: e.
+        seed: seeds the session (env, teacher).
+        episodes: how many episodes to teach.
+        eval_episodes: how many no-feedback episodes to evaluate on.
+        eval_seed: the evaluation episodes' seed.
+        variant: "tuned" or "paper" presets.
+        overrides: learner settings on top of the preset.
+        active_learning: the oracle asks with the learner's query probability.
+        feedback_rates: a feedback rate per episode instead of γ (the ablation's iii and iv).
+        observers: given the oracle, the observers to attach.
+    """
+    env = make_env(env_name)
+    try:
+        learner = make_learner(learner_name, env, variant=variant, **(overrides or {}))
+        oracle = OracleTeacher.for_env(env_name, env, feedback_rate=feedback_rate, error_rate=error_rate, seed=seed,
+                                       active_learning=active_learning)
+        teacher: Teacher = _PerEpisodeRate(oracle, feedback_rates) if feedback_rates else oracle
+        started = time.perf_counter()
+        history = teach(env, learner, teacher, episodes, seed=seed,
+                        observers=observers(oracle) if observers else ())
+        returns = evaluate(env, learner, eval_episodes, seed=eval_seed)
+        return SessionResult(learner, history, returns, time.perf_counter() - started)
+    finally:
+        env.close()
+
+
+class _Rates(Observer):
+    """Per episode: the mean normalised learning rate (r over its largest value) and the effective γ."""
+
+    def __init__(self, oracle: OracleTeacher) -> None:
+        self.oracle = oracle
+        self.per_episode: list[float] = []
+        self.gamma: list[float] = []
+        self._sum = self._n = 0.0
+
+    def on_step(self, event: StepEvent) -> None:
+        if event.update is not None:
+            r = event.update.rate[np.isfinite(event.update.rate)]
+            self._sum += float(np.sum(r))
+            self._n += r.size
+
+    def on_episode_end(self, record: EpisodeRecord) -> None:
+        self.per_episode.append(self._sum / self._n if self._n else float("nan"))
+        self._sum = self._n = 0.0
+        wrong = self.oracle.wrong_actions
+        self.gamma.append(self.oracle.asked_probability / wrong if wrong else float("nan"))
+
+
 def execute(run: Run) -> dict:
     """Teach and evaluate one run (in a worker process)."""
-    import gpc
-    from gpc.loop import EpisodeRecord, Observer
-    from teachers import REFERENCES, FeedbackSchedule, OracleTeacher
+    rates: list[_Rates] = []
 
-    env = gpc.make_env(run.env)
-    learner = gpc.make_learner(run.learner, env, variant=run.preset, **dict(run.overrides))
-    rate: float | FeedbackSchedule = run.feedback_rate
-    teacher = OracleTeacher(REFERENCES[run.env], env.action_space.low, env.action_space.high,
-                            feedback_rate=rate, error_rate=run.error_rate, seed=run.seed,
-                            active_learning=run.active_learning)
-    if run.feedback_rates:
-        teacher = _PerEpisodeRate(teacher, run.feedback_rates)
+    def observers(oracle: OracleTeacher) -> list[Observer]:
+        rates.append(_Rates(oracle))
+        return rates
 
-    oracle = teacher.oracle if isinstance(teacher, _PerEpisodeRate) else teacher
-
-    class Rates(Observer):
-        """Per episode: the mean normalised learning rate (r over its largest value) and the effective γ."""
-
-        def __init__(self) -> None:
-            self.per_episode: list[float] = []
-            self.gamma: list[float] = []
-            self._sum = self._n = 0.0
-
-        def on_step(self, event) -> None:
-            if event.update is not None:
-                r = event.update.rate[np.isfinite(event.update.rate)]
-                self._sum += float(np.sum(r))
-                self._n += r.size
-
-        def on_episode_end(self, record: EpisodeRecord) -> None:
-            self.per_episode.append(self._sum / self._n if self._n else float("nan"))
-            self._sum = self._n = 0.0
-            wrong = oracle.wrong_actions
-            self.gamma.append(oracle.asked_probability / wrong if wrong else float("nan"))
-
-    rates = Rates()
-    started = time.perf_counter()
-    history = gpc.teach(env, learner, teacher, run.episodes, seed=run.seed, observers=[rates])
-    eval_returns = gpc.evaluate(env, learner, EVAL_EPISODES, seed=100_000 + run.seed)
-    env.close()
-    r_max = _max_rate(learner)
+    result = oracle_session(
+        run.env, run.learner, feedback_rate=run.feedback_rate, error_rate=run.error_rate, seed=run.seed,
+        episodes=run.episodes, eval_episodes=EVAL_EPISODES, eval_seed=100_000 + run.seed, variant=run.preset,
+        overrides=dict(run.overrides), active_learning=run.active_learning, feedback_rates=run.feedback_rates,
+        observers=observers,
+    )
+    r_max = result.learner.learning_rate_range()[1]
+    per_episode, gamma = rates[0].per_episode, rates[0].gamma
     return {
         "run": asdict(run),
         "key": run.key,
-        "seconds": time.perf_counter() - started,
-        "eval_return": float(np.mean(eval_returns)),
-        "eval_returns": eval_returns.tolist(),
+        "seconds": result.seconds,
+        "eval_return": float(np.mean(result.eval_returns)),
+        "eval_returns": result.eval_returns.tolist(),
         "episodes": [
             {
                 "episode": e.episode, "return": e.ret, "corrections": int(e.corrections.sum()),
                 "feedback_rate": e.feedback_rate, "mean_learning_rate": e.mean_rate,
-                "normalised_learning_rate": rates.per_episode[i] / r_max if r_max else float("nan"),
-                "dictionary_size": e.dictionary_size, "effective_gamma": rates.gamma[i],
+                "normalised_learning_rate": per_episode[i] / r_max if r_max else float("nan"),
+                "dictionary_size": e.dictionary_size, "effective_gamma": gamma[i],
             }
-            for i, e in enumerate(history.episodes)
+            for i, e in enumerate(result.history.episodes)
         ],
     }
 
@@ -215,35 +276,21 @@ def execute(run: Run) -> dict:
 class _PerEpisodeRate:
     """An oracle whose feedback rate follows a list, one value per episode (the ablation's iii and iv)."""
 
-    def __init__(self, oracle: object, rates: tuple[float, ...]) -> None:
+    def __init__(self, oracle: OracleTeacher, rates: tuple[float, ...]) -> None:
         self.oracle = oracle
         self.rates = rates
+        self.control = oracle.control
 
     def reset(self, seed: int | None = None) -> None:
-        from teachers import FeedbackSchedule
-
         self.oracle.reset(seed)
         episode = min(max(self.oracle.episode, 0), len(self.rates) - 1)
         self.oracle.schedule = FeedbackSchedule("constant", min(max(self.rates[episode], 0.0), 1.0))
 
-    def advise(self, state, action):
+    def advise(self, state: np.ndarray, action: Action) -> Feedback:
         return self.oracle.advise(state, action)
 
     def close(self) -> None:
         self.oracle.close()
-
-
-def _max_rate(learner: object) -> float:
-    cfg = learner.config
-    if hasattr(cfg, "policy_variance"):
-        if not cfg.adaptive_rate:
-            return float(cfg.fixed_rate)
-        return float(math.sqrt(cfg.policy_variance) + math.sqrt(cfg.human_variance) + cfg.constant_rate)
-    return 1.0  # COACH's α = |H| + c_c is capped at 1
-
-
-def _init_worker() -> None:
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
 def run_sweep(
@@ -272,14 +319,13 @@ def run_sweep(
         progress(done, len(runs), None)
     if not todo:
         return results
-    # Spawned workers start with one BLAS thread each: on 2 cores, oversubscription costs 10–50×.
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = "1"
+    # Spawned workers inherit one BLAS thread each: on 2 cores, oversubscription costs many times over.
+    one_blas_thread(force=True)
     context = multiprocessing.get_context("spawn")
     # Long runs first, so that the last minutes are not spent waiting on one Lunar Lander run.
     todo.sort(key=lambda r: -(r.episodes * {"lunarlander": 10, "pendulum": 2}.get(r.env, 1)))
     failures: list[str] = []
-    with ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=context, initializer=_init_worker) as pool:
+    with ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=context) as pool:
         futures = {pool.submit(execute, run): run for run in todo}
         try:
             for future in as_completed(futures):

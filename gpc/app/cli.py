@@ -1,0 +1,119 @@
+"""The ``gpc`` command: teach, evaluate, inspect, screenshot, reproduce and envs.
+
+gpc teach ENV [--learner gpc|gpc-ns|coach] [--teacher oracle|keyboard|mixed] [--episodes N] ...
+gpc evaluate POLICY.npz [--episodes N] [--seed S] [--json]
+gpc inspect RECORDING.rrd [--json]
+gpc screenshot RECORDING.rrd [--out DIR]
+gpc reproduce robustness|learning-rate|active-learning|all [--seeds N] ...
+gpc envs [--json]
+"""
+
+from __future__ import annotations
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+from collections.abc import Callable, Sequence  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+import gpc.app  # noqa: F401  (one BLAS thread, before numpy loads)
+from gpc.app.common import EXIT_INTERRUPTED, EXIT_USAGE, CLIError  # noqa: E402
+from gpc.app.teach import add_evaluate, add_teach, cmd_evaluate, cmd_teach  # noqa: E402
+from gpc.envs import ENVS, make_env  # noqa: E402
+from gpc.presets import preset  # noqa: E402
+
+__all__ = ["build_parser", "main"]
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line and exit code 2, as for every other bad input
+        self.exit(EXIT_USAGE, f"gpc: error: {message} (see `{self.prog} --help`)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every subcommand."""
+    from gpc.app.recordings import add_inspect, add_screenshot
+    from gpc.app.reproduce import add_reproduce
+
+    parser = _Parser(prog="gpc", description="Gaussian Process Coach: teach a controller with corrections.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    add_teach(sub)
+    add_evaluate(sub)
+    add_reproduce(sub)
+    add_screenshot(sub)
+    add_inspect(sub)
+    envs = sub.add_parser("envs", help="list the environments, presets and reference controllers")
+    envs.add_argument("--json", action="store_true", help="print the list as JSON")
+    return parser
+
+
+def cmd_envs(args: argparse.Namespace) -> int:
+    """``gpc envs``."""
+    rows = []
+    for spec in ENVS.values():
+        env = make_env(spec)
+        cfg = preset(spec.name, "gpc")
+        rows.append({
+            "name": spec.name, "gym_id": spec.gym_id, "description": spec.description,
+            "states": int(np.prod(env.observation_space.shape)), "actions": int(env.action_space.shape[0]),
+            "reference": spec.reference_return,
+            "preset_gpc": {k: getattr(cfg, k) for k in (
+                "policy_variance", "policy_lengthscale", "policy_nu", "human_variance", "human_lengthscale",
+                "constant_rate", "policy_weights")},
+            "map": [spec.view_labels[i] for i in spec.slice_dims] if spec.view_labels else [],
+        })
+        env.close()
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    for r in rows:
+        p = r["preset_gpc"]
+        print(f"{r['name']:12s} {r['gym_id']}: {r['description']}")
+        print(f"{'':12s} {r['states']} states, {r['actions']} action(s); reference controller: {r['reference']}")
+        print(f"{'':12s} gpc preset: c_p={p['policy_variance']} l_p={p['policy_lengthscale']} ν={p['policy_nu']} "
+              f"c_h={p['human_variance']} l_h={p['human_lengthscale']} c_r={p['constant_rate']} "
+              f"weights={p['policy_weights']}")
+        print(f"{'':12s} maps over: {' × '.join(r['map'])}\n")
+    print("Any other gymnasium id with a Box action space works too (gpc-ns needs no tuning).")
+    return 0
+
+
+def _command(name: str) -> Callable[[argparse.Namespace], int]:
+    # Commands that need Rerun's readers or the studies load them only when they run.
+    if name in ("inspect", "screenshot"):
+        from gpc.app import recordings
+
+        return getattr(recordings, f"cmd_{name}")
+    if name == "reproduce":
+        from gpc.app.reproduce import cmd_reproduce
+
+        return cmd_reproduce
+    return COMMANDS[name]
+
+
+COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "teach": cmd_teach,
+    "evaluate": cmd_evaluate,
+    "envs": cmd_envs,
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``gpc`` console script."""
+    args = build_parser().parse_args(argv)
+    try:
+        return _command(args.command)(args)
+    except CLIError as exc:
+        print(f"gpc: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("gpc: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:  # e.g. `gpc inspect FILE | head`
+        sys.stderr.close()
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,171 @@
+"""What the commands share: argument types, errors, exit codes, signals, and the env, learner and teacher.
+
+Each is built from the command line here, once for every command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import signal
+import sys
+from types import FrameType
+from typing import Any
+
+from gpc.envs import EnvSpec, UnknownEnvironment, UnsupportedEnvironment, make_env, resolve
+from gpc.learner import PolicyFileError
+from gpc.protocols import Learner, Teacher
+from gpc.registry import LEARNERS, load_learner, make_learner
+from gpc.settings import SettingError, parse_setting
+
+__all__ = [
+    "EXIT_INTERRUPTED",
+    "EXIT_USAGE",
+    "CLIError",
+    "StopFlag",
+    "count",
+    "has_display",
+    "learner_for",
+    "oracle_for",
+    "probability",
+    "resolve_env",
+    "setting_pair",
+    "teacher_for",
+]
+
+EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130
+
+
+class CLIError(Exception):
+    """A problem with the user's input: printed as one line, exit code 2."""
+
+
+def probability(text: str) -> float:
+    """An argument in [0, 1]."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}") from None
+    if not 0.0 <= value <= 1.0 or math.isnan(value):
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text}")
+    return value
+
+
+def count(text: str) -> int:
+    """An argument that is a whole number ≥ 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number ≥ 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number ≥ 0, got {value}")
+    return value
+
+
+def setting_pair(text: str) -> tuple[str, str]:
+    """``KEY=VALUE`` from ``--set``; the value is read by the setting's own constraint once the learner is known."""
+    key, sep, raw = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE (e.g. constant_rate=0.1), got {text!r}")
+    return key.strip(), raw
+
+
+class StopFlag:
+    """SIGINT/SIGTERM end the session after the current step; a second Ctrl-C stops at once."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def __call__(self) -> bool:
+        """Whether a signal asked the session to stop."""
+        return self.signal is not None
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        if self.signal is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.signal = signum
+        print("\ngpc: stopping after this step (saving what there is)…", file=sys.stderr)
+
+    def __enter__(self) -> StopFlag:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+def resolve_env(name: str, render_mode: str | None = None) -> tuple[EnvSpec, Any]:
+    """The spec and a made env, or a ``CLIError`` naming what is wrong."""
+    try:
+        spec = resolve(name)
+        return spec, make_env(spec, render_mode=render_mode)
+    except (UnknownEnvironment, UnsupportedEnvironment) as exc:
+        raise CLIError(str(exc)) from exc
+
+
+def learner_for(args: argparse.Namespace, env: Any, spec: EnvSpec) -> Learner:
+    """A new learner from ``--learner``, ``--preset``, ``--set`` and ``--no-alr``, or the one in ``--policy-in``."""
+    if args.policy_in is not None:
+        # A saved learner continues with the settings it was taught with; silently ignoring new ones would
+        # make a session do something other than what its command line says.
+        given = [name for name, value in (("--set", args.settings), ("--no-alr", args.no_alr),
+                                          ("--preset", args.preset), ("--learner", args.learner)) if value]
+        if given:
+            raise CLIError(f"--policy-in continues a saved learner with its own settings; drop {', '.join(given)}")
+        try:
+            learner = load_learner(args.policy_in)
+        except PolicyFileError as exc:
+            raise CLIError(str(exc)) from exc
+        if getattr(learner, "env_id", spec.name) != spec.name:
+            raise CLIError(
+                f"{args.policy_in} was taught on {learner.env_id!r}, not {spec.name!r}: "
+                f"use `gpc teach {learner.env_id} --policy-in {args.policy_in}`"
+            )
+        return learner
+    name = args.learner or "gpc"
+    try:
+        config_type = LEARNERS[name].config_type
+        overrides = {key: parse_setting(config_type, key, raw) for key, raw in args.settings}
+        if args.no_alr:
+            overrides["adaptive_rate"] = False
+        return make_learner(name, env, variant=args.preset or "tuned", **overrides)
+    except (ValueError, TypeError) as exc:
+        raise CLIError(str(exc)) from exc
+
+
+def oracle_for(args: argparse.Namespace, env: Any, spec: EnvSpec) -> Teacher:
+    """The oracle of ``--feedback-rate``, ``--error-rate``, ``--delta``, ``--feedback-schedule`` and AL."""
+    from teachers import OracleTeacher, parse_schedule
+
+    try:
+        schedule = parse_schedule(args.feedback_schedule, args.feedback_rate)
+        return OracleTeacher.for_env(spec.name, env, feedback_rate=schedule, error_rate=args.error_rate,
+                                     delta=args.delta, seed=args.seed, active_learning=args.active_learning)
+    except (ValueError, SettingError) as exc:
+        raise CLIError(str(exc)) from exc
+
+
+def teacher_for(args: argparse.Namespace, env: Any, spec: EnvSpec) -> Teacher:
+    """The teacher of ``--teacher``: the oracle, a person on the keyboard, or both."""
+    if args.teacher == "oracle":
+        return oracle_for(args, env, spec)
+    from teachers.keyboard import KeyboardTeacher, KeyboardUnavailable, MixedTeacher, default_keymap, load_keymap
+
+    k = int(env.action_space.shape[0])
+    try:
+        keymap = load_keymap(args.keys, k) if args.keys is not None else default_keymap(spec.name, k)
+        oracle = oracle_for(args, env, spec) if args.teacher == "mixed" else None
+        person = KeyboardTeacher(keymap, correction_hz=args.correction_hz)
+    except (ValueError, KeyboardUnavailable) as exc:
+        raise CLIError(str(exc)) from exc
+    return person if oracle is None else MixedTeacher(oracle, person)
+
+
+def has_display() -> bool:
+    """Whether an X or Wayland display is there."""
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))

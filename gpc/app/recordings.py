@@ -1,0 +1,85 @@
+"""``gpc inspect`` and ``gpc screenshot``: what a saved recording holds, and what the viewer shows of it."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gpc.app.common import CLIError
+from viz.inspect import RecordingError, summarize
+from viz.screenshots import ScreenshotError, capture
+
+__all__ = ["SCREENSHOT_VIEWS", "add_inspect", "add_screenshot", "cmd_inspect", "cmd_screenshot"]
+
+
+def add_screenshot(sub: Any) -> None:
+    """The ``screenshot`` subcommand's arguments."""
+    parser = sub.add_parser("screenshot", help="save PNGs of a recording as the viewer shows it",
+                          description="Open a recording in Rerun's headless viewer at its last step and save PNGs of "
+                                      "the whole dashboard and of its maps (needs a Vulkan driver; on Debian "
+                                      "mesa-vulkan-drivers renders on the CPU).")
+    parser.add_argument("recording", type=Path, metavar="RECORDING.rrd")
+    parser.add_argument("--out", type=Path, default=Path("screenshots"), help="output folder (default screenshots/)")
+    parser.add_argument("--size", default="1600x1000", help="the viewer's window size (default 1600x1000)")
+
+
+def add_inspect(sub: Any) -> None:
+    """The ``inspect`` subcommand's arguments."""
+    parser = sub.add_parser("inspect", help="summarise a recording",
+                         description="Summarise a recording: episodes, returns, corrections and entities.")
+    parser.add_argument("recording", type=Path, metavar="RECORDING.rrd")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def cmd_inspect(args: argparse.Namespace) -> int:
+    """``gpc inspect``."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            summary = summarize(args.recording)
+        except RecordingError as exc:
+            raise CLIError(str(exc)) from exc
+    notes = [str(w.message) for w in caught if "no footer" in str(w.message)]
+    if args.json:
+        print(json.dumps({**summary, "notes": notes}, indent=2))
+    else:
+        returns = np.array(summary["returns"])
+        print(f"{summary['path']} ({summary['bytes'] / 1e6:.1f} MB)")
+        print(f"  episodes     {summary['episodes']}")
+        if returns.size:
+            print(f"  returns      first {returns[0]:.1f}, last {returns[-1]:.1f}, best {returns.max():.1f}")
+        print(f"  corrections  {summary['corrections']} ({summary['feedback_events']} feedback events)")
+        print(f"  dictionary   {summary['dictionary_size']} points at the end")
+        blueprint = "yes" if summary["has_blueprint"] else "no"
+        print(f"  timelines    {', '.join(summary['timelines'])}; blueprint: {blueprint}")
+        print("  entities")
+        for entity, info in summary["entities"].items():
+            print(f"    {entity:40s} {info['rows']:7d} rows  {', '.join(info['archetypes'])}")
+    for note in notes:
+        print(f"gpc: warning: {note}", file=sys.stderr)
+    return 0
+
+
+def cmd_screenshot(args: argparse.Namespace) -> int:
+    """``gpc screenshot``."""
+    try:
+        summarize(args.recording)  # a clear error for a missing or damaged file before starting a viewer
+        saved = capture(args.recording, args.out, SCREENSHOT_VIEWS, window_size=args.size, optional=True)
+    except (RecordingError, ScreenshotError) as exc:
+        raise CLIError(str(exc)) from exc
+    for name, path in saved.items():
+        print(f"{name}: {path}")
+    return 0
+
+
+SCREENSHOT_VIEWS = {
+    "policy": "policy P(s)",
+    "learning_rate": "learning rate r(s)",
+    "human_uncertainty": "σ_h over state × action",
+}

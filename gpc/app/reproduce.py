@@ -1,0 +1,89 @@
+"""``gpc reproduce``: the paper's studies with simulated teachers, run in parallel and summarised."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from gpc.app import studies as ex
+from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, count
+from viz.curves import write_curves
+
+__all__ = ["add_reproduce", "cmd_reproduce"]
+
+
+def add_reproduce(sub: Any) -> None:
+    """The ``reproduce`` subcommand's arguments."""
+    parser = sub.add_parser("reproduce", help="run the paper's studies",
+                         description="Run the paper's studies with simulated teachers and summarise them.")
+    parser.add_argument("study", choices=("robustness", "learning-rate", "active-learning", "all"),
+                     help="robustness (GPC, GPC-NS, COACH × error rates), learning-rate, active-learning (Table I), "
+                          "or all")
+    parser.add_argument("--seeds", type=count, default=5, help="training seeds per cell (default 5)")
+    parser.add_argument("--episodes", type=count, default=None,
+                     help="episodes per run (default: pendulum 30, cartpole 20, lunarlander 50)")
+    parser.add_argument("--envs", default="pendulum,cartpole,lunarlander",
+                     help="comma-separated environments for the robustness study (default: all three)")
+    parser.add_argument("--jobs", type=count, default=None, help="parallel processes (default: the cores there are)")
+    parser.add_argument("--out", type=Path, default=None,
+                     help="output folder (default recordings/reproduce-<time>/); finished runs there are not rerun")
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    """``gpc reproduce``."""
+    envs = tuple(e.strip() for e in args.envs.split(",") if e.strip())
+    unknown = [e for e in envs if e not in ex.ENVS]
+    if unknown or not envs:
+        raise CLIError(f"--envs takes a comma-separated list of {', '.join(ex.ENVS)}; got {args.envs!r}")
+    if args.seeds < 1 or (args.episodes is not None and args.episodes < 1):
+        raise CLIError("--seeds and --episodes must be at least 1")
+    studies = ex.STUDIES if args.study == "all" else (args.study,)
+    out = args.out or Path("recordings") / f"reproduce-{time.strftime('%Y%m%d-%H%M%S')}"
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = args.jobs or os.cpu_count() or 1
+    runs = [run for study in studies for run in ex.plan(study, args.seeds, args.episodes, envs)]
+    started = time.perf_counter()
+
+    def progress(done: int, total: int, result: dict | None) -> None:
+        if result is None:
+            print(f"gpc reproduce: {total} runs, {done} already done in {out}, {jobs} processes", file=sys.stderr)
+            return
+        run = result["run"]
+        case = f" ({run['case']})" if run["case"] else ""
+        print(f"  [{done:4d}/{total}] {run['study']} {run['env']} {run['learner']}{case} e={run['error_rate']:g} "
+              f"γ={run['feedback_rate']:.3g} seed {run['seed']}: final return {result['eval_return']:8.1f}  "
+              f"({result['seconds']:.1f} s, {time.perf_counter() - started:6.0f} s so far)", file=sys.stderr)
+
+    interrupted = False
+    results: dict = {}
+    try:
+        # SIGINT/SIGTERM: let the running sessions finish, keep them, write what there is, exit 130.
+        with StopFlag() as stop:
+            results = ex.run_sweep(runs, out, jobs, progress, stop=stop)
+            if "active-learning" in studies and not stop():
+                follow = ex.follow_up(runs, results)
+                results.update(ex.run_sweep(follow, out, jobs, progress, stop=stop))
+        if stop.signal is not None:
+            raise KeyboardInterrupt
+    except (KeyboardInterrupt, ex.SweepError) as exc:
+        interrupted = True
+        reason = "interrupted" if isinstance(exc, KeyboardInterrupt) else str(exc)
+        print(f"gpc reproduce: {reason}; finished runs are kept and the next call resumes", file=sys.stderr)
+        results = {}
+        for path in (out / "runs").glob("*.json"):
+            try:
+                results[path.stem] = json.loads(path.read_text())
+            except json.JSONDecodeError:
+                continue
+    seconds = time.perf_counter() - started
+    cells = ex.write_outputs(out, results, seconds)
+    write_curves(out / "curves.rrd", cells)
+    print((out / "summary.md").read_text())
+    print(f"wrote {out / 'episodes.csv'}, {out / 'summary.md'} and {out / 'curves.rrd'} ({seconds / 60:.1f} min)",
+          file=sys.stderr)
+    return EXIT_INTERRUPTED if interrupted else 0

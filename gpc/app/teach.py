@@ -1,0 +1,231 @@
+"""``gpc teach`` and ``gpc evaluate``.
+
+A teaching session with its teacher, observers and outputs; and a saved policy run without feedback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gpc.app.common import (
+    EXIT_INTERRUPTED,
+    CLIError,
+    StopFlag,
+    count,
+    has_display,
+    learner_for,
+    probability,
+    resolve_env,
+    setting_pair,
+    teacher_for,
+)
+from gpc.app.progress import ProgressBar, summary_table
+from gpc.learner import PolicyFileError
+from gpc.loop import evaluate, teach
+from gpc.registry import learner_names, load_learner
+
+__all__ = ["add_evaluate", "add_teach", "cmd_evaluate", "cmd_teach"]
+
+
+def add_teach(sub: Any) -> None:
+    """The ``teach`` subcommand's arguments."""
+    parser = sub.add_parser("teach", help="run a teaching session", description="Run a teaching session.")
+    parser.add_argument("env", metavar="ENV",
+                       help="pendulum, cartpole, lunarlander, or any gymnasium id with a Box action space")
+    parser.add_argument("--learner", default=None, choices=learner_names(),
+                       help="gpc (custom input scaling; the default), gpc-ns (normalized scaling) or the coach "
+                            "baseline")
+    parser.add_argument("--teacher", default="oracle", choices=("oracle", "keyboard", "mixed"),
+                       help="oracle: a simulated teacher that compares with a reference controller; keyboard: you, "
+                            "with the arrow keys (needs a display); mixed: the oracle teaches and you may override")
+    parser.add_argument("--keys", type=Path, default=None, metavar="FILE",
+                       help="a key map (TOML or JSON: key = [action dimension, +1 or -1]) instead of the default")
+    parser.add_argument("--fps", type=float, default=None,
+                       help="steps per second when a person teaches (default: the env's own frame rate; lower it "
+                            "to give yourself more time)")
+    parser.add_argument("--correction-hz", type=float, default=10.0,
+                       help="how often a held key corrects, per second (default 10)")
+    parser.add_argument("--episodes", type=count, default=10, help="episodes to teach (default 10)")
+    parser.add_argument("--seed", type=count, default=0,
+                       help="seeds the env, the teacher and the learner (a whole number ≥ 0; default 0)")
+    parser.add_argument("--feedback-rate", type=probability, default=0.05,
+                       help="γ: the oracle's probability of correcting a wrong action (default 0.05, the paper's)")
+    parser.add_argument("--error-rate", type=probability, default=0.0,
+                       help="e: the probability that a correction points the wrong way (default 0)")
+    parser.add_argument("--delta", type=probability, default=0.05,
+                       help="the oracle's dead-zone as a fraction of each action's range (default 0.05)")
+    parser.add_argument("--feedback-schedule", default="constant", metavar="SCHEDULE",
+                       help="constant; exp:TAU for γ·exp(-TAU·episode) as in D-COACH; linear:EPISODES for a "
+                            "linear decay to 0 as in PPMP (default constant)")
+    parser.add_argument("--active-learning", action="store_true",
+                       help="the oracle corrects with the learner's query probability c_a·σ_h + γ_c instead of γ")
+    parser.add_argument("--no-alr", action="store_true",
+                       help="switch the adaptive learning rate off: use the constant rate r_c (fixed_rate)")
+    parser.add_argument("--preset", default=None, choices=("tuned", "paper"),
+                       help="tuned presets (the default) or the paper's Table II values")
+    parser.add_argument("--set", dest="settings", type=setting_pair, action="append", default=[], metavar="KEY=VALUE",
+                       help="override a learner setting, e.g. --set constant_rate=0.1 (repeatable)")
+    parser.add_argument("--max-steps", type=count, default=None, help="cap every episode at this many steps")
+    parser.add_argument("--eval-episodes", type=count, default=0,
+                       help="after teaching, evaluate the policy without feedback on this many episodes")
+    parser.add_argument("--policy-out", type=Path, default=None, metavar="PATH.npz", help="save the learner here")
+    parser.add_argument("--policy-in", type=Path, default=None, metavar="PATH.npz",
+                       help="continue teaching a saved learner")
+    parser.add_argument("--save", type=Path, default=None, metavar="PATH.rrd",
+                       help="the recording to write (default: recordings/<env>-<learner>-<teacher>-<time>.rrd)")
+    parser.add_argument("--no-record", action="store_true", help="write no recording")
+    parser.add_argument("--viewer", default=None, choices=("spawn", "serve", "none"),
+                       help="spawn the native Rerun viewer, serve the web viewer on localhost, or none "
+                            "(default: spawn when a display is there, none otherwise)")
+    parser.add_argument("--map-size", type=count, default=64, help="grid points per side of the maps (default 64)")
+    parser.add_argument("--map-hz", type=float, default=4.0,
+                       help="at most this many map refreshes per second (default 4)")
+    parser.add_argument("--frame-every", type=count, default=1, help="log every K-th frame (default 1)")
+    parser.add_argument("--frame-hz", type=float, default=30.0,
+                       help="at most this many frames per second of wall time; 0 for every frame (default 30)")
+    parser.add_argument("--quiet", action="store_true", help="no progress output")
+
+
+
+def add_evaluate(sub: Any) -> None:
+    """The ``evaluate`` subcommand's arguments."""
+    parser = sub.add_parser("evaluate", help="run a saved policy without feedback",
+                        description="Run a saved policy without feedback and report its returns.")
+    parser.add_argument("policy", type=Path, metavar="POLICY.npz")
+    parser.add_argument("--episodes", type=count, default=10, help="episodes, at least 1 (default 10)")
+    parser.add_argument("--seed", type=count, default=10_000, help="seed of the evaluation episodes (default 10000)")
+    parser.add_argument("--env", default=None, help="the environment (default: the one the policy was taught on)")
+    parser.add_argument("--json", action="store_true", help='print {"returns": [...], "mean": ..., "std": ...}')
+
+
+def _recording_path(args: argparse.Namespace, spec: object, learner: object) -> Path:
+    if args.save is not None:
+        if args.save.suffix != ".rrd":
+            raise CLIError(f"--save expects a path ending in .rrd, got {args.save}")
+        return args.save
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path("recordings") / f"{spec.name.replace('/', '_')}-{learner.name}-{args.teacher}-{stamp}.rrd"
+
+
+def _dashboard(spec: Any, learner: Any, sinks: Any, args: argparse.Namespace, keys_text: str = "",
+               real_time: bool = False) -> Any:
+    from gpc.app.sinks import open_stream
+    from viz import RerunDashboard
+    from viz.blueprint import make_blueprint
+
+    blueprint = make_blueprint(spec, learner.action_low.size, is_gp=learner.has_gp_maps, with_keys=bool(keys_text))
+    rec = open_stream(sinks, blueprint)
+    # A person watches in real time: every frame, and maps as fresh as a correction.
+    return RerunDashboard(spec, rec, map_size=args.map_size,
+                          map_hz=max(args.map_hz, 10.0) if real_time else args.map_hz,
+                          frame_every=args.frame_every, frame_hz=0.0 if real_time else args.frame_hz,
+                          teacher_label={"keyboard": "person", "mixed": "oracle (and a person)"}.get(
+                              args.teacher, "simulated teacher (oracle)"),
+                          keys_text=keys_text, frame_budget=1.0 if real_time else 0.05)
+
+
+def cmd_teach(args: argparse.Namespace) -> int:
+    """``gpc teach``."""
+    from gpc.app.sinks import Sinks
+
+    viewer = args.viewer or ("spawn" if has_display() else "none")
+    if args.map_size < 4 or args.frame_every < 1 or args.map_hz <= 0 or args.frame_hz < 0:
+        raise CLIError("--map-size must be ≥ 4, --frame-every ≥ 1, --map-hz > 0 and --frame-hz ≥ 0")
+    if args.fps is not None and not args.fps > 0:
+        raise CLIError(f"--fps must be a positive number of steps per second, got {args.fps}")
+    person = args.teacher in ("keyboard", "mixed")
+
+    record = not args.no_record
+    dashboard_on = record or viewer != "none"
+    spec, env = resolve_env(args.env, render_mode="rgb_array" if dashboard_on else None)
+    try:
+        learner = learner_for(args, env, spec)
+        if args.active_learning and not learner.has_gp_maps:
+            raise CLIError("--active-learning asks with the human model's uncertainty, which COACH does not have: "
+                           "use --learner gpc or gpc-ns")
+        teacher = teacher_for(args, env, spec)
+        observers: list = [] if args.quiet else [ProgressBar()]
+        dashboard = None
+        keys_text = ""
+        if person:
+            from teachers.keyboard import describe_keymap
+
+            keys_text = describe_keymap(teacher.person.keymap if args.teacher == "mixed" else teacher.keymap)
+        sinks = Sinks(_recording_path(args, spec, learner) if record else None, viewer)
+        if dashboard_on:
+            dashboard = _dashboard(spec, learner, sinks, args, keys_text, real_time=person)
+            observers.append(dashboard)
+        fps = None
+        if person:
+            fps = args.fps or float(env.metadata.get("render_fps") or 30)
+            print(f"the keys ({fps:g} steps per second):\n{keys_text}", file=sys.stderr)
+        if not args.quiet:
+            print(f"teaching {spec.name} ({spec.gym_id}) with {learner.name}, {args.teacher} teacher, "
+                  f"{args.episodes} episodes, seed {args.seed}", file=sys.stderr)
+        if dashboard is not None and sinks.url:
+            print(f"the web viewer is at {sinks.url}", file=sys.stderr)
+        with StopFlag() as stop:
+            try:
+                history = teach(env, learner, teacher, args.episodes, seed=args.seed, observers=observers,
+                                    stop=stop, max_steps=args.max_steps, fps=fps)
+            finally:
+                teacher.close()
+                if dashboard is not None:
+                    dashboard.close()
+                if args.policy_out is not None:
+                    path = learner.save(args.policy_out)
+                    print(f"policy saved to {path}", file=sys.stderr)
+        if dashboard is not None and sinks.save is not None:
+            beside = Path(sys.executable).with_name("rerun")
+            viewer_cmd = str(beside) if beside.exists() else "rerun"
+            print(f"recording saved to {sinks.save}: open it with `{viewer_cmd} {sinks.save}` "
+                  f"or summarise it with `gpc inspect {sinks.save}`", file=sys.stderr)
+        eval_returns = None
+        if args.eval_episodes and not history.interrupted:
+            eval_returns = evaluate(env, learner, args.eval_episodes)
+        print(summary_table(history, eval_returns))
+        late = sum(e.late_steps for e in history.episodes)
+        if fps and late:
+            print(f"gpc: {late} steps fell more than a frame behind {fps:g} steps/s and were not made up "
+                  "(try a lower --fps or a smaller --map-size)", file=sys.stderr)
+        # Escape (the person ending the session) is a normal end; a signal is an interruption.
+        return EXIT_INTERRUPTED if stop.signal is not None else 0
+    finally:
+        env.close()
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    """``gpc evaluate``."""
+    if args.episodes < 1:
+        raise CLIError("--episodes must be at least 1 to evaluate a policy")
+    try:
+        learner = load_learner(args.policy)
+    except PolicyFileError as exc:
+        raise CLIError(str(exc)) from exc
+    env_name = args.env or getattr(learner, "env_id", "")
+    if not env_name:
+        raise CLIError(f"{args.policy} does not say which environment it is for: pass --env ENV")
+    spec, env = resolve_env(env_name)
+    try:
+        obs_dim = int(np.prod(env.observation_space.shape))
+        if obs_dim != learner.observation_dim or env.action_space.shape != learner.action_low.shape:
+            raise CLIError(
+                f"{args.policy} expects {learner.observation_dim} states and {learner.action_low.size} actions; "
+                f"{spec.name} has {obs_dim} and {env.action_space.shape[0]}"
+            )
+        returns = evaluate(env, learner, args.episodes, seed=args.seed)
+    finally:
+        env.close()
+    if args.json:
+        print(json.dumps({"returns": returns.tolist(), "mean": float(returns.mean()), "std": float(returns.std())}))
+    else:
+        print(f"{spec.name}: {returns.mean():.1f} ± {returns.std():.1f} over {len(returns)} episodes "
+              f"(min {returns.min():.1f}, max {returns.max():.1f})")
+    return 0

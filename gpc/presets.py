@@ -1,0 +1,137 @@
+"""Every learner's settings per task, in one table: the paper's Table II and the tuned presets, GPC and COACH.
+
+``preset(env, learner, variant)`` is the one way to read them; ``variant`` is "tuned" (the defaults) or
+"paper". The README's results say how each tuned value was found and what it measured.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from gpc.agent import GPCConfig
+from gpc.coach import CoachConfig
+
+__all__ = ["COACH_PRESETS", "GPC_PRESETS", "PAPER_PRESETS", "VARIANTS", "preset"]
+
+VARIANTS = ("tuned", "paper")
+
+
+def table_ii(
+    env: str,
+    learner: str,
+    *,
+    human_variance: float,
+    human_lengthscale: float,
+    policy_variance: float,
+    policy_lengthscale: float,
+    policy_nu: float,
+    constant_rate: float,
+) -> GPCConfig:
+    """One row of the paper's Table II (c_h, l_h, c_p, l_p, ν_p, c_r) as a ``GPCConfig`` with unit weights.
+
+    The table leaves the noise levels open; here they follow its variances: σ_n = 0.01·√c_p for the policy,
+    so that it passes through its dictionary, and 0.1·√c_h for the human model.
+    """
+    return GPCConfig(
+        human_variance=human_variance,
+        human_lengthscale=human_lengthscale,
+        policy_variance=policy_variance,
+        policy_lengthscale=policy_lengthscale,
+        policy_nu=policy_nu,
+        constant_rate=constant_rate,
+        policy_noise=0.01 * math.sqrt(policy_variance),
+        human_noise=0.1 * math.sqrt(human_variance),
+        scaling="normalized" if learner == "gpc-ns" else "custom",
+    )
+
+
+PAPER_PRESETS: dict[tuple[str, str], GPCConfig] = {
+    ("pendulum", "gpc"): table_ii("pendulum", "gpc", human_variance=0.7, human_lengthscale=0.1, policy_variance=0.01,
+                                  policy_lengthscale=0.7, policy_nu=0.5, constant_rate=0.01),
+    ("pendulum", "gpc-ns"): table_ii("pendulum", "gpc-ns", human_variance=0.45, human_lengthscale=0.1,
+                                     policy_variance=0.03, policy_lengthscale=0.5, policy_nu=1.5, constant_rate=0.02),
+    ("cartpole", "gpc"): table_ii("cartpole", "gpc", human_variance=0.01, human_lengthscale=0.2, policy_variance=0.01,
+                                  policy_lengthscale=0.2, policy_nu=1.5, constant_rate=0.02),
+    ("cartpole", "gpc-ns"): table_ii("cartpole", "gpc-ns", human_variance=0.08, human_lengthscale=0.5,
+                                     policy_variance=1e-3, policy_lengthscale=0.7, policy_nu=1.5, constant_rate=0.05),
+    ("lunarlander", "gpc"): table_ii("lunarlander", "gpc", human_variance=0.01, human_lengthscale=0.2,
+                                     policy_variance=0.01, policy_lengthscale=0.4, policy_nu=1.5, constant_rate=0.02),
+    ("lunarlander", "gpc-ns"): table_ii("lunarlander", "gpc-ns", human_variance=0.08, human_lengthscale=0.2,
+                                        policy_variance=1e-3, policy_lengthscale=0.6, policy_nu=1.5,
+                                        constant_rate=0.05),
+}
+"""The paper's Table II, GPC-CS ("gpc") and GPC-NS ("gpc-ns"), per task."""
+
+# Typical magnitudes of each observation during a good episode: the GPC-CS weights. Dividing by these,
+# rather than by the observation space's range, keeps the kernel about as wide as the region the states
+# really visit; a kernel far wider makes σ_p small everywhere, so sparsification replaces nearly every
+# correction and the dictionary (and learning) stalls.
+_LUNAR_WEIGHTS = (0.5, 1.0, 0.5, 0.5, 0.3, 0.3, 1.0, 1.0)
+# Cart-Pole: widths roughly matching how much each state must change to move the reference's action by one
+# unit; Table II's l_p = 0.2 on raw states is far narrower along x and ẋ than that.
+_CARTPOLE_WEIGHTS = (4.0, 4.0, 0.1, 0.5)
+
+# The tuned GPC-CS presets change Table II's rows as follows (the noise levels stay those of Table II's
+# variances, as ``table_ii`` sets them, also where a variance is changed):
+# - Pendulum: the reference is bang-bang (±2 while swinging up); c_h 1.5 and c_r 0.3 lift the learning rate so
+#   one or two corrections reach full torque; weight 2 on θ̇ widens the kernel along its ±8 range; threshold 0.3
+#   replaces less often, so a flipped correction overwrites fewer good entries.
+# - Cart-Pole: the widths above, ν 0.5, l_p 0.8, c_h 0.2 and c_r 0.05 (a larger rate), threshold 0.25.
+# - Lunar Lander: the rate was barely above the oracle's 5 % dead-zone; c_r 0.1 and c_h 0.05 raise it, and
+#   l_p 0.8 lets each correction cover more of the state space.
+# GPC-NS needs no per-task weights; its tuned presets are Table II's rows.
+GPC_PRESETS: dict[tuple[str, str], GPCConfig] = {
+    ("pendulum", "gpc"): PAPER_PRESETS[("pendulum", "gpc")].replace(
+        policy_weights=(1.0, 1.0, 2.0), human_variance=1.5, constant_rate=0.3, threshold=0.3),
+    ("pendulum", "gpc-ns"): PAPER_PRESETS[("pendulum", "gpc-ns")],
+    ("cartpole", "gpc"): PAPER_PRESETS[("cartpole", "gpc")].replace(
+        policy_weights=_CARTPOLE_WEIGHTS, human_weights=(*_CARTPOLE_WEIGHTS, 1.0), policy_lengthscale=0.8,
+        policy_nu=0.5, human_variance=0.2, constant_rate=0.05, threshold=0.25),
+    ("cartpole", "gpc-ns"): PAPER_PRESETS[("cartpole", "gpc-ns")],
+    ("lunarlander", "gpc"): PAPER_PRESETS[("lunarlander", "gpc")].replace(
+        policy_weights=_LUNAR_WEIGHTS, human_weights=(*_LUNAR_WEIGHTS, 1.0), constant_rate=0.1, human_variance=0.05,
+        policy_lengthscale=0.8),
+    ("lunarlander", "gpc-ns"): PAPER_PRESETS[("lunarlander", "gpc-ns")],
+}
+"""The tuned GPC presets (the defaults), per task and scaling."""
+
+# COACH: the grid a careful user would lay out for each task, over the region the reference controller's
+# episodes visit. The rates are shared: narrow RBFs (σ = ½ spacing), β = 0.5, c_c = 0.2; e is the action range
+# (¾ of it on the pendulum). They come from a small oracle sweep (see the README); COACH-gym's σ = 1 spacing,
+# e = 1 and c_c = 0.05 spread each correction so thinly that the pendulum barely learns. The paper gives no
+# values for COACH, so "paper" and "tuned" are the same grids.
+COACH_PRESETS: dict[str, CoachConfig] = {
+    # 15 × 15 over angle θ ∈ [-π, π] × angular velocity θ̇ ∈ [-8, 8] (the whole reachable state space).
+    "pendulum": CoachConfig(
+        centers_per_dim=(15, 15), low=(-math.pi, -8.0), high=(math.pi, 8.0), width=0.5,
+        error_magnitude=3.0, human_rate=0.5, constant_rate=0.2, to_features="pendulum_angle",
+    ),
+    # COACH-gym's 4⁴ grid over (x, ẋ, θ, θ̇), with extents covering the states the task allows (cart ±2.4 m,
+    # pole ±0.7 rad = the 40° limit) rather than COACH-gym's narrow ones.
+    "cartpole": CoachConfig(
+        centers_per_dim=(4, 4, 4, 4), low=(-2.4, -2.0, -0.7, -2.0), high=(2.4, 2.0, 0.7, 2.0), width=0.5,
+        error_magnitude=2.0, human_rate=0.5, constant_rate=0.2,
+    ),
+    # (x, y, ẋ, ẏ, angle, angular velocity, left leg, right leg): 3 centres on each continuous coordinate over
+    # the region a landing visits (a little wider than the heuristic pilot's), 2 on each leg contact (0 or 1).
+    # Finer grids learn more slowly from the same feedback: with 4 centres per coordinate ‖φ‖² is 6× smaller,
+    # and so is what one correction changes where it is given.
+    "lunarlander": CoachConfig(
+        centers_per_dim=(3, 3, 3, 3, 3, 3, 2, 2),
+        low=(-1.0, 0.0, -1.0, -1.5, -0.6, -1.0, 0.0, 0.0),
+        high=(1.0, 1.5, 1.0, 0.5, 0.6, 1.0, 1.0, 1.0),
+        width=0.5, error_magnitude=2.0, human_rate=0.5, constant_rate=0.2,
+    ),
+}
+"""COACH's grids and rates per task (the same for both variants)."""
+
+
+def preset(env: str, learner: str, variant: str = "tuned") -> Any | None:
+    """The preset config of ``learner`` on ``env`` (None where there is none), tuned or as in the paper."""
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown preset variant {variant!r}: use {' or '.join(VARIANTS)}")
+    if learner == "coach":
+        return COACH_PRESETS.get(env)
+    table = GPC_PRESETS if variant == "tuned" else PAPER_PRESETS
+    return table.get((env, learner))
