@@ -1,12 +1,14 @@
 """What the dashboard costs, as ratios against the same work without it, measured in one run.
 
-1. An oracle Pendulum session (30 episodes, γ = 0.2) recorded to a file vs. the same session with no
-   recording: the ratio of the medians of three alternating runs, and the file's size.
-2. Lunar Lander with 3000 points in each policy dictionary, dashboard on: steps per second.
+1. An oracle Pendulum session (30 episodes, γ = 0.2) recorded to a file by the dashboard worker, as
+   ``gpc teach`` records it, vs. the same session with no recording: the ratio of the medians of three
+   alternating runs (the recorded session includes waiting for the worker to finish), and the file's size.
+2. Lunar Lander paced at 50 steps/s with N-point policy dictionaries (reference flights), oracle γ = 0.2,
+   recorded vs. not: the step intervals' p99, the longest, and how many exceed 30 ms.
 3. Refreshing the maps of one action dimension after a correction at N = 1000: the tracked grids' update
    plus reading the maps, against predicting the same maps from scratch.
 
-    python benchmarks/dashboard.py [--json]
+    python benchmarks/dashboard.py [--json] [--lunar-points 300,3000] [--lunar-steps 1500]
 """
 
 from __future__ import annotations
@@ -24,25 +26,24 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 import gpc  # noqa: E402
-from gpc.app.sinks import Sinks, open_stream  # noqa: E402
 from gpc.envs import ENVS  # noqa: E402
 from gpc.gp import OnlineGP  # noqa: E402
 from teachers import REFERENCES, OracleTeacher  # noqa: E402
-from viz import LearnerMaps, RerunDashboard  # noqa: E402
-from viz.blueprint import make_blueprint  # noqa: E402
+from viz import LearnerMaps  # noqa: E402
+from viz.worker import BackgroundDashboard, DashboardOptions  # noqa: E402
 
 
-def recording(spec: gpc.EnvSpec, learner: gpc.Learner, path: Path) -> RerunDashboard:
-    """The dashboard of ``gpc teach``, recording to ``path`` only."""
-    blueprint = make_blueprint(spec, learner.action_low.size, is_gp=learner.has_gp_maps)
-    return RerunDashboard(spec, open_stream(Sinks(save=path), blueprint))
+def recording(spec: gpc.EnvSpec, path: Path, live: bool = False) -> BackgroundDashboard:
+    """The dashboard worker as ``gpc teach`` starts it for the oracle, recording to ``path`` only."""
+    every = 10 if spec.name == "lunarlander" else 6  # gpc teach's default: 5 frames per simulated second
+    return BackgroundDashboard(spec, DashboardOptions(save=path, frame_every=every, live=live))
 
 
 def pendulum_session(record: Path | None, episodes: int = 30) -> float:
-    env = gpc.make_env("pendulum", render_mode="rgb_array" if record else None)
+    env = gpc.make_env("pendulum")
     learner = gpc.make_learner("gpc", env)
     teacher = OracleTeacher.for_env("pendulum", env, feedback_rate=0.2, seed=0)
-    observers = [recording(ENVS["pendulum"], learner, record)] if record else []
+    observers = [recording(ENVS["pendulum"], record)] if record else []
     started = time.perf_counter()
     gpc.teach(env, learner, teacher, episodes, seed=0, observers=observers)
     elapsed = time.perf_counter() - started
@@ -74,16 +75,17 @@ def filled_lunar_learner(points: int) -> gpc.GPC:
     return learner
 
 
-def lunar_steps_per_second(points: int, steps: int, dashboard: bool, tmp: Path) -> float:
-    env = gpc.make_env("lunarlander", render_mode="rgb_array" if dashboard else None)
+def lunar_paced(points: int, steps: int, dashboard: bool, tmp: Path) -> dict:
+    """Step intervals of a Lunar Lander session paced at 50 steps/s, with or without the recording worker."""
+    env = gpc.make_env("lunarlander")
     learner = filled_lunar_learner(points)
     teacher = OracleTeacher.for_env("lunarlander", env, feedback_rate=0.2, seed=0)
-    observers = [recording(ENVS["lunarlander"], learner, tmp / "lunar.rrd")] if dashboard else []
-    started = time.perf_counter()
-    history = gpc.teach(env, learner, teacher, 50, seed=0, observers=observers, stop=_after(steps))
-    elapsed = time.perf_counter() - started
+    observers = [recording(ENVS["lunarlander"], tmp / "lunar.rrd", live=True)] if dashboard else []
+    history = gpc.teach(env, learner, teacher, 50, seed=0, observers=observers, stop=_after(steps), fps=50)
     env.close()
-    return sum(e.steps for e in history.episodes) / elapsed
+    ms = np.asarray(history.step_intervals) * 1e3
+    return {"p99_ms": round(float(np.percentile(ms, 99)), 1), "max_ms": round(float(ms.max()), 1),
+            "over_30ms": int(np.sum(ms > 30)), "intervals": int(ms.size)}
 
 
 def _after(steps: int):
@@ -131,6 +133,8 @@ def map_refresh_ms(points: int, repeats: int = 21) -> tuple[float, float, float]
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--lunar-points", type=lambda t: [int(x) for x in t.split(",")], default=[300, 3000])
+    parser.add_argument("--lunar-steps", type=int, default=1500)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -142,13 +146,15 @@ def main() -> None:
             recordeds.append(pendulum_session(tmp / "pendulum.rrd"))
         plain, recorded = float(np.median(plains)), float(np.median(recordeds))
         size_mb = (tmp / "pendulum.rrd").stat().st_size / 1e6
-        lunar_plain = lunar_steps_per_second(3000, 600, False, tmp)
-        lunar_dash = lunar_steps_per_second(3000, 600, True, tmp)
+        lunar = {}
+        for points in args.lunar_points:
+            lunar[points] = {"plain": lunar_paced(points, args.lunar_steps, False, tmp),
+                             "recorded": lunar_paced(points, args.lunar_steps, True, tmp)}
     refresh_ms, scratch_ms, human_ms = map_refresh_ms(1000)
     result = {
         "pendulum_plain_s": round(plain, 2), "pendulum_recorded_s": round(recorded, 2),
         "pendulum_ratio": round(recorded / plain, 2), "pendulum_rrd_mb": round(size_mb, 1),
-        "lunar_3000_steps_per_s_plain": round(lunar_plain, 1), "lunar_3000_steps_per_s_dashboard": round(lunar_dash, 1),
+        "lunar_paced_50_steps_per_s": lunar,
         "map_refresh_ms_one_action_N1000": round(refresh_ms, 2), "map_from_scratch_ms_N1000": round(scratch_ms, 1),
         "human_map_recompute_ms_N1000": round(human_ms, 1),
     }
@@ -160,8 +166,11 @@ def main() -> None:
     print(f"| pendulum, 30 episodes: recorded / not recorded | {result['pendulum_ratio']}× "
           f"({recorded:.1f} s / {plain:.1f} s) | ≤ 1.5× |")
     print(f"| pendulum recording size | {size_mb:.1f} MB | ≤ 50 MB |")
-    print(f"| lunar lander, 3000 dictionary points, dashboard on | {lunar_dash:.0f} steps/s "
-          f"(without: {lunar_plain:.0f}) | ≥ 50 steps/s |")
+    for points, pair in lunar.items():
+        p, r = pair["plain"], pair["recorded"]
+        print(f"| lunar lander at 50 steps/s, {points}-point dictionaries: p99 / longest / intervals > 30 ms, "
+              f"recorded vs not | {r['p99_ms']} / {r['max_ms']} / {r['over_30ms']} ms vs {p['p99_ms']} / "
+              f"{p['max_ms']} / {p['over_30ms']} (of {r['intervals']}) | p99 within 3 ms, none > 60 ms |")
     print(f"| map refresh after a correction, one action, N = 1000 (tracked) | {refresh_ms:.2f} ms "
           f"(from scratch: {scratch_ms:.0f} ms) | ≤ 5 ms |")
     print(f"| σ_h(s, P(s)) map recomputed (every other point, time-budgeted), N = 1000 | {human_ms:.1f} ms | — |")

@@ -4,6 +4,7 @@ Every cell: 3 training seeds; each final policy is evaluated on 10 fresh seeds; 
 mean over training seeds of the evaluation mean. Runs cells in parallel processes with one BLAS thread each.
 
     python benchmarks/learning.py [--seeds 3] [--first-seed 0] [--variant tuned|paper] [--jobs 2] [--json]
+    python benchmarks/learning.py --delay    # the reaction-delay cells: credit-assigned GPC and the naive one
 """
 
 from __future__ import annotations
@@ -29,6 +30,71 @@ CELLS = [
     ("lunarlander", "gpc", 0.2, 0.2, 50, 120.0, "mean"),
     ("lunarlander", "gpc", 0.05, 0.0, 50, 150.0, "mean"),
 ]
+
+# Teachers with a reaction delay (teachers.models.Delay): (env, feedback rate, episodes, mean delay s, sd s,
+# target, kind). Each runs with credit-assigned GPC (credit_delay = the mean delay in steps at the env's frame
+# rate, credit_action as preset: "capped") and with the naive GPC (credit off) beside it; only the former has a
+# target.
+DELAY_CELLS = [
+    ("pendulum", 0.2, 20, 0.2, 0.0, -200.0, "mean"),
+    ("lunarlander", 0.2, 50, 0.3, 0.0, 200.0, "mean"),
+    ("cartpole", 0.05, 10, 0.4, 0.15, 190.0, "all"),
+]
+
+
+def run_delayed(args: tuple) -> dict:
+    """Teach one seed of one delay cell with a delayed oracle, with or without credit assignment; evaluate."""
+    env_name, rate, episodes, mean, sd, credit, seed, variant, overrides = args
+    import time
+
+    from gpc.envs import make_env
+    from gpc.loop import evaluate, teach
+    from gpc.registry import make_learner
+    from teachers import Delay, ModelledTeacher, OracleTeacher
+
+    env = make_env(env_name)
+    try:
+        fps = float(env.metadata["render_fps"])
+        settings = dict(overrides)
+        settings["credit_delay"] = int(round(mean * fps)) if credit else 0
+        learner = make_learner("gpc", env, variant=variant, **settings)
+        oracle = OracleTeacher.for_env(env_name, env, feedback_rate=rate, seed=seed)
+        teacher = ModelledTeacher(oracle, [Delay(mean, sd)], fps=fps, seed=seed)
+        started = time.perf_counter()
+        history = teach(env, learner, teacher, episodes, seed=seed)
+        returns = evaluate(env, learner, 10, seed=1_000 + seed)
+    finally:
+        env.close()
+    return {
+        "env": env_name, "credit": credit, "seed": seed, "eval_mean": float(returns.mean()),
+        "eval_min": float(returns.min()),
+        "corrections": int(sum(int(e.corrections.sum()) for e in history.episodes)),
+        "seconds": time.perf_counter() - started,
+    }
+
+
+def delay_rows(cells: list, seeds: range, variant: str, overrides: dict, jobs: int) -> list[dict]:
+    """Every delay cell, credit-assigned and naive, over the training seeds."""
+    work = [(*c[:5], credit, seed, variant, overrides) for c in cells for credit in (True, False) for seed in seeds]
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        results = list(pool.map(run_delayed, work))
+    rows = []
+    for env_name, rate, episodes, mean, sd, target, kind in cells:
+        for credit in (True, False):
+            runs = [r for r in results if r["env"] == env_name and r["credit"] == credit]
+            means = np.array([r["eval_mean"] for r in runs])
+            value = float(means.mean())
+            met = (bool(np.all(np.array([r["eval_min"] for r in runs]) >= target)) if kind == "all"
+                   else value >= target)
+            rows.append({
+                "env": env_name, "learner": "gpc, credit assigned" if credit else "gpc, naive", "feedback_rate": rate,
+                "episodes": episodes, "delay": f"{mean:g} s" + (f" ± {sd:g} s" if sd else ""),
+                "eval_return": round(value, 1), "per_seed": [round(float(m), 1) for m in means],
+                "target": f"{'all ≥' if kind == 'all' else '≥'} {target:g}" if credit else "",
+                "met": ("yes" if met else "no") if credit else "",
+                "corrections": round(float(np.mean([r["corrections"] for r in runs])), 1),
+            })
+    return rows
 
 
 def run_one(args: tuple) -> dict:
@@ -57,10 +123,25 @@ def main() -> None:
     parser.add_argument("--only", default="", help="run only cells whose env matches this name")
     parser.add_argument("--set", default="{}", help="JSON of config overrides applied to every cell")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    parser.add_argument("--delay", action="store_true",
+                        help="run the reaction-delay cells (credit-assigned and naive GPC) instead of the others")
     args = parser.parse_args()
     overrides = json.loads(args.set)
-    cells = [c for c in CELLS if not args.only or c[0] == args.only]
     seeds = range(args.first_seed, args.first_seed + args.seeds)
+    if args.delay:
+        delayed = [c for c in DELAY_CELLS if not args.only or c[0] == args.only]
+        rows = delay_rows(delayed, seeds, args.variant, overrides, args.jobs)
+        if args.json:
+            print(json.dumps({"variant": args.variant, "delay_rows": rows}))
+            return
+        print(f"| env | γ | delay | episodes | learner | eval return (mean of {args.seeds} seeds) | per seed | "
+              "target | met | corrections |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        for r in rows:
+            print(f"| {r['env']} | {r['feedback_rate']} | {r['delay']} | {r['episodes']} | {r['learner']} | "
+                  f"{r['eval_return']} | {r['per_seed']} | {r['target']} | {r['met']} | {r['corrections']} |")
+        return
+    cells = [c for c in CELLS if not args.only or c[0] == args.only]
     jobs = [(*c[:5], seed, args.variant, overrides) for c in cells for seed in seeds]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         results = list(pool.map(run_one, jobs))

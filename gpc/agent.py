@@ -9,6 +9,7 @@ active-learning query probability.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -71,6 +72,14 @@ class GPCConfig(Settings):
                                     "the nearest point is replaced")
     rebuild_tolerance: float = setting(0.05, _RATE, "GPC-NS only: refactorise a GP when a weight has drifted by "
                                        "more than this relative amount (0: every correction, as Alg. 2, line 12)")
+    # Credit assignment (TAMER, Knox & Stone 2009; COACH, Celemin & Ruiz-del-Solar 2019): a person's
+    # correction reacts to what happened a moment ago, not to the state the agent is in when it arrives.
+    credit_delay: int = setting(0, Integer(0, 1000), "credit assignment: a correction is applied to the state "
+                                "acted on this many steps earlier (the teacher's reaction delay in steps; 0: off, "
+                                "the paper's setting)")
+    credit_action: str = setting("capped", Options(("now", "then", "capped")), "with credit_delay > 0, the action "
+                                 "corrected at the earlier state: now (what the policy gives it now), then (the "
+                                 "action taken then), or capped (now, but never past then + r·h)")
 
 
 
@@ -105,8 +114,14 @@ class GPC(BoundedLearner):
         self.policies = tuple(OnlineGP(self._policy_kernel(), config.policy_noise) for _ in range(k))
         self.human_models = tuple(OnlineGP(self._human_kernel(j), config.human_noise) for j in range(k))
         self.name = "gpc-ns" if config.scaling == "normalized" else "gpc"
+        # The states act() was called with and the actions it gave, newest last (credit assignment only).
+        self._trace: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=config.credit_delay + 1)
 
     has_gp_maps = True
+
+    def new_episode(self) -> None:
+        """Forget the steps credit assignment reaches back to: a correction never lands in the last episode."""
+        self._trace.clear()
 
     @property
     def threshold(self) -> float:
@@ -140,6 +155,8 @@ class GPC(BoundedLearner):
             policy_std.append(sigma_p)
             human_std.append(sigma_h)
             query.append(min(max(gain * sigma_h + floor, 0.0), 1.0))  # eq. 9
+        if self.config.credit_delay:
+            self._trace.append((s.copy(), np.array(action)))
         return Action(action=np.array(action), policy_std=np.array(policy_std), human_std=np.array(human_std),
                       query_probability=np.array(query))
 
@@ -147,6 +164,9 @@ class GPC(BoundedLearner):
         """Alg. 2, lines 5–13, with Alg. 3 for the policy's dictionary, for each dimension with h_j ≠ 0."""
         s, a, h = self._correction(state, action, h)
         cfg = self.config
+        cap = None
+        if cfg.credit_delay:
+            s, a, cap = self._credited(s, a)
         k = self.action_dim
         rate, target = np.full(k, np.nan), np.full(k, np.nan)
         replaced, index = np.zeros(k, dtype=bool), np.full(k, -1)
@@ -160,7 +180,11 @@ class GPC(BoundedLearner):
             sigma_p = policy.predict_one(s)[1]
             sigma_h = human.predict_one(z)[1]  # line 7: only σ_h is used
             r = sigma_p + sigma_h + cfg.constant_rate if cfg.adaptive_rate else cfg.fixed_rate  # line 8
-            a_new = min(max(a_j + r * h_j, low), high)  # line 9
+            a_new = a_j + r * h_j  # line 9
+            if cap is not None:  # credit_action "capped": not past what the teacher asked of the action then
+                a_new = min(a_new, cap[j] + r) if h_j > 0 else max(a_new, cap[j] - r)
+                a_new = max(a_new, a_j) if h_j > 0 else min(a_new, a_j)
+            a_new = min(max(a_new, low), high)
             rate[j], target[j] = r, a_new
             # Line 10 with Alg. 3: where the policy is already sure (σ_p < σ_thres), the new action
             # supersedes the most similar entry instead of being averaged with it; a full budget always replaces.
@@ -242,6 +266,30 @@ class GPC(BoundedLearner):
         return learner
 
     # ------------------------------------------------------------------ internals
+    def _credited(self, s: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """The state and action a correction of (s, a) is credited to (those of credit_delay steps earlier).
+
+        The trace holds the states ``act`` was called with, newest last; a correction of a state that was not
+        the latest acted one is taken as a new step. At the start of an episode, when the trace is shorter than
+        the delay, the oldest step stands in. The teacher judged the action taken then, but the policy at that
+        state may have moved since (corrections of nearby states during the delay):
+
+        - "then" corrects the action taken then: a + r·h can pull the policy back from where it has moved;
+        - "now" corrects the policy's current action there (P(s) clipped, as ``act`` gives it): it can
+          overshoot when the policy has already moved the way h asks;
+        - "capped" corrects the current action but never past what the teacher asked then (a_then + r·h), and
+          never backwards: the third value returned is a_then, the cap's base (None for "now" and "then").
+        """
+        if not self._trace or not np.array_equal(self._trace[-1][0], s):
+            self._trace.append((s.copy(), a.copy()))
+        steps = self._trace
+        judged_s, judged_a = steps[max(0, len(steps) - 1 - self.config.credit_delay)]
+        if self.config.credit_action == "then":
+            return judged_s, judged_a, None
+        now = np.array([min(max(self.policies[j].predict_one(judged_s)[0], low), high)
+                        for j, (low, high) in enumerate(self._bounds)])
+        return judged_s, now, (judged_a if self.config.credit_action == "capped" else None)
+
     def _policy_kernel(self) -> Matern:
         cfg = self.config
         return Matern(cfg.policy_variance, cfg.policy_lengthscale * self._policy_weights_used, nu=cfg.policy_nu)

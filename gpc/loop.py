@@ -132,6 +132,8 @@ class History:
     episodes: list[EpisodeRecord] = field(default_factory=list)
     corrections: list[CorrectionRecord] = field(default_factory=list)
     interrupted: bool = False
+    step_intervals: list[float] = field(default_factory=list)
+    """With real-time pacing: the wall seconds between consecutive steps' starts (how regular the pace was)."""
 
     @property
     def returns(self) -> np.ndarray:
@@ -196,6 +198,7 @@ def teach(
     _emit(observers, "on_session_start", info)
     global_step = 0
     period = 1.0 / fps if fps else 0.0
+    last_step: float | None = None
 
     control = teacher.control
 
@@ -224,6 +227,7 @@ def teach(
                 if control.paused:
                     stopped = _wait_while_paused(control, should_stop)
                     deadline = time.perf_counter()
+                    last_step = None  # a pause is not an interval between steps
                     if stopped:
                         break
                 action = learner.act(state)
@@ -252,6 +256,10 @@ def teach(
                 state = next_state
                 global_step += 1
                 if period:
+                    now = time.perf_counter()
+                    if last_step is not None:
+                        history.step_intervals.append(now - last_step)
+                    last_step = now
                     deadline += period
                     lag = time.perf_counter() - deadline
                     if lag < 0:

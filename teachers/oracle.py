@@ -85,6 +85,7 @@ class OracleTeacher:
         active_learning: ask with the learner's query probability instead of γ.
 
     Attributes:
+        action_range: the width of each action dimension, high − low ``(k,)``.
         episode: the index of the current episode (counted by ``reset``).
         wrong_actions: in this episode, how many (step, dimension) pairs were outside the dead-zone.
         asked_probability: the sum of the feedback probabilities used on those pairs; divided by
@@ -112,7 +113,8 @@ class OracleTeacher:
         self.schedule = feedback_rate
         self.error_rate = check("the error rate", error_rate, _PROBABILITY)
         delta_arr = np.asarray(delta, dtype=np.float64)
-        self.delta = delta_arr * (high - low) if delta_arr.ndim == 0 else delta_arr.reshape(-1)
+        self.action_range = high - low
+        self.delta = delta_arr * self.action_range if delta_arr.ndim == 0 else delta_arr.reshape(-1)
         if self.delta.shape != low.shape or not np.all(self.delta >= 0):
             raise ValueError(f"delta must be a fraction or one non-negative value per action dimension, got {delta}")
         self.active_learning = bool(active_learning)

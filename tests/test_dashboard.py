@@ -27,7 +27,7 @@ def record(tmp_path, env_name="pendulum", episodes=2, rate=0.3, max_steps=None, 
     learner = gpc.make_learner("gpc", env)
     teacher = OracleTeacher.for_env(env_name, env, feedback_rate=rate, seed=0)
     path = tmp_path / f"{env_name}.rrd"
-    dashboard = recording_to(path, learner, env_name, frame_hz=0, **kwargs)
+    dashboard = recording_to(path, learner, env_name, **kwargs)
     history = gpc.teach(env, learner, teacher, episodes, seed=0, observers=[dashboard], max_steps=max_steps)
     env.close()
     return path, history, learner
@@ -226,3 +226,36 @@ def test_an_env_without_a_preset_gets_a_slice_over_its_bounds():
     assert spec.slice_range[0] == pytest.approx((-1.2, 0.6)) and spec.slice_range[1] == pytest.approx((-0.07, 0.07))
     maps = LearnerMaps(gpc.make_learner("gpc-ns", "MountainCarContinuous-v0"), spec, size=8)
     assert maps.grid.states[:, 0].min() == pytest.approx(-1.2) and maps.grid.states[:, 1].max() == pytest.approx(0.07)
+
+
+@pytest.mark.parametrize("learner_name", ["gpc", "coach"])
+def test_the_worker_replica_equals_the_learner_after_a_session(tmp_path, learner_name):
+    from viz.worker import BackgroundDashboard, DashboardOptions
+
+    env = gpc.make_env("pendulum")
+    learner = gpc.make_learner(learner_name, env)
+    teacher = OracleTeacher.for_env("pendulum", env, feedback_rate=0.3, seed=0)
+    replica = tmp_path / "replica.npz"
+    worker = BackgroundDashboard(ENVS["pendulum"], DashboardOptions(save=tmp_path / "s.rrd", replica_out=replica))
+    history = gpc.teach(env, learner, teacher, 3, seed=0, observers=[worker])
+    env.close()
+    assert worker.worker_exitcode == 0
+    copy = gpc.load_learner(replica)
+    assert copy.corrections == learner.corrections == len(history.corrections) > 0
+    for s in np.random.default_rng(0).uniform(-1, 1, size=(50, 3)):
+        np.testing.assert_array_equal(copy.act(s).action, learner.act(s).action)
+    summary = summarize(tmp_path / "s.rrd")
+    assert summary["corrections"] == len(history.corrections)
+
+
+def test_recordings_follow_the_sessions_own_clock(tmp_path):
+    """Frames every few steps and a map state after every 5th correction, however fast the session ran."""
+    run = subprocess.run([sys.executable, "-m", "gpc", "teach", "pendulum", "--episodes", "3", "--feedback-rate",
+                          "0.2", "--save", str(tmp_path / "d.rrd"), "--viewer", "none", "--quiet", "--json"],
+                         capture_output=True, text=True, timeout=180, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    result = __import__("json").loads(run.stdout)
+    assert result["steps"] == 600 and result["recording"] == str(tmp_path / "d.rrd")
+    entities = summarize(tmp_path / "d.rrd")["entities"]
+    assert entities["/env/frame"]["rows"] >= 600 // 10
+    assert entities["/maps/policy/a0"]["rows"] >= result["corrections"] // 5 + 3

@@ -37,15 +37,12 @@ class RerunDashboard(Observer):
         rec: the recording stream to log into, its sinks already set (``gpc.app.sinks.open_stream``, or an
             in-memory stream in tests); the dashboard closes it at the session's end.
         map_size: grid points per side of the maps.
-        map_hz: the largest number of map refreshes per second of wall time (maps change only on corrections).
+        map_every: log the maps after this many corrections (and at every episode's end): rate caps count the
+            session's own clock, so a recording looks the same whether the session ran paced or flat out.
         frame_every: log every K-th frame of the environment.
-        frame_hz: the largest number of frames per second of wall time (0: no limit); keeps fast, simulated
-            sessions cheap while a session paced in real time keeps every frame.
         jpeg_quality: the frames' JPEG quality.
         teacher_label: who teaches, for the explanation panel.
         keys_text: the key map, shown in a panel when a person teaches.
-        frame_budget: with ``frame_hz`` > 0, the largest share of wall time that rendering frames may take
-            (1 for sessions paced in real time, where the loop waits anyway).
     """
 
     def __init__(
@@ -53,34 +50,32 @@ class RerunDashboard(Observer):
         spec: object,
         rec: rr.RecordingStream,
         map_size: int = 64,
-        map_hz: float = 4.0,
+        map_every: int = 5,
         frame_every: int = 1,
-        frame_hz: float = 30.0,
         jpeg_quality: int = 75,
         teacher_label: str = "",
-        frame_budget: float = 0.03,
         keys_text: str = "",
     ) -> None:
-        if map_size < 4 or frame_every < 1 or map_hz <= 0:
-            raise ValueError("map_size must be ≥ 4, frame_every ≥ 1 and map_hz > 0")
+        if map_size < 4 or frame_every < 1 or map_every < 1:
+            raise ValueError("map_size must be ≥ 4, frame_every ≥ 1 and map_every ≥ 1")
         self.spec = spec
         self.rec = rec
         self.map_size = int(map_size)
-        self.map_hz = float(map_hz)
+        self.map_every = int(map_every)
         self.frame_every = int(frame_every)
-        self.frame_hz = float(frame_hz)
         self.jpeg_quality = int(jpeg_quality)
-        self.frame_budget = float(frame_budget)
         self.keys_text = keys_text
         self.teacher_label = teacher_label
+        # Set by a live worker that has fallen behind the loop: due map states are skipped (the next one drawn
+        # shows every correction so far), never steps or corrections.
+        self.skip_maps = False
+        self._since_map = 0
         self._maps: LearnerMaps | None = None
         self._closed = False
         self._env = None
         self._renders = False
         self._learner = None
         self._started = 0.0
-        self._last_map = -np.inf
-        self._next_frame = -np.inf
         self._pending_time: tuple[int, int] | None = None
         self._maps_dirty = True
         self._trajectory: list[np.ndarray] = []
@@ -102,7 +97,7 @@ class RerunDashboard(Observer):
         self._maps = LearnerMaps(info.learner, self.spec, self.map_size)
         self.log_static(info)
         self._set_time(step=0, episode=0)
-        self.log_maps(force=True)
+        self.log_maps()
 
     def on_episode_start(self, episode: int, state: np.ndarray) -> None:
         """Clear the episode's trajectory and feedback marks (after logging the last episode's)."""
@@ -127,11 +122,9 @@ class RerunDashboard(Observer):
         if event.update is not None:
             self.log_correction(event)
             self._maps_dirty = True
-        now = time.perf_counter()
-        # Episodes of a simulated teacher can be far shorter than 1 / map_hz: the rate cap holds at episode ends
-        # too (the session's last maps are logged when it closes).
-        if self._maps_dirty and now - self._last_map >= 1.0 / self.map_hz:
-            self.log_maps()
+            self._since_map += 1
+            if self._since_map >= self.map_every and not self.skip_maps:
+                self.log_maps()
         # Columns are sent in large batches (each message has a fixed cost), and at every map refresh.
         if len(self._query) >= 2048:
             self.log_query_probability()
@@ -142,8 +135,16 @@ class RerunDashboard(Observer):
         """Per-episode curves, queued like the per-step columns and sent with them."""
         self._episodes.append((self._last_step, record.episode, time.perf_counter() - self._started, record.ret,
                                record.corrections.astype(np.float64), float(record.dictionary_size)))
+        if self._maps_dirty and not self.skip_maps:
+            self.log_maps()  # every episode's end shows the maps it left
         if len(self._episodes) >= 64:
             self.log_episodes()
+
+    def catch_up(self) -> None:
+        """Draw the maps now if corrections came since they were last drawn (after skipping while behind)."""
+        self.skip_maps = False
+        if self._maps_dirty:
+            self.log_maps()
 
     def on_session_end(self, history: History) -> None:
         """Close the stream (the file gets its footer); safe to call more than once."""
@@ -159,7 +160,7 @@ class RerunDashboard(Observer):
         self.log_episodes()
         if self._maps is not None and self._learner is not None:
             self._stamp()
-            self.log_maps(force=True)  # the final state, σ_h included
+            self.log_maps()  # the final state
         if self._maps is not None:
             self._maps.close()
         try:
@@ -219,26 +220,18 @@ class RerunDashboard(Observer):
                 sa_ticks, labels=sa_texts, radii=0.01, colors=[(200, 200, 200)], show_labels=True), static=True)
 
     def log_frame(self, event: StepEvent) -> None:
-        """The env's rendered frame, JPEG-compressed, every ``frame_every`` steps and at most ``frame_hz``."""
-        if self._env is None or not self._renders:
-            return
-        if event.step % self.frame_every:
-            return
-        now = time.perf_counter()
-        if self.frame_hz > 0 and now < self._next_frame:
+        """The env's rendered frame, JPEG-compressed, every ``frame_every`` steps of the session."""
+        if self._env is None or not self._renders or event.step % self.frame_every:
             return
         frame = self._env.render()
         if frame is not None:
             self._stamp()
             self.rec.log("env/frame", rr.Image(np.ascontiguousarray(frame)).compress(jpeg_quality=self.jpeg_quality))
-        # Rendering and compressing cost milliseconds: with a rate cap, keep them within a share of wall time.
-        cost = time.perf_counter() - now
-        self._next_frame = now + max(1.0 / self.frame_hz, cost / self.frame_budget) if self.frame_hz > 0 else 0.0
 
     def log_correction(self, event: StepEvent) -> None:
         """Queue the correction's text line, its mark on the maps and its learning rate.
 
-        They are sent in batches with the maps (at most ``map_hz`` times a second, and at every episode's
+        They are sent in batches with the maps (after every ``map_every`` corrections, and at every episode's
         end), each row still stamped with its own step.
         """
         update = event.update
@@ -305,7 +298,7 @@ class RerunDashboard(Observer):
         self.rec.send_columns("curves/query_probability", indexes=_time_columns(steps, episodes, wall),
                               columns=rr.Scalars.columns(scalars=np.array(values, dtype=np.float64)))
 
-    def log_maps(self, force: bool = False) -> None:
+    def log_maps(self) -> None:
         """Policy, uncertainty and learning-rate maps with trajectory and dictionary overlays."""
         if self._maps is None:
             return
@@ -313,11 +306,11 @@ class RerunDashboard(Observer):
         self.log_feedback()
         self.log_query_probability()
         self.log_episodes()
-        self._last_map = time.perf_counter()
+        self._since_map = 0
         self._maps_dirty = False
         maps = self._maps
         learner = self._learner
-        frames = maps.frames(force_human=force)
+        frames = maps.frames(force_human=True)
         low_rate, r_max = learner.learning_rate_range()
         if low_rate == r_max:  # a constant rate (the ablation's r_c): a scale from 0 keeps the map legible
             low_rate = 0.0

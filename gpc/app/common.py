@@ -109,12 +109,20 @@ def resolve_env(name: str, render_mode: str | None = None) -> tuple[EnvSpec, Any
 
 
 def learner_for(args: argparse.Namespace, env: Any, spec: EnvSpec) -> Learner:
-    """A new learner from ``--learner``, ``--preset``, ``--set`` and ``--no-alr``, or the one in ``--policy-in``."""
+    """A new learner from ``--learner``, ``--preset``, ``--set``, ``--no-alr`` and ``--credit``, or ``--policy-in``.
+
+    ``--credit`` and ``--credit-delay`` are read by ``gpc.app.teacher_options.credit_overrides``.
+    """
+    from gpc.app.teacher_options import credit_overrides
+
     if args.policy_in is not None:
         # A saved learner continues with the settings it was taught with; silently ignoring new ones would
         # make a session do something other than what its command line says.
         given = [name for name, value in (("--set", args.settings), ("--no-alr", args.no_alr),
-                                          ("--preset", args.preset), ("--learner", args.learner)) if value]
+                                          ("--preset", args.preset), ("--learner", args.learner),
+                                          ("--credit", getattr(args, "credit", None)),
+                                          ("--credit-delay", getattr(args, "credit_delay", None)))
+                 if value is not None and value is not False and value != []]
         if given:
             raise CLIError(f"--policy-in continues a saved learner with its own settings; drop {', '.join(given)}")
         try:
@@ -130,7 +138,9 @@ def learner_for(args: argparse.Namespace, env: Any, spec: EnvSpec) -> Learner:
     name = args.learner or "gpc"
     try:
         config_type = LEARNERS[name].config_type
-        overrides = {key: parse_setting(config_type, key, raw) for key, raw in args.settings}
+        overrides = credit_overrides(args, env, config_type)
+        # --set comes last: an explicit setting wins over what --credit implies.
+        overrides.update({key: parse_setting(config_type, key, raw) for key, raw in args.settings})
         if args.no_alr:
             overrides["adaptive_rate"] = False
         return make_learner(name, env, variant=args.preset or "tuned", **overrides)
@@ -139,13 +149,18 @@ def learner_for(args: argparse.Namespace, env: Any, spec: EnvSpec) -> Learner:
 
 
 def oracle_for(args: argparse.Namespace, env: Any, spec: EnvSpec) -> Teacher:
-    """The oracle of ``--feedback-rate``, ``--error-rate``, ``--delta``, ``--feedback-schedule`` and AL."""
+    """The oracle of ``--feedback-rate``, ``--error-rate``, ``--delta``, ``--feedback-schedule`` and AL.
+
+    The teacher models of ``--teacher-model`` go on top (``gpc.app.teacher_options.wrap_teacher``).
+    """
+    from gpc.app.teacher_options import wrap_teacher
     from teachers import OracleTeacher, parse_schedule
 
     try:
         schedule = parse_schedule(args.feedback_schedule, args.feedback_rate)
-        return OracleTeacher.for_env(spec.name, env, feedback_rate=schedule, error_rate=args.error_rate,
-                                     delta=args.delta, seed=args.seed, active_learning=args.active_learning)
+        oracle = OracleTeacher.for_env(spec.name, env, feedback_rate=schedule, error_rate=args.error_rate,
+                                       delta=args.delta, seed=args.seed, active_learning=args.active_learning)
+        return wrap_teacher(oracle, args, env, seed=args.seed)
     except (ValueError, SettingError) as exc:
         raise CLIError(str(exc)) from exc
 
@@ -154,6 +169,9 @@ def teacher_for(args: argparse.Namespace, env: Any, spec: EnvSpec) -> Teacher:
     """The teacher of ``--teacher``: the oracle, a person on the keyboard, or both."""
     if args.teacher == "oracle":
         return oracle_for(args, env, spec)
+    if args.teacher == "keyboard" and getattr(args, "teacher_model", None):
+        raise CLIError("--teacher-model simulates a person's errors on the oracle; use it with --teacher oracle or "
+                       "mixed, not keyboard")
     from teachers.keyboard import KeyboardTeacher, KeyboardUnavailable, MixedTeacher, default_keymap, load_keymap
 
     k = int(env.action_space.shape[0])

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -27,6 +28,7 @@ from gpc.app.common import (
     teacher_for,
 )
 from gpc.app.progress import ProgressBar, summary_table
+from gpc.app.teacher_options import add_teacher_options
 from gpc.learner import PolicyFileError
 from gpc.loop import evaluate, teach
 from gpc.registry import learner_names, load_learner
@@ -48,8 +50,9 @@ def add_teach(sub: Any) -> None:
     parser.add_argument("--keys", type=Path, default=None, metavar="FILE",
                        help="a key map (TOML or JSON: key = [action dimension, +1 or -1]) instead of the default")
     parser.add_argument("--fps", type=float, default=None,
-                       help="steps per second when a person teaches (default: the env's own frame rate; lower it "
-                            "to give yourself more time)")
+                       help="pace the session at this many steps per second, whoever teaches (default: the env's "
+                            "own frame rate when a person teaches, flat out for the oracle; lower it to give "
+                            "yourself more time)")
     parser.add_argument("--correction-hz", type=float, default=10.0,
                        help="how often a held key corrects, per second (default 10)")
     parser.add_argument("--episodes", type=count, default=10, help="episodes to teach (default 10)")
@@ -85,12 +88,16 @@ def add_teach(sub: Any) -> None:
                        help="spawn the native Rerun viewer, serve the web viewer on localhost, or none "
                             "(default: spawn when a display is there, none otherwise)")
     parser.add_argument("--map-size", type=count, default=64, help="grid points per side of the maps (default 64)")
-    parser.add_argument("--map-hz", type=float, default=4.0,
-                       help="at most this many map refreshes per second (default 4)")
-    parser.add_argument("--frame-every", type=count, default=1, help="log every K-th frame (default 1)")
-    parser.add_argument("--frame-hz", type=float, default=30.0,
-                       help="at most this many frames per second of wall time; 0 for every frame (default 30)")
+    parser.add_argument("--map-every", type=count, default=None, metavar="N",
+                       help="draw the maps after every N corrections and at every episode's end (default 5; 1 "
+                            "when a person teaches)")
+    parser.add_argument("--frame-hz", type=float, default=None,
+                       help="frames per second of the session's own clock, paced or not (default 5; every frame "
+                            "when a person teaches; 0: every frame)")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
+    parser.add_argument("--json", action="store_true",
+                        help="print one JSON object with the session's results on stdout (the rest goes to stderr)")
+    add_teacher_options(parser)
 
 
 
@@ -114,21 +121,22 @@ def _recording_path(args: argparse.Namespace, spec: object, learner: object) -> 
     return Path("recordings") / f"{spec.name.replace('/', '_')}-{learner.name}-{args.teacher}-{stamp}.rrd"
 
 
-def _dashboard(spec: Any, learner: Any, sinks: Any, args: argparse.Namespace, keys_text: str = "",
-               real_time: bool = False) -> Any:
-    from gpc.app.sinks import open_stream
-    from viz import RerunDashboard
-    from viz.blueprint import make_blueprint
+def _dashboard(spec: Any, env: Any, sinks: Any, args: argparse.Namespace, keys_text: str, person: bool,
+               paced: bool) -> Any:
+    """The dashboard worker: a person watches in real time (every frame, maps as fresh as a correction)."""
+    from viz.worker import BackgroundDashboard, DashboardOptions
 
-    blueprint = make_blueprint(spec, learner.action_low.size, is_gp=learner.has_gp_maps, with_keys=bool(keys_text))
-    rec = open_stream(sinks, blueprint)
-    # A person watches in real time: every frame, and maps as fresh as a correction.
-    return RerunDashboard(spec, rec, map_size=args.map_size,
-                          map_hz=max(args.map_hz, 10.0) if real_time else args.map_hz,
-                          frame_every=args.frame_every, frame_hz=0.0 if real_time else args.frame_hz,
-                          teacher_label={"keyboard": "person", "mixed": "oracle (and a person)"}.get(
-                              args.teacher, "simulated teacher (oracle)"),
-                          keys_text=keys_text, frame_budget=1.0 if real_time else 0.05)
+    env_fps = float(env.metadata.get("render_fps") or 30)
+    frame_hz = args.frame_hz if args.frame_hz is not None else (0.0 if person else 5.0)
+    frame_every = max(1, round(env_fps / frame_hz)) if frame_hz > 0 else 1
+    map_every = args.map_every if args.map_every is not None else (1 if person else 5)
+    options = DashboardOptions(
+        save=sinks.save, viewer=sinks.viewer, map_size=args.map_size, map_every=map_every, frame_every=frame_every,
+        teacher_label={"keyboard": "person", "mixed": "oracle (and a person)"}.get(args.teacher,
+                                                                                 "simulated teacher (oracle)"),
+        keys_text=keys_text, live=paced,
+    )
+    return BackgroundDashboard(spec, options)
 
 
 def cmd_teach(args: argparse.Namespace) -> int:
@@ -136,15 +144,18 @@ def cmd_teach(args: argparse.Namespace) -> int:
     from gpc.app.sinks import Sinks
 
     viewer = args.viewer or ("spawn" if has_display() else "none")
-    if args.map_size < 4 or args.frame_every < 1 or args.map_hz <= 0 or args.frame_hz < 0:
-        raise CLIError("--map-size must be ≥ 4, --frame-every ≥ 1, --map-hz > 0 and --frame-hz ≥ 0")
-    if args.fps is not None and not args.fps > 0:
+    if not 4 <= args.map_size <= 512 or (args.map_every is not None and args.map_every < 1):
+        raise CLIError(f"--map-size must be from 4 to 512 and --map-every ≥ 1, got {args.map_size} and "
+                       f"{args.map_every}")
+    if args.frame_hz is not None and not (math.isfinite(args.frame_hz) and args.frame_hz >= 0):
+        raise CLIError(f"--frame-hz must be a number ≥ 0 (0: every frame), got {args.frame_hz}")
+    if args.fps is not None and not (math.isfinite(args.fps) and args.fps > 0):
         raise CLIError(f"--fps must be a positive number of steps per second, got {args.fps}")
     person = args.teacher in ("keyboard", "mixed")
 
     record = not args.no_record
     dashboard_on = record or viewer != "none"
-    spec, env = resolve_env(args.env, render_mode="rgb_array" if dashboard_on else None)
+    spec, env = resolve_env(args.env)
     try:
         learner = learner_for(args, env, spec)
         if args.active_learning and not learner.has_gp_maps:
@@ -159,13 +170,13 @@ def cmd_teach(args: argparse.Namespace) -> int:
 
             keys_text = describe_keymap(teacher.person.keymap if args.teacher == "mixed" else teacher.keymap)
         sinks = Sinks(_recording_path(args, spec, learner) if record else None, viewer)
-        if dashboard_on:
-            dashboard = _dashboard(spec, learner, sinks, args, keys_text, real_time=person)
-            observers.append(dashboard)
-        fps = None
+        fps = args.fps
         if person:
             fps = args.fps or float(env.metadata.get("render_fps") or 30)
             print(f"the keys ({fps:g} steps per second):\n{keys_text}", file=sys.stderr)
+        if dashboard_on:
+            dashboard = _dashboard(spec, env, sinks, args, keys_text, person=person, paced=fps is not None)
+            observers.append(dashboard)
         if not args.quiet:
             print(f"teaching {spec.name} ({spec.gym_id}) with {learner.name}, {args.teacher} teacher, "
                   f"{args.episodes} episodes, seed {args.seed}", file=sys.stderr)
@@ -179,6 +190,10 @@ def cmd_teach(args: argparse.Namespace) -> int:
                 teacher.close()
                 if dashboard is not None:
                     dashboard.close()
+                    if dashboard.worker_exitcode:
+                        print(f"gpc: warning: the dashboard worker failed (exit code {dashboard.worker_exitcode}); "
+                              "the session and its policy are not affected", file=sys.stderr)
+                path = None
                 if args.policy_out is not None:
                     path = learner.save(args.policy_out)
                     print(f"policy saved to {path}", file=sys.stderr)
@@ -190,8 +205,13 @@ def cmd_teach(args: argparse.Namespace) -> int:
         eval_returns = None
         if args.eval_episodes and not history.interrupted:
             eval_returns = evaluate(env, learner, args.eval_episodes)
-        print(summary_table(history, eval_returns))
         late = sum(e.late_steps for e in history.episodes)
+        if args.json:
+            print(json.dumps(_session_json(history, eval_returns, late, fps, sinks.save if dashboard else None,
+                                           args.policy_out and path)))
+            print(summary_table(history, eval_returns), file=sys.stderr)
+        else:
+            print(summary_table(history, eval_returns))
         if fps and late:
             print(f"gpc: {late} steps fell more than a frame behind {fps:g} steps/s and were not made up "
                   "(try a lower --fps or a smaller --map-size)", file=sys.stderr)
@@ -229,3 +249,29 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         print(f"{spec.name}: {returns.mean():.1f} ± {returns.std():.1f} over {len(returns)} episodes "
               f"(min {returns.min():.1f}, max {returns.max():.1f})")
     return 0
+
+
+def _session_json(history: Any, eval_returns: Any, late: int, fps: float | None, recording: Path | None,
+                  policy: Path | None) -> dict:
+    """``gpc teach --json``: the session's results for machines."""
+    intervals = np.asarray(history.step_intervals, dtype=np.float64) * 1e3
+    paced = {}
+    if fps is not None and intervals.size:
+        paced = {"step_interval_ms": {"p50": float(np.percentile(intervals, 50)),
+                                      "p99": float(np.percentile(intervals, 99)), "max": float(intervals.max()),
+                                      "over_30": int(np.sum(intervals > 30.0))}}
+    return {
+        "episodes": len(history.episodes),
+        "interrupted": history.interrupted,
+        "returns": [e.ret for e in history.episodes],
+        "steps": int(sum(e.steps for e in history.episodes)),
+        "corrections": int(sum(int(e.corrections.sum()) for e in history.episodes)),
+        "dictionary_size": history.episodes[-1].dictionary_size if history.episodes else 0,
+        "eval_returns": None if eval_returns is None else [float(r) for r in eval_returns],
+        "fps": fps,
+        "late_steps": late,
+        **paced,
+        "recording": None if recording is None else str(recording),
+        "policy": None if policy is None else str(policy),
+    }
+

@@ -1,0 +1,151 @@
+"""Credit assignment in GPC: a correction applies to the state acted on ``credit_delay`` steps earlier."""
+
+import argparse
+
+import numpy as np
+import pytest
+
+import gpc
+from gpc.check import check_learner
+from gpc.registry import load_learner
+
+
+@pytest.fixture
+def env():
+    env = gpc.make_env("pendulum")
+    yield env
+    env.close()
+
+
+def _states(n, seed=0):
+    return np.random.default_rng(seed).uniform(-1, 1, (n, 3))
+
+
+def _learner(env, **settings):
+    return gpc.make_learner("gpc", env, **settings)
+
+
+def test_credit_is_off_by_default(env):
+    assert _learner(env).config.credit_delay == 0
+    plain = _learner(env)
+    states = _states(5)
+    for s in states:
+        a = plain.act(s)
+    plain.correct(states[-1], a.action, np.array([1]))
+    np.testing.assert_array_equal(plain.policies[0].inputs.reshape(-1, 3)[-1], states[-1])
+
+
+@pytest.mark.parametrize("how", ["now", "then", "capped"])
+def test_a_correction_lands_on_the_state_of_delay_steps_ago_with_the_action_asked_for(env, how):
+    learner = _learner(env, credit_delay=3, credit_action=how)
+    states = _states(6, 1)
+    taken = [learner.act(s).action for s in states]
+    judged, then = states[2], taken[2][0]  # three steps before the last
+    first = learner.correct(states[-1], taken[-1], np.array([1]))
+    np.testing.assert_array_equal(learner.policies[0].inputs.reshape(-1, 3)[-1], judged)
+    assert first.target[0] == pytest.approx(then + first.rate[0])  # the policy has not moved yet: all agree
+    now = float(learner.predict_policy(judged)[0][0, 0])
+    assert now > then  # the first correction moved the policy at the judged state
+    second = learner.correct(states[-1], taken[-1], np.array([1]))  # a second press, on the same step
+    r = second.rate[0]
+    expected = {"then": then + r, "now": now + r, "capped": max(min(now + r, then + r), now)}[how]
+    assert second.target[0] == pytest.approx(min(expected, 2.0))
+
+
+def test_a_new_episode_forgets_the_trace(env):
+    learner = _learner(env, credit_delay=5, credit_action="then")
+    for s in _states(10, 3):
+        learner.act(s)
+    learner.new_episode()
+    fresh = _states(2, 4)
+    learner.act(fresh[0])
+    learner.act(fresh[1])
+    learner.correct(fresh[1], learner.act(fresh[1]).action, np.array([-1]))
+    np.testing.assert_array_equal(learner.policies[0].inputs.reshape(-1, 3)[-1], fresh[0])  # the oldest stands in
+
+
+def test_the_same_calls_build_the_same_learner_and_the_settings_save(env, tmp_path):
+    calls = []
+    rng = np.random.default_rng(5)
+    for s in _states(60, 5):
+        calls.append(("act", s))
+        if rng.random() < 0.3:
+            calls.append(("correct", s, rng.choice([-1, 1])))
+    replicas = []
+    for _ in range(2):
+        learner = _learner(env, credit_delay=4)
+        last = None
+        for call in calls:
+            if call[0] == "act":
+                last = learner.act(call[1]).action
+            else:
+                learner.correct(call[1], last, np.array([call[2]]))
+        replicas.append(learner)
+    probe = _states(20, 6)
+    np.testing.assert_array_equal(replicas[0].predict_policy(probe)[0], replicas[1].predict_policy(probe)[0])
+    loaded = load_learner(replicas[0].save(tmp_path / "p.npz"))
+    assert (loaded.config.credit_delay, loaded.config.credit_action) == (4, "capped")
+    np.testing.assert_array_equal(loaded.predict_policy(probe)[0], replicas[0].predict_policy(probe)[0])
+
+
+@pytest.mark.parametrize("how", ["now", "then", "capped"])
+def test_a_credit_assigned_learner_keeps_the_contract(env, how):
+    check_learner(_learner(env, credit_delay=3, credit_action=how), env, steps=20)
+
+
+def test_the_settings_refuse_bad_values(env):
+    with pytest.raises(ValueError, match="credit_action"):
+        _learner(env, credit_delay=2, credit_action="later")
+    with pytest.raises(ValueError, match="credit_delay"):
+        _learner(env, credit_delay=-1)
+
+
+def test_credit_repairs_a_delayed_teacher_on_pendulum():
+    from gpc.loop import evaluate, teach
+    from teachers import Delay, ModelledTeacher, OracleTeacher
+
+    results = {}
+    for credit in (0, 6):
+        env = gpc.make_env("pendulum")
+        learner = gpc.make_learner("gpc", env, credit_delay=credit)
+        teacher = ModelledTeacher(OracleTeacher.for_env("pendulum", env, feedback_rate=0.2, seed=0), [Delay(0.2)],
+                                  fps=30, seed=0)
+        teach(env, learner, teacher, 10, seed=0)
+        results[credit] = evaluate(env, learner, 3, seed=1_000).mean()
+        env.close()
+    assert results[6] > results[0] + 200
+
+
+def _teach_parser():
+    from gpc.app.cli import build_parser
+    from gpc.app.teacher_options import add_teacher_options
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    teach = sub.choices["teach"]
+    if not any(a.dest == "teacher_model" for a in teach._actions):
+        add_teacher_options(teach)
+    return parser
+
+
+def test_the_cli_builds_a_delayed_teacher_and_a_credit_assigned_learner(env):
+    from gpc.app.common import CLIError, learner_for, teacher_for
+    from gpc.envs import resolve
+    from teachers import ModelledTeacher
+
+    parser = _teach_parser()
+    spec = resolve("pendulum")
+    args = parser.parse_args(["teach", "pendulum", "--teacher-model", "delay=0.2,lapse=0.1", "--credit", "on"])
+    learner, teacher = learner_for(args, env, spec), teacher_for(args, env, spec)
+    assert learner.config.credit_delay == 6  # 0.2 s at the env's 30 frames per second
+    assert isinstance(teacher, ModelledTeacher) and len(teacher.models) == 2
+    plain = parser.parse_args(["teach", "pendulum"])
+    assert learner_for(plain, env, spec).config.credit_delay == 0
+    assert not isinstance(teacher_for(plain, env, spec), ModelledTeacher)
+    fps = parser.parse_args(["teach", "pendulum", "--credit-delay", "0.5", "--fps", "10"])
+    assert learner_for(fps, env, spec).config.credit_delay == 5
+    coach = parser.parse_args(["teach", "pendulum", "--learner", "coach", "--credit", "on"])
+    assert learner_for(coach, env, spec).config.credit_delay == 9  # the person default 0.3 s
+    with pytest.raises(CLIError, match="--teacher-model"):
+        teacher_for(parser.parse_args(["teach", "pendulum", "--teacher", "keyboard", "--teacher-model", "lapse=0.1"]),
+                    env, spec)

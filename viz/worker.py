@@ -1,0 +1,200 @@
+"""The dashboard off the loop: a worker process that keeps a replica of the learner and logs everything.
+
+The loop's process only queues the steps it already has (a few hundred bytes each); the worker, on the other
+core, applies the same corrections in the same order to its own copy of the learner (the updates are
+deterministic, so the copy equals the learner), steps its own copy of the environment with the same seeds and
+actions to render frames, and runs ``RerunDashboard`` on them. The loop never waits for it: in a session paced
+in real time a worker that falls behind skips intermediate map states (never steps or corrections) and
+catches up; in an unpaced session it keeps every map state, and the session waits for it at the end.
+
+The worker is forked from the loop's process before the first step, so its learner starts as an exact copy;
+the loop's process never imports Rerun. If the loop's process dies, the worker notices and closes the
+recording (the file keeps its footer).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import queue
+import signal
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from gpc.loop import EpisodeRecord, History, Observer, SessionInfo, StepEvent, episode_seed
+
+__all__ = ["BackgroundDashboard", "DashboardOptions"]
+
+
+@dataclass(frozen=True)
+class DashboardOptions:
+    """What the worker's dashboard is made of (everything picklable).
+
+    Attributes:
+        save: the ``.rrd`` file to write, or None.
+        viewer: "spawn", "serve" or "none".
+        map_size: grid points per side of the maps.
+        map_every: log the maps after this many corrections (and at every episode end).
+        frame_every: log every K-th frame.
+        teacher_label: who teaches, for the explanation panel.
+        keys_text: the key map for a person.
+        live: paced in real time: skip map states while behind instead of keeping every one.
+        replica_out: save the worker's replica of the learner here at the end (a check that it equals the
+            learner), or None.
+    """
+
+    save: Any = None
+    viewer: str = "none"
+    map_size: int = 64
+    map_every: int = 5
+    frame_every: int = 1
+    teacher_label: str = ""
+    keys_text: str = ""
+    live: bool = False
+    replica_out: Any = None
+
+
+class BackgroundDashboard(Observer):
+    """An observer that hands the session to a dashboard worker process.
+
+    Args:
+        spec: the environment's ``EnvSpec``.
+        options: the dashboard's options.
+        flush_seconds: the longest a step waits in this process before it is sent.
+        close_timeout: the longest ``close`` waits for the worker to finish (it is then stopped; the recording
+            keeps what reached it).
+    """
+
+    def __init__(self, spec: Any, options: DashboardOptions, flush_seconds: float = 0.05,
+                 close_timeout: float = 600.0) -> None:
+        self.spec = spec
+        self.options = options
+        self.flush_seconds = float(flush_seconds)
+        self.close_timeout = float(close_timeout)
+        self._queue: Any = None
+        self._process: Any = None
+        self._buffer: list[StepEvent] = []
+        self._last_flush = 0.0
+        self._closed = False
+        self.worker_exitcode: int | None = None
+
+    def on_session_start(self, info: SessionInfo) -> None:
+        """Fork the worker: it starts with an exact copy of the learner, as it is before the first step."""
+        context = multiprocessing.get_context("fork")
+        self._queue = context.Queue()
+        self._process = context.Process(
+            target=_work, name="gpc-dashboard", daemon=True,
+            args=(self._queue, self.spec, info.learner, info.episodes, info.seed, self.options, os.getpid()),
+        )
+        self._process.start()
+        self._last_flush = time.perf_counter()
+
+    def on_episode_start(self, episode: int, state: np.ndarray) -> None:
+        """Queued in order with the steps."""
+        self._flush()
+        self._queue.put(("episode", episode, np.array(state)))
+
+    def on_step(self, event: StepEvent) -> None:
+        """Buffer the step; send the buffer after a correction or every ``flush_seconds``."""
+        self._buffer.append(event)
+        now = time.perf_counter()
+        if event.update is not None or now - self._last_flush >= self.flush_seconds or len(self._buffer) >= 512:
+            self._flush(now)
+
+    def on_episode_end(self, record: EpisodeRecord) -> None:
+        """Queued in order with the steps."""
+        self._flush()
+        self._queue.put(("episode_end", record))
+
+    def on_session_end(self, history: History) -> None:
+        """Tell the worker the session ended and wait (bounded) for it to write the rest."""
+        self.close()
+
+    def close(self) -> None:
+        """Send what is left and wait for the worker, at most ``close_timeout`` seconds."""
+        if self._closed or self._process is None:
+            return
+        self._closed = True
+        self._flush()
+        self._queue.put(("end",))
+        self._queue.close()
+        self._process.join(self.close_timeout)
+        if self._process.is_alive():
+            self._process.terminate()
+            self._process.join(5)
+        self.worker_exitcode = self._process.exitcode
+
+    def _flush(self, now: float | None = None) -> None:
+        if self._buffer:
+            self._queue.put(("steps", self._buffer))
+            self._buffer = []
+        self._last_flush = time.perf_counter() if now is None else now
+
+
+def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options: DashboardOptions,
+          parent: int) -> None:
+    """The worker's main loop: replay every message into the replica, the env copy and the dashboard."""
+    # Ctrl-C reaches the whole process group: the loop's process handles it and ends the session, and the
+    # worker must go on to write what the session sent until then.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from gpc.app.sinks import Sinks, open_stream
+    from gpc.envs import make_env
+    from viz.blueprint import make_blueprint
+    from viz.dashboard import RerunDashboard
+
+    env = make_env(spec, render_mode="rgb_array")
+    blueprint = make_blueprint(spec, learner.action_low.size, is_gp=learner.has_gp_maps,
+                               with_keys=bool(options.keys_text))
+    rec = open_stream(Sinks(options.save, options.viewer), blueprint)
+    dashboard = RerunDashboard(spec, rec, map_size=options.map_size, map_every=options.map_every,
+                               frame_every=options.frame_every, teacher_label=options.teacher_label,
+                               keys_text=options.keys_text)
+
+    class _Teacher:  # what the explanation panel reads of the session's teacher
+        control = None
+
+    dashboard.on_session_start(SessionInfo(env=env, learner=learner, teacher=_Teacher(), episodes=episodes,
+                                           seed=seed))
+    # A learner whose corrections depend on what it acted on (COACH's credit assigner) must see every act.
+    replays_acts = not learner.has_gp_maps
+    history = History()
+    try:
+        while True:
+            try:
+                message = inbox.get(timeout=1.0)
+            except queue.Empty:
+                if os.getppid() != parent:  # the loop's process died: keep what came, close the file
+                    break
+                continue
+            kind = message[0]
+            if kind == "end":
+                break
+            if kind == "episode":
+                _, episode, state = message
+                env.reset(seed=episode_seed(seed, episode, 0))
+                learner.new_episode()
+                dashboard.on_episode_start(episode, state)
+            elif kind == "steps":
+                if options.live:
+                    dashboard.skip_maps = not inbox.empty()  # behind: draw only once caught up
+                for event in message[1]:
+                    if replays_acts:
+                        learner.act(event.state)
+                    if event.update is not None:
+                        learner.correct(event.state, event.action.action, event.h)
+                    env.step(event.action.action.astype(env.action_space.dtype))
+                    dashboard.on_step(event)
+                if dashboard.skip_maps and inbox.empty():
+                    dashboard.catch_up()
+            elif kind == "episode_end":
+                dashboard.skip_maps = False
+                dashboard.on_episode_end(message[1])
+                history.episodes.append(message[1])
+    finally:
+        dashboard.on_session_end(history)
+        env.close()
+        if options.replica_out is not None:
+            learner.save(options.replica_out)
