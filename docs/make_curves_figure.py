@@ -1,13 +1,18 @@
-"""Draw docs/reproduce-curves.png: return per episode of GPC, GPC-NS and COACH (γ = 5 %), from a reproduction.
+"""Draw the reproduction's figures from a ``gpc reproduce`` output folder, with the paper's walking mean of 3.
 
-    gpc reproduce robustness --seeds 5 --out OUT && python docs/make_curves_figure.py OUT
+    gpc reproduce robustness --out OUT && python docs/make_curves_figure.py OUT
+    gpc reproduce learning-rate --out OUT && python docs/make_curves_figure.py OUT --figure learning-rate
+
+``returns`` (docs/reproduce-curves.png): return per episode of GPC, GPC-NS and COACH (γ = 5 %, e = 0 and 20 %),
+as Figs. 3, 5 and 6. ``learning-rate`` (docs/reproduce-learning-rate.png): Fig. 4, the normalised learning rate
+per feedback instance of GPC, GPC-NS and COACH on Pendulum at e = 0 and 20 %.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import shutil
-import sys
 import tempfile
 from pathlib import Path
 
@@ -17,16 +22,29 @@ from viz.screenshots import capture
 
 
 def main() -> None:
-    out = Path(sys.argv[1])
-    results = [json.loads(p.read_text()) for p in (out / "runs").glob("*.json")]
-    cells = [c for c in ex.summarize_runs(results)
-             if c.study == "robustness" and c.feedback_rate == 0.05 and c.error_rate in (0.0, 0.2)]
+    """Read OUT/runs, draw the chosen figure into docs/."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("out", type=Path, help="a gpc reproduce output folder")
+    parser.add_argument("--figure", choices=("returns", "learning-rate"), default="returns")
+    parser.add_argument("--smooth", type=int, default=3, help="walking-mean window (1: off; the paper's is 3)")
+    args = parser.parse_args()
+    results = [json.loads(p.read_text()) for p in (args.out / "runs").glob("*.json")]
+    cells = ex.summarize_runs(results)
+    if args.figure == "returns":
+        cells = [c for c in cells if c.study == "robustness" and c.feedback_rate == 0.05 and c.error_rate in (0.0, 0.2)]
+        quantity, name = "return", "reproduce-curves.png"
+    else:
+        cells = [c for c in cells if c.study == "learning-rate"]
+        quantity, name = "instance_rate", "reproduce-learning-rate.png"
+    if not cells:
+        raise SystemExit(f"{args.out} has no runs for the {args.figure} figure: run the study first")
     for cell in cells:  # one plot per (env, error rate): relabel so that the grouping follows the error rate
         cell.study = f"e={cell.error_rate:g}"
     with tempfile.TemporaryDirectory() as tmp:
-        path = write_curves(Path(tmp) / "curves.rrd", cells, quantities=("return",), bands=False)
-        shots = capture(path, Path(tmp) / "shots", window_size="1500x620", timeline="episode")
-        target = Path(__file__).with_name("reproduce-curves.png")
+        path = write_curves(Path(tmp) / "curves.rrd", cells, quantities=(quantity,), bands=False, smooth=args.smooth)
+        timeline = "instance" if quantity == "instance_rate" else "episode"
+        shots = capture(path, Path(tmp) / "shots", window_size="1500x620", timeline=timeline)
+        target = Path(__file__).with_name(name)
         shutil.copy(shots["dashboard"], target)
     print(target)
 

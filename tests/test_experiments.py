@@ -1,11 +1,14 @@
 import csv
+import json
 import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from gpc.app import studies as ex
+from viz.curves import walking_mean
 
 
 def reproduce(*args, cwd):
@@ -19,7 +22,7 @@ def test_plan_covers_the_paper_grid():
     assert {r.learner for r in runs} == {"gpc", "gpc-ns", "coach"} and {r.error_rate for r in runs} == {0, 0.1, 0.2}
     assert {r.feedback_rate for r in runs} == {0.05, 0.2}
     lr = ex.plan("learning-rate", seeds=2)
-    assert {(r.learner, r.error_rate) for r in lr} == {("gpc", 0.0), ("gpc", 0.2), ("coach", 0.0), ("coach", 0.2)}
+    assert {(r.learner, r.error_rate) for r in lr} == {(g, e) for g in ("gpc", "gpc-ns", "coach") for e in (0.0, 0.2)}
     al = ex.plan("active-learning", seeds=1)
     assert [r.case for r in al] == ["i", "ii"] and all(r.active_learning for r in al)
     assert dict(al[1].overrides)["adaptive_rate"] is False and dict(al[1].overrides)["fixed_rate"] == 0.4
@@ -33,7 +36,7 @@ def test_tiny_reproduce_end_to_end_and_resume(tmp_path):
     run = reproduce(*args, cwd=tmp_path)
     assert run.returncode == 0, run.stderr
     runs = list((out / "runs").glob("*.json"))
-    expected = 18 + 4 + 4  # robustness on cartpole, learning-rate on pendulum, the four ablation cases
+    expected = 18 + 6 + 4  # robustness on cartpole, learning-rate on pendulum, the four ablation cases
     assert len(runs) == expected
     with (out / "episodes.csv").open() as fh:
         rows = list(csv.DictReader(fh))
@@ -44,7 +47,10 @@ def test_tiny_reproduce_end_to_end_and_resume(tmp_path):
     summary = (out / "summary.md").read_text()
     for heading in ("## robustness", "## learning-rate", "## active-learning", "## The paper's claims"):
         assert heading in summary
-    assert "AL + ALR (case i)" in summary and "learning rate decays" in summary
+    assert "AL combined with ALR has superior performance." in summary
+    assert "not evaluated" in summary  # one seed: no claim can be tested
+    assert "0 held, 0 not held, 20 not evaluated" in summary  # ... and none is said to hold or fail
+    assert (out / "summary.json").is_file()
     assert (out / "curves.rrd").stat().st_size > 0
     # resume: delete two finished runs; only those run again
     for path in sorted(p for p in runs if p.name.startswith("robustness-"))[:2]:
@@ -57,28 +63,48 @@ def test_tiny_reproduce_end_to_end_and_resume(tmp_path):
     assert len(list((out / "runs").glob("*.json"))) == expected
 
 
-def test_claims_are_judged_from_the_numbers():
-    def result(study, env, learner, error, rate, final, returns, case="", lr=None):
-        run = ex.Run(study, env, learner, error, rate, 0, len(returns), case=case)
-        return {"run": {**run.__dict__}, "key": run.key, "eval_return": final,
-                "episodes": [{"return": r, "corrections": 1, "feedback_rate": 0.1, "mean_learning_rate": 0.1,
-                              "normalised_learning_rate": (lr or [0.5] * len(returns))[i], "dictionary_size": 1,
-                              "effective_gamma": 0.1} for i, r in enumerate(returns)]}
+def test_the_summary_has_the_claim_table_and_json(tmp_path):
+    def result(env, learner, seed, final):
+        run = ex.Run("robustness", env, learner, 0.0, 0.05, seed, 3)
+        return {"run": {**run.__dict__}, "key": run.key, "eval_return": final, "rate_range": [0.1, 0.3],
+                "correction_rates": [0.3, 0.2, 0.1], "step_alr": 0.2,
+                "episodes": [{"episode": i, "return": final, "corrections": 1, "feedback_rate": 0.1,
+                              "mean_learning_rate": 0.1, "normalised_learning_rate": 0.5, "dictionary_size": 1,
+                              "effective_gamma": 0.1} for i in range(3)]}
 
-    results = []
-    for env, good, bad in (("pendulum", -150, -500), ("cartpole", 200, 120), ("lunarlander", 250, -50)):
-        results.append(result("robustness", env, "gpc", 0.0, 0.05, good, [good] * 3))
-        results.append(result("robustness", env, "coach", 0.0, 0.05, bad, [bad] * 3))
-    results.append(result("learning-rate", "pendulum", "gpc", 0.0, 0.05, -150, [-900, -300, -150, -150, -150, -150],
-                          lr=[0.9, 0.8, 0.7, 0.3, 0.2, 0.1]))
-    cells = ex.summarize_runs(results)
-    verdicts = {claim: held for claim, held, _ in ex.claims(cells)}
-    assert verdicts["GPC beats COACH in final performance on all three tasks (γ = 5 %, e = 0)"] is True
-    assert verdicts["COACH fails on Lunar Lander (final return below the 200 that counts as solved)"] is True
-    assert verdicts["GPC's learning rate decays as learning converges (first vs last 3 episodes)"] is True
-    text = ex.write_summary(__import__("pathlib").Path(os.devnull), cells)
-    assert "- **held**: GPC beats COACH in final performance on all three tasks" in text
-    assert "did NOT hold" not in text
+    results = {}
+    for seed in range(4):
+        for learner, base in (("gpc", 250.0), ("gpc-ns", 240.0), ("coach", -100.0)):
+            r = result("lunarlander", learner, seed, base + 7 * seed)
+            results[r["key"]] = r
+    cells = ex.write_outputs(tmp_path, results)
+    text = (tmp_path / "summary.md").read_text()
+    assert "| claim | section | verdict |" in text and "± " in text
+    data = json.loads((tmp_path / "summary.json").read_text())["claims"]
+    by_id = {c["id"]: c for c in data}
+    # only e = 0 was run: "for every error rate" cannot be judged, and says which cells are missing
+    assert by_id["lunar-every-error"]["status"] == "not evaluated"
+    assert "e=0.1" in by_id["lunar-every-error"]["reason"]
+    assert by_id["human-validation"]["status"] == "not evaluated"
+    assert [v.status for v in ex.verdicts(cells)] == [c["status"] for c in data]
+    line = next(x for x in text.splitlines() if x.startswith("| lunarlander, coach"))
+    assert "| 4 | -89.5 ± 9.0 |" in line  # seeds, mean ± sample sd (ddof = 1; the population sd is 7.8)
+
+
+def test_the_ablation_matches_the_feedback_of_i_and_ii():
+    runs = ex.plan("active-learning", seeds=2)
+    results = {r.key: {"episodes": [{"corrections": 3 + r.seed, "effective_gamma": 0.2},
+                                    {"corrections": 1, "effective_gamma": float("nan")}]} for r in runs}
+    follow = ex.follow_up(runs, results)
+    assert sorted((r.case, r.seed) for r in follow) == [("iii", 0), ("iii", 1), ("iv", 0), ("iv", 1)]
+    assert {(r.seed, r.correction_budget) for r in follow} == {(0, (3, 1)), (1, (4, 1))}
+    assert all(not r.active_learning and r.feedback_rates == (0.2, 0.0) for r in follow)
+
+
+def test_walking_mean_of_three():
+    values = np.array([[3.0, 6.0, 9.0, float("nan"), 3.0]])
+    assert np.allclose(walking_mean(values), [[3.0, 4.5, 6.0, 7.5, 6.0]])
+    assert np.array_equal(walking_mean(values, 1), values, equal_nan=True)
 
 
 def test_a_failing_run_is_reported_and_the_others_are_kept(tmp_path):

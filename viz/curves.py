@@ -1,8 +1,16 @@
-"""Learning curves of a sweep as a Rerun recording: per cell, the mean over seeds and a ±1 sd band."""
+"""Learning curves of a sweep as a Rerun recording: per cell, the mean over seeds and a ±1 sd band.
+
+Each plot has one legend entry per cell: the mean line carries the cell's name; the band's two edges are drawn
+in the same colour, fainter, and unnamed (the viewer lists all unnamed series as one blank entry). Colours
+follow the cell's place in its plot (Tableau's ten), one blueprint tab per study, values at four decimals.
+With ``smooth=3`` each seed's curve is a walking mean of 3 before the mean over seeds, as the paper plots
+(Sec. V).
+"""
 
 from __future__ import annotations
 
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -11,58 +19,109 @@ import rerun.blueprint as rrb
 
 __all__ = ["write_curves"]
 
-_QUANTITIES = (("return", "return"), ("normalised_learning_rate", "learning rate (normalised)"),
-               ("feedback_rate", "feedback rate"), ("corrections", "corrections"))
-_COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75)]
+# (key, title, what the x axis counts)
+_QUANTITIES = (("return", "return", "episode"), ("normalised_learning_rate", "learning rate (normalised)", "episode"),
+               ("feedback_rate", "feedback rate", "episode"), ("corrections", "corrections", "episode"),
+               ("instance_rate", "learning rate per feedback instance (normalised, Fig. 4)", "instance"))
+# Tableau's ten colours: distinct, and kind to the colour-blind in their first six.
+_COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
+           (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
+
+
+def walking_mean(values: np.ndarray, window: int = 3) -> np.ndarray:
+    """The trailing walking mean over the last axis, NaN-aware.
+
+    The paper plots its results so (Sec. V: "a walking mean of 3 samples"); the first ``window − 1`` points
+    average what there is.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    if window <= 1 or values.shape[-1] == 0:
+        return values
+    out = np.empty_like(values)
+    for t in range(values.shape[-1]):
+        chunk = values[..., max(0, t - window + 1):t + 1]
+        finite = np.isfinite(chunk)
+        count = finite.sum(axis=-1)
+        total = np.where(finite, chunk, 0.0).sum(axis=-1)
+        out[..., t] = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+    return out
 
 
 def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.=-]+", "_", text).strip("_")
 
 
-def write_curves(path: Path, cells: list, quantities: tuple[str, ...] | None = None, bands: bool = True) -> Path:
-    """Write ``curves.rrd``: ``curves/<study>/<env>[/gamma=γ]/<quantity>/<cell>/{mean,upper,lower}`` by episode."""
+def _values(cell, key: str, smooth: int) -> np.ndarray:
+    values = cell.instance_rates() if key == "instance_rate" else cell.curve(key)
+    return walking_mean(values, smooth) if smooth > 1 and values.size else values
+
+
+def write_curves(path: Path, cells: list, quantities: tuple[str, ...] | None = None, bands: bool = True,
+                 smooth: int = 3) -> Path:
+    """Write ``curves.rrd``: ``curves/<study>/<env>[/gamma=γ]/<quantity>/{mean,band}/<cell>[/upper|/lower]``.
+
+    Args:
+        path: where to write.
+        cells: ``gpc.app.studies.Cell`` objects.
+        quantities: which per-episode quantities to plot (default all; "instance_rate" only for the
+            learning-rate study).
+        bands: draw the ±1 sd (ddof = 1) band.
+        smooth: the walking mean's window applied per seed before the mean (1: off; the paper plots 3).
+    """
     rec = rr.RecordingStream("gpc-reproduce")
-    # One plot per (study, env, feedback rate, quantity): a handful of cells each, so the lines stay legible.
-    keys = [k for k, _ in _QUANTITIES if quantities is None or k in quantities]
+    keys = [k for k, _, _ in _QUANTITIES if quantities is None or k in quantities]
     groups: dict[tuple[str, str, str], list] = {}
     for cell in cells:
         where = f"{cell.env}/gamma={cell.feedback_rate:g}" if cell.study == "robustness" else cell.env
         for key in keys:
+            if key == "instance_rate" and cell.study != "learning-rate":
+                continue
             groups.setdefault((cell.study, where, key), []).append(cell)
+    titles = {k: (t, x) for k, t, x in _QUANTITIES}
     views: dict[str, list] = {}
     for study, where, key in groups:
+        origin = f"curves/{_slug(study)}/{where}/{key}"
+        # The means carry the legend; the band lives beside them and is drawn, but not listed.
         views.setdefault(study, []).append(rrb.TimeSeriesView(
-            origin=f"curves/{_slug(study)}/{where}/{key}",
-            name=f"{study} · {where.replace('/', ' · ').replace('gamma', 'γ')} · {dict(_QUANTITIES)[key]}"))
-    tabs = [rrb.Grid(*study_views, grid_columns=len(keys), name=study) for study, study_views in views.items()]
-    blueprint = rrb.Blueprint(rrb.Tabs(*tabs), rrb.TimePanel(timeline="episode", state="collapsed"),
+            origin=origin, contents=[f"{origin}/mean/**", f"{origin}/band/**"],
+            name=f"{study} · {where.replace('/', ' · ').replace('gamma', 'γ')} · {titles[key][0]}",
+            time_ranges=None, plot_legend=rrb.PlotLegend(corner="RightBottom", visible=True)))
+    tabs = [rrb.Grid(*study_views, grid_columns=min(len(study_views), 3), name=study)
+            for study, study_views in views.items()]
+    blueprint = rrb.Blueprint(rrb.Tabs(*tabs), rrb.TimePanel(state="collapsed"),
                               rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"))
     rec.save(str(path), default_blueprint=blueprint)
     for (study, where, key), members in groups.items():
+        timeline = titles[key][1]
         for i, cell in enumerate(members):
-            values = cell.curve(key)
+            values = _values(cell, key, smooth)
             if values.size == 0 or not np.isfinite(values).any():
                 continue
-            mean = np.nanmean(values, axis=0)
-            sd = np.nanstd(values, axis=0)
-            base = f"curves/{_slug(study)}/{where}/{key}/{_slug(cell.label)}"
+            count = np.isfinite(values).sum(axis=0)
+            with warnings.catch_warnings():  # instances only one seed reached: no sd there (drawn as 0)
+                warnings.simplefilter("ignore", RuntimeWarning)
+                mean = np.nanmean(values, axis=0)
+                sd = np.where(count > 1, np.nanstd(values, axis=0, ddof=1), 0.0)
+            origin = f"curves/{_slug(study)}/{where}/{key}"
+            name = _slug(cell.label)
             color = _COLORS[i % len(_COLORS)]
-            faint = (*color, 90)
-            rec.log(f"{base}/mean", rr.SeriesLines(colors=[color], names=[f"{cell.label}"], widths=[2]), static=True)
-            lines = [("mean", mean)]
+            rec.log(f"{origin}/mean/{name}", rr.SeriesLines(colors=[color], names=[cell.label], widths=[2.5]),
+                    static=True)
+            lines = [(f"{origin}/mean/{name}", mean)]
             if bands:
-                rec.log(f"{base}/upper", rr.SeriesLines(colors=[faint], names=[f"{cell.label} +1 sd"], widths=[1]),
-                        static=True)
-                rec.log(f"{base}/lower", rr.SeriesLines(colors=[faint], names=[f"{cell.label} −1 sd"], widths=[1]),
-                        static=True)
-                lines += [("upper", mean + sd), ("lower", mean - sd)]
-            episodes = np.arange(mean.size)
-            for name, series in lines:
+                faint = (*color, 70)
+                for edge, series in (("upper", mean + sd), ("lower", mean - sd)):
+                    # Rerun lists a series in the legend by its name: the edges get none of their own, so the
+                    # legend has one entry per cell.
+                    rec.log(f"{origin}/band/{name}/{edge}", rr.SeriesLines(colors=[faint], names=[""], widths=[1]),
+                            static=True)
+                    lines.append((f"{origin}/band/{name}/{edge}", series))
+            index = np.arange(mean.size)
+            for entity, series in lines:
                 ok = np.isfinite(series)
                 if ok.any():
-                    rec.send_columns(f"{base}/{name}", indexes=[rr.TimeColumn("episode", sequence=episodes[ok])],
-                                     columns=rr.Scalars.columns(scalars=series[ok]))
+                    rec.send_columns(entity, indexes=[rr.TimeColumn(timeline, sequence=index[ok])],
+                                     columns=rr.Scalars.columns(scalars=np.round(series[ok], 4)))
     rec.flush()
     rec.disconnect()
     return path

@@ -1,4 +1,7 @@
-"""``gpc reproduce``: the paper's studies with simulated teachers, run in parallel and summarised."""
+"""``gpc reproduce``: the paper's studies with simulated teachers, run in parallel, with verdicts on its claims.
+
+The verdicts and their statistics come from ``gpc.app.claims``.
+"""
 
 from __future__ import annotations
 
@@ -24,7 +27,8 @@ def add_reproduce(sub: Any) -> None:
     parser.add_argument("study", choices=("robustness", "learning-rate", "active-learning", "all"),
                      help="robustness (GPC, GPC-NS, COACH × error rates), learning-rate, active-learning (Table I), "
                           "or all")
-    parser.add_argument("--seeds", type=count, default=5, help="training seeds per cell (default 5)")
+    parser.add_argument("--seeds", type=count, default=10,
+                        help="training seeds per cell (default 10; the claim tests need at least 3)")
     parser.add_argument("--episodes", type=count, default=None,
                      help="episodes per run (default: pendulum 30, cartpole 20, lunarlander 50)")
     parser.add_argument("--envs", default="pendulum,cartpole,lunarlander",
@@ -84,6 +88,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     cells = ex.write_outputs(out, results, seconds)
     write_curves(out / "curves.rrd", cells)
     print((out / "summary.md").read_text())
-    print(f"wrote {out / 'episodes.csv'}, {out / 'summary.md'} and {out / 'curves.rrd'} ({seconds / 60:.1f} min)",
+    print(f"wrote {out / 'episodes.csv'}, {out / 'summary.md'}, {out / 'summary.json'} and {out / 'curves.rrd'} "
+          f"({seconds / 60:.1f} min)",
           file=sys.stderr)
     return EXIT_INTERRUPTED if interrupted else 0

@@ -2,15 +2,16 @@
 
 - ``robustness``: {pendulum, cartpole, lunarlander} × {gpc, gpc-ns, coach} × e ∈ {0, 0.1, 0.2}, with the
   paper's static feedback rate γ = 5 % and again with 20 % (Sec. IV-A.1).
-- ``learning-rate``: the normalised mean learning rate per correction, GPC and COACH on Pendulum at 0 % and
-  20 % error (the paper's Fig. on the rate decaying as learning converges).
+- ``learning-rate``: the normalised learning rate per feedback instance, GPC, GPC-NS and COACH on Pendulum at
+  0 % and 20 % error (Fig. 4: the rate decaying as learning converges).
 - ``active-learning``: the four cases of Table I on Cart-Pole with 10 % error, γ_c = 0.01, c_r = 0.01:
-  (i) AL + ALR, (ii) AL with a constant rate r_c = 0.4, (iii) ALR at the per-episode feedback rate measured
-  in (i), (iv) the constant rate at the per-episode feedback rate measured in (ii).
+  (i) AL + ALR, (ii) AL with a constant rate r_c = 0.4, (iii) ALR and (iv) the constant rate, each without AL
+  and with as many corrections per episode as the same seed of (i), resp. (ii), received (see ``follow_up``).
 
 Every run is one seeded teaching session followed by a no-feedback evaluation of the final policy; each is
 stored as JSON under ``OUT/runs/`` as soon as it finishes, so an interrupted sweep resumes where it stopped.
-``write_outputs`` turns the runs into ``episodes.csv`` and ``summary.md`` (with a line per paper claim);
+``write_outputs`` turns the runs into ``episodes.csv``, ``summary.md`` and ``summary.json`` (the verdicts on
+the paper's claims, from ``gpc.app.claims``);
 ``viz.curves`` writes ``curves.rrd``. ``oracle_session`` (one seeded session with the oracle, then a no-feedback
 evaluation) is what every run, and the learning benchmark, does.
 """
@@ -31,13 +32,16 @@ from typing import Any
 import numpy as np
 
 from gpc._threads import one_blas_thread
+from gpc.app import claims as claim_table
 from gpc.envs import make_env
-from gpc.loop import EpisodeRecord, History, Observer, StepEvent, evaluate, teach
+from gpc.loop import EpisodeRecord, History, Observer, SessionInfo, StepEvent, evaluate, teach
 from gpc.protocols import Action, Feedback, Learner, Teacher
 from gpc.registry import make_learner
 from teachers import FeedbackSchedule, OracleTeacher
+from viz.curves import walking_mean
 
 __all__ = ["STUDIES", "Run", "SessionResult", "SweepError", "oracle_session", "plan", "run_sweep", "summarize_runs",
+           "verdicts",
            "write_outputs"]
 
 
@@ -49,7 +53,7 @@ LEARNERS = ("gpc", "gpc-ns", "coach")
 ERRORS = (0.0, 0.1, 0.2)
 EPISODES = {"pendulum": 30, "cartpole": 20, "lunarlander": 50}
 # "Solved" for convergence: the training return an episode must reach.
-THRESHOLDS = {"pendulum": -300.0, "cartpole": 195.0, "lunarlander": 200.0}
+THRESHOLDS = claim_table.SOLVED
 EVAL_EPISODES = 5
 
 
@@ -70,6 +74,7 @@ class Run:
         overrides: learner settings (JSON-able) on top of the preset.
         feedback_rates: a feedback rate per episode (the ablation's iii and iv), or empty.
         preset: "tuned" or "paper" (Table II's values).
+        correction_budget: corrections per episode to give, no more (the ablation's iii and iv), or empty.
     """
 
     study: str
@@ -84,6 +89,7 @@ class Run:
     overrides: tuple[tuple[str, object], ...] = ()
     feedback_rates: tuple[float, ...] = ()
     preset: str = "tuned"
+    correction_budget: tuple[int, ...] = ()
 
     @property
     def key(self) -> str:
@@ -118,7 +124,7 @@ def plan(study: str, seeds: int, episodes: int | None = None, envs: Iterable[str
                         runs += [Run(study, env, learner, error, rate, s, episodes or EPISODES[env])
                                  for s in range(seeds)]
     elif study == "learning-rate":
-        for learner in ("gpc", "coach"):
+        for learner in LEARNERS:
             for error in (0.0, 0.2):
                 runs += [Run(study, "pendulum", learner, error, 0.05, s, episodes or EPISODES["pendulum"])
                          for s in range(seeds)]
@@ -138,24 +144,29 @@ def plan(study: str, seeds: int, episodes: int | None = None, envs: Iterable[str
 
 
 def follow_up(runs: list[Run], results: dict[str, dict]) -> list[Run]:
-    """The ablation's cases iii and iv, at the per-episode feedback rates measured in cases i and ii.
+    """The ablation's cases iii and iv, with the feedback that cases i and ii received.
 
-    "The same feedback rate" is read as the same probability of correcting a wrong action: per episode, the
-    mean over seeds of case i's (or ii's) query probability on the steps whose action was outside the
-    dead-zone. (Matching the fraction of all steps with feedback instead would hand iii and iv fewer
-    corrections, because a static γ only applies to wrong actions and the AL cases' policies differ.)
+    Table I promises "the same feedback rate for fair comparison". Replaying i's (ii's) probability of
+    correcting a wrong action is not that: iii's (iv's) policy makes a different number of wrong actions, so it
+    got a different number of corrections (fewer, in our runs). We match the amount instead: seed s of iii
+    (iv) gets, per episode, as many corrections as seed s of i (ii) got, cumulatively (a shortfall in one
+    episode is owed in the next, a correction beyond what is owed is not given). The oracle still decides
+    *where* (at random among the wrong actions, without AL), which is what the ablation isolates. The first
+    episode starts at i's (ii's) effective γ; later ones at what is owed over the wrong actions of the last.
     """
     out = []
     for source, target, adaptive in (("i", "iii", True), ("ii", "iv", False)):
         base = [r for r in runs if r.study == "active-learning" and r.case == source]
         if not base or not all(r.key in results for r in base):
             continue
-        rates = np.nanmean([[e["effective_gamma"] for e in results[r.key]["episodes"]] for r in base], axis=0)
-        rates = np.nan_to_num(rates, nan=float(np.nanmean(rates)) if np.isfinite(np.nanmean(rates)) else 0.0)
         settings = {**_AL_SETTINGS, "adaptive_rate": adaptive, "fixed_rate": 0.4}
-        out += [Run("active-learning", r.env, r.learner, r.error_rate, float(np.mean(rates)), r.seed, r.episodes,
-                    case=target, overrides=tuple(sorted(settings.items())),
-                    feedback_rates=tuple(round(float(x), 6) for x in rates), preset=r.preset) for r in base]
+        for r in base:
+            episodes = results[r.key]["episodes"]
+            gamma = np.nan_to_num(np.array([e["effective_gamma"] for e in episodes], dtype=np.float64), nan=0.0)
+            out.append(Run("active-learning", r.env, r.learner, r.error_rate, 0.0, r.seed, r.episodes, case=target,
+                           overrides=tuple(sorted(settings.items())),
+                           feedback_rates=tuple(round(float(x), 6) for x in gamma), preset=r.preset,
+                           correction_budget=tuple(int(e["corrections"]) for e in episodes)))
     return out
 
 
@@ -184,6 +195,7 @@ def oracle_session(
     active_learning: bool = False,
     feedback_rates: tuple[float, ...] = (),
     observers: Callable[[Teacher], list[Observer]] | None = None,
+    correction_budget: tuple[int, ...] = (),
 ) -> SessionResult:
     """Teach one seeded session with the oracle, then evaluate the final policy without feedback.
 
@@ -201,13 +213,19 @@ def oracle_session(
         active_learning: the oracle asks with the learner's query probability.
         feedback_rates: a feedback rate per episode instead of γ (the ablation's iii and iv).
         observers: given the oracle, the observers to attach.
+        correction_budget: corrections to give per episode, cumulatively (the ablation's iii and iv); the
+            first episode starts at ``feedback_rates[0]``.
     """
     env = make_env(env_name)
     try:
         learner = make_learner(learner_name, env, variant=variant, **(overrides or {}))
         oracle = OracleTeacher.for_env(env_name, env, feedback_rate=feedback_rate, error_rate=error_rate, seed=seed,
                                        active_learning=active_learning)
-        teacher: Teacher = _PerEpisodeRate(oracle, feedback_rates) if feedback_rates else oracle
+        teacher: Teacher = oracle
+        if correction_budget:
+            teacher = _MatchedFeedback(oracle, correction_budget, feedback_rates[0] if feedback_rates else 0.05)
+        elif feedback_rates:
+            teacher = _PerEpisodeRate(oracle, feedback_rates)
         started = time.perf_counter()
         history = teach(env, learner, teacher, episodes, seed=seed,
                         observers=observers(oracle) if observers else ())
@@ -218,19 +236,52 @@ def oracle_session(
 
 
 class _Rates(Observer):
-    """Per episode: the mean normalised learning rate (r over its largest value) and the effective γ."""
+    """What a run records about its learning rates and feedback.
 
-    def __init__(self, oracle: OracleTeacher) -> None:
+    The learning rate of every correction (Fig. 4 is per feedback instance), per episode its mean normalised
+    value and the effective γ, and the ALR of eq. (7) averaged over every step.
+    """
+
+    def __init__(self, oracle: OracleTeacher, every_step: bool = False) -> None:
         self.oracle = oracle
+        self.every_step = every_step
         self.per_episode: list[float] = []
         self.gamma: list[float] = []
+        self.corrections: list[float] = []
         self._sum = self._n = 0.0
+        self._alr_sum = 0.0
+        self._alr_n = 0
+        self._var_sum = 0.0
+        self._c_r: float | None = None
+
+    def on_session_start(self, info: SessionInfo) -> None:
+        low, high = info.learner.learning_rate_range()
+        self._c_r = low if info.learner.has_gp_maps and high > low else None
 
     def on_step(self, event: StepEvent) -> None:
+        if self.every_step and self._c_r is not None:  # eq. (7): r = σ_p(s) + σ_h(z) + c_r at every visited state
+            r = event.action.policy_std + event.action.human_std + self._c_r
+            self._alr_sum += float(np.nansum(r))
+            self._alr_n += int(np.isfinite(r).sum())
         if event.update is not None:
-            r = event.update.rate[np.isfinite(event.update.rate)]
+            given = np.isfinite(event.update.rate)
+            r = event.update.rate[given]
             self._sum += float(np.sum(r))
             self._n += r.size
+            self.corrections += r.tolist()
+            if self._c_r is not None:  # σ_p² + σ_h² at the corrections: eq. (7) with variances for deviations
+                var = event.action.policy_std[given] ** 2 + event.action.human_std[given] ** 2
+                self._var_sum += float(np.nansum(var))
+
+    @property
+    def correction_variance(self) -> float:
+        """The mean σ_p² + σ_h² over the corrections (NaN without an adaptive rate)."""
+        return self._var_sum / len(self.corrections) if self.corrections and self._c_r is not None else float("nan")
+
+    @property
+    def step_alr(self) -> float:
+        """The mean ALR over every step of the session (NaN without an adaptive rate)."""
+        return self._alr_sum / self._alr_n if self._alr_n else float("nan")
 
     def on_episode_end(self, record: EpisodeRecord) -> None:
         self.per_episode.append(self._sum / self._n if self._n else float("nan"))
@@ -244,14 +295,14 @@ def execute(run: Run) -> dict:
     rates: list[_Rates] = []
 
     def observers(oracle: OracleTeacher) -> list[Observer]:
-        rates.append(_Rates(oracle))
+        rates.append(_Rates(oracle, every_step=run.study == "active-learning"))  # only the ablation reports it
         return rates
 
     result = oracle_session(
         run.env, run.learner, feedback_rate=run.feedback_rate, error_rate=run.error_rate, seed=run.seed,
         episodes=run.episodes, eval_episodes=EVAL_EPISODES, eval_seed=100_000 + run.seed, variant=run.preset,
         overrides=dict(run.overrides), active_learning=run.active_learning, feedback_rates=run.feedback_rates,
-        observers=observers,
+        observers=observers, correction_budget=run.correction_budget,
     )
     r_max = result.learner.learning_rate_range()[1]
     per_episode, gamma = rates[0].per_episode, rates[0].gamma
@@ -261,6 +312,10 @@ def execute(run: Run) -> dict:
         "seconds": result.seconds,
         "eval_return": float(np.mean(result.eval_returns)),
         "eval_returns": result.eval_returns.tolist(),
+        "rate_range": list(result.learner.learning_rate_range()),
+        "correction_rates": [round(x, 6) for x in rates[0].corrections],
+        "step_alr": rates[0].step_alr,
+        "correction_variance": rates[0].correction_variance,
         "episodes": [
             {
                 "episode": e.episode, "return": e.ret, "corrections": int(e.corrections.sum()),
@@ -288,6 +343,43 @@ class _PerEpisodeRate:
 
     def advise(self, state: np.ndarray, action: Action) -> Feedback:
         return self.oracle.advise(state, action)
+
+    def close(self) -> None:
+        self.oracle.close()
+
+
+class _MatchedFeedback:
+    """An oracle that gives, per episode, the corrections it owes: a budget per episode, cumulatively.
+
+    The ablation's iii and iv (see ``follow_up``): a shortfall carries over, nothing beyond what is owed is
+    given. Each episode's γ is what is owed over the wrong actions of the last episode (the first episode's is
+    the paired case's effective γ), so that the corrections spread over the episode instead of its first steps.
+    """
+
+    def __init__(self, oracle: OracleTeacher, budget: tuple[int, ...], first_rate: float) -> None:
+        self.oracle = oracle
+        self.budget = budget
+        self.control = oracle.control
+        self._first_rate = first_rate
+        self._owed = 0
+        self._wrong_last = 0
+
+    def reset(self, seed: int | None = None) -> None:
+        started = self.oracle.episode >= 0
+        self._wrong_last = self.oracle.wrong_actions
+        self.oracle.reset(seed)
+        episode = min(max(self.oracle.episode, 0), len(self.budget) - 1)
+        self._owed += self.budget[episode]
+        rate = self._first_rate if not started else (self._owed / self._wrong_last if self._wrong_last else 1.0)
+        self.oracle.schedule = FeedbackSchedule("constant", min(max(rate, 0.0), 1.0))
+
+    def advise(self, state: np.ndarray, action: Action) -> Feedback:
+        feedback = self.oracle.advise(state, action)
+        given = int(np.count_nonzero(feedback.h))
+        if given > self._owed:
+            return Feedback(np.zeros_like(feedback.h), feedback.sources)
+        self._owed -= given
+        return feedback
 
     def close(self) -> None:
         self.oracle.close()
@@ -383,9 +475,9 @@ class Cell:
         return np.array([[e[key] for e in r["episodes"]] for r in self.results], dtype=np.float64)
 
     def final(self) -> tuple[float, float]:
-        """The no-feedback evaluation return of the final policies: mean and sd over seeds."""
+        """The no-feedback evaluation return of the final policies: mean and sample sd (ddof = 1) over seeds."""
         values = np.array([r["eval_return"] for r in self.results])
-        return float(values.mean()), float(values.std())
+        return float(values.mean()), float(values.std(ddof=1)) if values.size > 1 else float("nan")
 
     def episodes_to(self, threshold: float) -> float:
         """The mean (over seeds) first episode whose training return reaches ``threshold``; NaN if some never do."""
@@ -405,6 +497,20 @@ class Cell:
         """The mean total number of corrections."""
         return float(self.curve("corrections").sum(axis=1).mean())
 
+    def key(self) -> tuple:
+        """The claim table's name for this cell (``gpc.app.claims.CellKey``)."""
+        return (self.study, self.env, self.learner, self.case, self.error_rate, self.feedback_rate)
+
+    def instance_rates(self, normalised: bool = True) -> np.ndarray:
+        """``(seeds, instances)`` learning rate per feedback instance (Fig. 4), NaN-padded to the longest seed."""
+        rows = [np.asarray(r.get("correction_rates", []), dtype=np.float64)
+                / (r["rate_range"][1] if normalised and r.get("rate_range") else 1.0) for r in self.results]
+        width = max((row.size for row in rows), default=0)
+        out = np.full((len(rows), width), np.nan)
+        for i, row in enumerate(rows):
+            out[i, :row.size] = row
+        return out
+
 
 def summarize_runs(results: Iterable[dict]) -> list[Cell]:
     """Group run results into cells, in a stable order."""
@@ -415,6 +521,8 @@ def summarize_runs(results: Iterable[dict]) -> list[Cell]:
         if key not in cells:
             cells[key] = Cell(*key)
         cells[key].results.append(result)
+    for cell in cells.values():  # by seed, whatever order the runs finished in: the bootstrap then repeats exactly
+        cell.results.sort(key=lambda r: r["run"]["seed"])
     order = {name: i for i, name in enumerate(STUDIES)}
     env_order = {name: i for i, name in enumerate(ENVS)}
     learner_order = {name: i for i, name in enumerate(LEARNERS)}
@@ -452,119 +560,145 @@ def _num(value: float) -> str | float:
     return "" if value is None or not np.isfinite(value) else round(float(value), 5)
 
 
-def claims(cells: list[Cell]) -> list[tuple[str, bool | None, str]]:
-    """Each paper claim: (claim, held? (None: not measured here), the evidence in numbers)."""
-    by = {(c.study, c.env, c.learner, c.case, c.error_rate, c.feedback_rate): c for c in cells}
-    out: list[tuple[str, bool | None, str]] = []
-
-    def get(env, learner, error, rate=0.05, study="robustness", case=""):
-        return by.get((study, env, learner, case, error, rate))
-
-    final_rows, conv_rows, robust_rows = [], [], []
-    final_ok = conv_ok = robust_ok = True
-    seen = False
-    for env in ENVS:
-        g, c = get(env, "gpc", 0.0), get(env, "coach", 0.0)
-        if g and c:
-            seen = True
-            gm, cm = g.final()[0], c.final()[0]
-            final_ok &= gm > cm  # strictly: where both solve the task, GPC has not beaten COACH
-            final_rows.append(f"{env} {gm:.0f} vs {cm:.0f}")
-            ge, ce = g.episodes_to(THRESHOLDS[env]), c.episodes_to(THRESHOLDS[env])
-            faster = (np.isnan(ce) and not np.isnan(ge)) or (not np.isnan(ge) and ge <= ce)
-            conv_ok &= bool(faster)
-            conv_rows.append(f"{env} {_ep(ge)} vs {_ep(ce)} episodes to {THRESHOLDS[env]:g}")
-        g2, c2 = get(env, "gpc", 0.2), get(env, "coach", 0.2)
-        if g2 and c2:
-            gm, cm = g2.final()[0], c2.final()[0]
-            robust_ok &= gm > cm
-            robust_rows.append(f"{env} {gm:.0f} vs {cm:.0f}")
-    if seen:
-        out.append(("GPC beats COACH in final performance on all three tasks (γ = 5 %, e = 0)", final_ok,
-                    "; ".join(final_rows)))
-        out.append(("GPC converges faster than COACH (γ = 5 %, e = 0)", conv_ok, "; ".join(conv_rows)))
-        out.append(("GPC is more robust to erroneous feedback than COACH (γ = 5 %, e = 20 %)", robust_ok,
-                    "; ".join(robust_rows)))
-        c = get("lunarlander", "coach", 0.0)
-        if c:
-            cm = c.final()[0]
-            out.append(("COACH fails on Lunar Lander (final return below the 200 that counts as solved)", cm < 200,
-                        f"COACH {cm:.0f}"))
-    cases = {case: by.get(("active-learning", "cartpole", "gpc", case, 0.1, _rate_of(cells, case)))
-             for case in ("i", "ii", "iii", "iv")}
-    if all(cases.values()):
-        # Ranked by the mean training return (the area under the learning curve): how fast and how well a
-        # case learns, which the final return alone cannot tell apart once every case solves the task.
-        areas = {case: cell.area() for case, cell in cases.items()}
-        best = all(areas["i"] > v for k, v in areas.items() if k != "i")  # a tie is not "the best"
-        out.append(("AL + ALR (case i) is the best of the four ablation cases (mean training return)", best,
-                    ", ".join(f"{k}: {v:.1f} (final {cases[k].final()[0]:.0f})" for k, v in areas.items())))
-        out.append(("Active learning beats the same feedback rate without it (i > iii and ii > iv)",
-                    areas["i"] > areas["iii"] and areas["ii"] > areas["iv"],
-                    f"i {areas['i']:.1f} vs iii {areas['iii']:.1f}; ii {areas['ii']:.1f} vs iv {areas['iv']:.1f}"))
-    lr = [c for c in cells if c.study == "learning-rate" and c.learner == "gpc"]
-    if lr:
-        rows, ok = [], True
-        for cell in lr:
-            curve = np.nanmean(cell.curve("normalised_learning_rate"), axis=0)
-            early, late = np.nanmean(curve[:3]), np.nanmean(curve[-3:])
-            ok &= bool(late < early)
-            rows.append(f"e={cell.error_rate:g}: {early:.2f} → {late:.2f}")
-        out.append(("GPC's learning rate decays as learning converges (first vs last 3 episodes)", ok, "; ".join(rows)))
-    return out
-
-
-def _rate_of(cells: list[Cell], case: str) -> float:
-    for c in cells:
-        if c.study == "active-learning" and c.case == case:
-            return c.feedback_rate
-    return float("nan")
+# The paper's mean learning rates of the ablation (Sec. V-B), beside ours in the summary.
+PAPER_MEAN_ALR = {"i": 0.0386, "iii": 0.0374}
 
 
 def _ep(value: float) -> str:
     return "never" if np.isnan(value) else f"{value:.1f}"
 
 
+def _f(value: float | None, digits: int = 1) -> str:
+    """A number at a fixed precision ("–" for a missing one)."""
+    return "–" if value is None or not np.isfinite(value) else f"{value:.{digits}f}"
+
+
+def _p(value: float | None) -> str:
+    if value is None:
+        return "–"
+    return "< 0.001" if value < 0.001 else f"{value:.3f}"
+
+
+def verdicts(cells: list[Cell]) -> list[claim_table.Verdict]:
+    """The verdict on each of the paper's claims (``gpc.app.claims.CLAIMS``) from these cells."""
+    return claim_table.judge_all({cell.key(): cell.results for cell in cells})
+
+
+def _evidence(test: dict) -> str:
+    """One comparison's numbers, all at the precision its magnitude needs (3 decimals below 1, else 1)."""
+    values = [test.get(k) for k in ("mean_a", "mean_b", "loss_a", "loss_b", "difference")]
+    finite = [abs(v) for v in values if v is not None and np.isfinite(v)]
+    d = 3 if finite and max(finite) < 1 else 1
+    ci = test.get("ci95") or [None, None]
+    interval = f"[{_f(ci[0], d)}, {_f(ci[1], d)}]"
+    if "loss_a" in test:
+        return (f"{test['comparison']}: losses {_f(test['loss_a'], d)} vs {_f(test['loss_b'], d)}, difference "
+                f"{_f(test['difference'], d)} {interval}")
+    if "mean_a" not in test:
+        return f"{test['comparison']}: {test.get('note', '')}"
+    if "mean_b" not in test:
+        return (f"{test['comparison']}: {_f(test['mean_a'], d)} ± {_f(test['sd_a'], d)} vs {_f(test['value'], d)}, "
+                f"mean {interval}")
+    return (f"{test['comparison']}: {_f(test['mean_a'], d)} ± {_f(test['sd_a'], d)} vs {_f(test['mean_b'], d)} ± "
+            f"{_f(test['sd_b'], d)}, difference {_f(test['difference'], d)} {interval}, "
+            f"g = {_f(test['effect_size'], 2)}")
+
+
+def claim_lines(found: list[claim_table.Verdict]) -> list[str]:
+    """The claim table of ``summary.md`` (markdown), one row per claim and one per comparison."""
+    lines = ["| claim | section | verdict | test | n | p | evidence (mean ± sd, difference [95 % CI], effect size) |",
+             "|---|---|---|---|---|---|---|"]
+    for v in found:
+        quote = v.claim.quote.replace("|", "/")
+        status = f"**{v.status}**" + (f" ({v.reason})" if v.reason else "")
+        if not v.tests:
+            lines.append(f"| “{quote}” | {v.claim.section} | {status} | – | – | – | – |")
+            continue
+        for i, t in enumerate(v.tests):
+            first = i == 0
+            mark = "✓" if t["passed"] else "✗"
+            lines.append(f"| {'“' + quote + '”' if first else '↳'} | {v.claim.section if first else ''} | "
+                         f"{status if first else ''} | {t['test']} | {'/'.join(str(n) for n in t['n'])} | "
+                         f"{_p(t['p'])} {mark} | {_evidence(t)} |")
+    return lines
+
+
 def write_summary(path: Path, cells: list[Cell], seconds: float | None = None) -> str:
-    """``summary.md``: a table per study and a line per paper claim."""
+    """``summary.md``: a table per study, the ablation's feedback and learning rates, and the claim table."""
     lines = ["# Reproduction of the paper's studies", ""]
     if cells:
         seeds = max(len(c.results) for c in cells)
         lines.append(f"Seeds per cell: {seeds}. Final return: no-feedback evaluation of the final policy over "
-                     f"{EVAL_EPISODES} episodes, mean ± sd over seeds." + (f" Wall time: {seconds / 60:.1f} min."
-                                                                           if seconds else ""))
+                     f"{EVAL_EPISODES} episodes, mean ± sample sd over seeds." + (f" Wall time: {seconds / 60:.1f} min."
+                                                                                  if seconds else ""))
         lines.append("")
     for study in STUDIES:
         rows = [c for c in cells if c.study == study]
         if not rows:
             continue
-        lines += [f"## {study}", "", "| cell | final return | mean training return | episodes to solved | "
-                  "corrections | feedback rate | normalised learning rate (first → last episode) |",
-                  "|---|---|---|---|---|---|---|"]
+        lines += [f"## {study}", "", "| cell | seeds | final return | mean training return | episodes to solved | "
+                  "corrections | feedback rate | normalised learning rate (first → last feedback instance, walking "
+                  "mean of 3) |", "|---|---|---|---|---|---|---|---|"]
         for c in rows:
             mean, sd = c.final()
-            lr = np.nanmean(c.curve("normalised_learning_rate"), axis=0)
+            lr = walking_mean(np.nanmean(c.instance_rates(), axis=0)) if c.instance_rates().size else np.array([])
             fb = np.mean(c.curve("feedback_rate"))
             solved = _ep(c.episodes_to(THRESHOLDS[c.env]))
-            lines.append(f"| {c.label} | {mean:.1f} ± {sd:.1f} | {c.area():.1f} | {solved} | "
-                         f"{c.corrections():.0f} | {fb:.3f} | {_num(lr[0]) if lr.size else ''} → "
-                         f"{_num(lr[-1]) if lr.size else ''} |")
+            lr_text = f"{_f(lr[0], 3)} → {_f(lr[-1], 3)}" if lr.size else "–"
+            lines.append(f"| {c.label} | {len(c.results)} | {mean:.1f} ± {_f(sd)} | {c.area():.1f} | {solved} | "
+                         f"{c.corrections():.1f} | {fb:.3f} | {lr_text} |")
         lines.append("")
-    found = claims(cells)
-    if found:
-        lines += ["## The paper's claims", ""]
-        for claim, held, evidence in found:
-            mark = "held" if held else "did NOT hold"
-            lines.append(f"- **{mark}**: {claim} — {evidence}")
-        lines.append("")
+        if study == "active-learning":
+            lines += _ablation_lines(rows)
+    found = verdicts(cells)
+    held = sum(v.status == "held" for v in found)
+    failed = sum(v.status == "not held" for v in found)
+    lines += ["## The paper's claims", "",
+              f"{held} held, {failed} not held, {len(found) - held - failed} not evaluated. One-sided tests at "
+              f"α = {claim_table.ALPHA}; a claim holds when every comparison under it does (✓); a tie is not a win; "
+              f"cells need at least {claim_table.MIN_SEEDS} seeds.", ""]
+    lines += claim_lines(found)
+    lines.append("")
     text = "\n".join(lines)
     path.write_text(text)
     return text
 
 
+def _ablation_lines(rows: list[Cell]) -> list[str]:
+    """The feedback each ablation case got, and its mean learning rate beside the paper's."""
+    lines = ["Feedback and learning rate per case (corrections: mean ± sd over seeds; iii and iv are matched to "
+             "i and ii per seed and episode). The paper's mean ALR is the mean over the corrections; ours is given "
+             "that way, as the mean of eq. (7) over every visited step, and as eq. (7) with the variances "
+             "σ_p² + σ_h² in place of the deviations (over the corrections).", "",
+             "| case | corrections | mean learning rate (corrections) | mean ALR (every step) | "
+             "σ_p² + σ_h² + c_r (corrections) | the paper's |", "|---|---|---|---|---|---|"]
+    for c in sorted(rows, key=lambda c: c.case):
+        total = c.curve("corrections").sum(axis=1)
+        rates = [np.mean(r["correction_rates"]) for r in c.results if r.get("correction_rates")]
+        steps = [r.get("step_alr", float("nan")) for r in c.results]
+        step = float(np.nanmean(steps)) if np.isfinite(steps).any() else float("nan")
+        paper = PAPER_MEAN_ALR.get(c.case)
+        var = [r.get("correction_variance", float("nan")) for r in c.results]
+        var_rate = float(np.nanmean(var)) + c.results[0]["rate_range"][0] if np.isfinite(var).any() else float("nan")
+        lines.append(f"| {c.case} | {total.mean():.1f} ± {_f(total.std(ddof=1) if total.size > 1 else float('nan'))} "
+                     f"| {_f(float(np.mean(rates)) if rates else float('nan'), 4)} | {_f(step, 4)} | "
+                     f"{_f(var_rate, 4)} | "
+                     f"{_f(paper, 4) if paper else '– (r_c = 0.4)'} |")
+    return [*lines, ""]
+
+
+def write_json(path: Path, cells: list[Cell]) -> list[dict]:
+    """``summary.json``: the same verdicts as ``summary.md``, for machines."""
+    data = [v.as_json() for v in verdicts(cells)]
+    path.write_text(json.dumps({"alpha": claim_table.ALPHA, "min_seeds": claim_table.MIN_SEEDS,
+                                "claims": data}, indent=1, ensure_ascii=False))
+    return data
+
+
 def write_outputs(out: Path, results: dict[str, dict], seconds: float | None = None) -> list[Cell]:
-    """``episodes.csv`` and ``summary.md`` in ``out``; returns the cells (for the curves)."""
+    """``episodes.csv``, ``summary.md`` and ``summary.json`` in ``out``; returns the cells (for the curves)."""
     cells = summarize_runs(results.values())
     write_csv(out / "episodes.csv", results.values())
     write_summary(out / "summary.md", cells, seconds)
+    write_json(out / "summary.json", cells)
     return cells
