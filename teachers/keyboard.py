@@ -13,6 +13,7 @@ resumes, Backspace ends the episode, Escape ends the session.
 from __future__ import annotations
 
 import json
+import sys
 import threading
 import time
 import tomllib
@@ -26,6 +27,8 @@ from gpc.protocols import Action, Feedback, SessionControl
 
 __all__ = [
     "CONTROL_KEYS",
+    "START_MODES",
+    "EpisodeStart",
     "KeyMap",
     "KeyboardTeacher",
     "KeyboardUnavailable",
@@ -46,6 +49,71 @@ _SPECIAL = {
     "shift", "shift_r", "ctrl", "ctrl_r", "alt", "alt_r", *(f"f{i}" for i in range(1, 13)),
 }
 _DEFAULT_PAIRS = [("right", "left"), ("up", "down"), ("d", "a"), ("w", "s"), ("l", "j"), ("i", "k")]
+
+
+START_MODES = ("now", "paused", "countdown")
+
+
+class EpisodeStart:
+    """How a person's episode begins: at once, held paused until Space, or after a short countdown.
+
+    A first-time teacher needs a moment to find the keys before the agent moves (an untaught lander crashes
+    about a second into its episode), and a pause between episodes to breathe.
+
+    Args:
+        mode: "now", "paused" (the episode waits for Space) or "countdown" (it starts after ``countdown``
+            seconds, counted down on ``stream``).
+        countdown: the countdown's length in seconds.
+        stream: where the prompts go (stderr by default).
+        first: the mode of a run's first episode (default ``mode``); ``gpc teach`` starts its first episode at
+            once and pauses between the others.
+
+    Attributes:
+        label: put before every prompt (e.g. "run 3 of 8 · "), set by whoever runs the session.
+        episodes: the run's episode count, for "episode 2 of 5" (0: not said).
+    """
+
+    def __init__(self, mode: str = "now", countdown: float = 3.0, stream=None, first: str | None = None) -> None:
+        for name, value in (("mode", mode), ("first", first if first is not None else mode)):
+            if value not in START_MODES:
+                raise ValueError(f"the episode start {name} must be one of {', '.join(START_MODES)}, got {value!r}")
+        if not countdown >= 0:
+            raise ValueError(f"the countdown must be ≥ 0 seconds, got {countdown}")
+        self.mode = mode
+        self.first = first if first is not None else mode
+        self.countdown = float(countdown)
+        self.stream = stream
+        self.label = ""
+        self.episodes = 0
+        self._episode = 0
+
+    def new_run(self, label: str = "", episodes: int = 0) -> None:
+        """A new run begins: count its episodes from 1 again."""
+        self.label, self.episodes, self._episode = label, int(episodes), 0
+
+    def begin(self, control: SessionControl) -> None:
+        """Called from a teacher's ``reset``: hold the episode or count down, as the mode says."""
+        self._episode += 1
+        mode = self.first if self._episode == 1 else self.mode
+        if mode == "now":
+            return
+        of = f" of {self.episodes}" if self.episodes else ""
+        what = f"{self.label}episode {self._episode}{of}"
+        stream = self.stream or sys.stderr
+        if mode == "paused":
+            control.paused = True
+            stream.write(f"\n{what}: press Space when ready\n")
+            stream.flush()
+            return
+        stream.write(f"\n{what} starts in")
+        remaining = self.countdown
+        while remaining > 0 and not control.end_session:
+            stream.write(f" {remaining:.0f}…" if remaining >= 1 else "")
+            stream.flush()
+            time.sleep(min(1.0, remaining))
+            remaining -= 1.0
+        stream.write(" go\n")
+        stream.flush()
 
 
 class KeyboardUnavailable(RuntimeError):
@@ -182,12 +250,15 @@ class KeyboardTeacher:
         correction_hz: how often a held key corrects (per second).
         clock: the time source (for tests).
         listen: start pynput's listener (False for tests that feed ``press``/``release`` directly).
+        start: how each episode begins (``EpisodeStart``; default: at once).
 
     Attributes:
         control: Space toggles ``control.paused``, Backspace sets ``end_episode`` and Escape ``end_session``.
+            Keys pressed while paused do not correct (the person cannot see what they would correct).
     """
 
-    def __init__(self, keymap: KeyMap, correction_hz: float = 10.0, clock=time.monotonic, listen: bool = True) -> None:
+    def __init__(self, keymap: KeyMap, correction_hz: float = 10.0, clock=time.monotonic, listen: bool = True,
+                 start: EpisodeStart | None = None) -> None:
         if not correction_hz > 0 or not np.isfinite(correction_hz):
             raise ValueError(f"correction_hz must be positive, got {correction_hz}")
         self.keymap = keymap
@@ -199,6 +270,7 @@ class KeyboardTeacher:
         self._taps: set[str] = set()
         self._last_given: dict[int, float] = {}
         self.control = SessionControl()
+        self.start = start or EpisodeStart()
         self.presses = 0
         self._listener = None
         if listen:
@@ -219,7 +291,8 @@ class KeyboardTeacher:
             self._held.add(name)
             self.presses += 1
             if name in self.keymap.bindings:
-                self._taps.add(name)
+                if not self.control.paused:
+                    self._taps.add(name)
             elif name == "space":
                 self.control.paused = not self.control.paused
             elif name == "backspace":
@@ -238,7 +311,15 @@ class KeyboardTeacher:
 
     # the Teacher protocol ------------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> None:
-        """A new episode (the loop clears the episode-end request itself)."""
+        """A new episode: it starts as ``start`` says (the loop clears the episode-end request itself)."""
+        self.clear()
+        self.start.begin(self.control)
+
+    def clear(self) -> None:
+        """Forget pending presses (e.g. keys typed into a questionnaire between runs)."""
+        with self._lock:
+            self._taps.clear()
+            self._last_given.clear()
 
     def advise(self, state: np.ndarray, action: Action) -> Feedback:
         """Feedback from the keys: a fresh press at once, a held key every ``1 / correction_hz`` seconds."""
@@ -268,10 +349,10 @@ class MixedTeacher:
 
     Args:
         oracle: the simulated teacher.
-        person: the keyboard teacher; where it gives feedback, it wins. Its keys steer the session.
+        person: the keyboard (or terminal) teacher; where it gives feedback, it wins. Its keys steer the session.
     """
 
-    def __init__(self, oracle: object, person: KeyboardTeacher) -> None:
+    def __init__(self, oracle: object, person: object) -> None:
         self.oracle = oracle
         self.person = person
         self.control = person.control

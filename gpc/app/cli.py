@@ -5,6 +5,7 @@ gpc evaluate POLICY.npz [--episodes N] [--seed S] [--json]
 gpc inspect RECORDING.rrd [--json]
 gpc screenshot RECORDING.rrd [--out DIR]
 gpc reproduce robustness|learning-rate|active-learning|all [--seeds N] ...
+gpc study plan|run|report PROTOCOL.toml|DIR ...
 gpc envs [--json]
 """
 
@@ -35,6 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
     from gpc.app.recordings import add_inspect, add_screenshot
     from gpc.app.reproduce import add_reproduce
+    from gpc.app.study import add_study
 
     parser = _Parser(prog="gpc", description="Gaussian Process Coach: teach a controller with corrections.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -43,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_reproduce(sub)
     add_screenshot(sub)
     add_inspect(sub)
+    add_study(sub)
     envs = sub.add_parser("envs", help="list the environments, presets and reference controllers")
     envs.add_argument("--json", action="store_true", help="print the list as JSON")
     return parser
@@ -89,6 +92,10 @@ def _command(name: str) -> Callable[[argparse.Namespace], int]:
         from gpc.app.reproduce import cmd_reproduce
 
         return cmd_reproduce
+    if name == "study":
+        from gpc.app.study import cmd_study
+
+        return cmd_study
     return COMMANDS[name]
 
 

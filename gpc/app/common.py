@@ -28,10 +28,12 @@ __all__ = [
     "has_display",
     "learner_for",
     "oracle_for",
+    "plural",
     "probability",
     "resolve_env",
     "setting_pair",
     "teacher_for",
+    "terminal_is_there",
 ]
 
 EXIT_USAGE = 2
@@ -165,23 +167,65 @@ def oracle_for(args: argparse.Namespace, env: Any, spec: EnvSpec) -> Teacher:
         raise CLIError(str(exc)) from exc
 
 
-def teacher_for(args: argparse.Namespace, env: Any, spec: EnvSpec) -> Teacher:
-    """The teacher of ``--teacher``: the oracle, a person on the keyboard, or both."""
+def teacher_for(args: argparse.Namespace, env: Any, spec: EnvSpec, start: Any = None) -> Teacher:
+    """The teacher of ``--teacher``: the oracle, a person on the keyboard or in the terminal, or oracle and person.
+
+    Where a person is to teach on the keyboard but there is no display and the program runs in a terminal
+    (over SSH, on a console), the terminal teacher takes over with a one-line notice. ``start`` says how a
+    person's episodes begin (``teachers.keyboard.EpisodeStart``; default: the first at once, the others after
+    Space, so that there is a pause between episodes).
+    """
     if args.teacher == "oracle":
         return oracle_for(args, env, spec)
-    if args.teacher == "keyboard" and getattr(args, "teacher_model", None):
-        raise CLIError("--teacher-model simulates a person's errors on the oracle; use it with --teacher oracle or "
-                       "mixed, not keyboard")
-    from teachers.keyboard import KeyboardTeacher, KeyboardUnavailable, MixedTeacher, default_keymap, load_keymap
+    if args.teacher in ("keyboard", "terminal") and getattr(args, "teacher_model", None):
+        raise CLIError(f"--teacher-model simulates a person's errors on the oracle; use it with --teacher oracle or "
+                       f"mixed, not {args.teacher}")
+    from teachers.keyboard import (
+        EpisodeStart,
+        KeyboardTeacher,
+        KeyboardUnavailable,
+        MixedTeacher,
+        default_keymap,
+        load_keymap,
+    )
+    from teachers.terminal import TerminalTeacher, TerminalUnavailable
 
     k = int(env.action_space.shape[0])
+    terminal = args.teacher == "terminal"
+    if args.teacher in ("keyboard", "mixed") and not has_display() and terminal_is_there():
+        print("gpc: no X display here: reading your keys from this terminal instead (--teacher terminal)",
+              file=sys.stderr)
+        terminal = True
+    if start is None:
+        start = EpisodeStart("paused", first="now")
     try:
         keymap = load_keymap(args.keys, k) if args.keys is not None else default_keymap(spec.name, k)
         oracle = oracle_for(args, env, spec) if args.teacher == "mixed" else None
-        person = KeyboardTeacher(keymap, correction_hz=args.correction_hz)
-    except (ValueError, KeyboardUnavailable) as exc:
+        if terminal:
+            person: Any = TerminalTeacher(keymap, start=start)
+        else:
+            person = KeyboardTeacher(keymap, correction_hz=args.correction_hz, start=start)
+    except KeyboardUnavailable as exc:
+        raise CLIError(f"{exc}, or --teacher terminal to type the keys in a terminal") from exc
+    except (ValueError, TerminalUnavailable) as exc:
         raise CLIError(str(exc)) from exc
+    if args.teacher == "terminal" and getattr(args, "fps", None) is None:
+        # A person teaches: pace the session at the env's own frame rate, as for the keyboard.
+        args.fps = float(env.metadata.get("render_fps") or 30)
     return person if oracle is None else MixedTeacher(oracle, person)
+
+
+def terminal_is_there() -> bool:
+    """Whether a person sits at this program's terminal: its input and its messages (stderr) are a terminal."""
+    try:
+        return os.isatty(0) and os.isatty(2)
+    except OSError:
+        return False
+
+
+def plural(n: int, word: str, many: str | None = None) -> str:
+    """``1 step``, ``2 steps``, ``0 corrections`` (``many`` for irregular plurals)."""
+    return f"{n} {word if n == 1 else (many or word + 's')}"
 
 
 def has_display() -> bool:

@@ -44,9 +44,11 @@ def add_teach(sub: Any) -> None:
     parser.add_argument("--learner", default=None, choices=learner_names(),
                        help="gpc (custom input scaling; the default), gpc-ns (normalized scaling) or the coach "
                             "baseline")
-    parser.add_argument("--teacher", default="oracle", choices=("oracle", "keyboard", "mixed"),
+    parser.add_argument("--teacher", default="oracle", choices=("oracle", "keyboard", "terminal", "mixed"),
                        help="oracle: a simulated teacher that compares with a reference controller; keyboard: you, "
-                            "with the arrow keys (needs a display); mixed: the oracle teaches and you may override")
+                            "with the arrow keys (needs an X display; without one, in a terminal, the terminal "
+                            "teacher takes over); terminal: you, typing the keys in this terminal (over SSH or on "
+                            "Wayland; each press one correction); mixed: the oracle teaches and you may override")
     parser.add_argument("--keys", type=Path, default=None, metavar="FILE",
                        help="a key map (TOML or JSON: key = [action dimension, +1 or -1]) instead of the default")
     parser.add_argument("--fps", type=float, default=None,
@@ -212,6 +214,11 @@ def cmd_teach(args: argparse.Namespace) -> int:
             print(summary_table(history, eval_returns), file=sys.stderr)
         else:
             print(summary_table(history, eval_returns))
+        if args.teacher == "mixed":
+            from gpc.app.common import plural
+
+            by = [sum(src == who for c in history.corrections for src in c.sources) for who in ("person", "oracle")]
+            print(f"corrections: {plural(by[0], 'correction')} by you, {by[1]} by the oracle", file=sys.stderr)
         if fps and late:
             print(f"gpc: {late} steps fell more than a frame behind {fps:g} steps/s and were not made up "
                   "(try a lower --fps or a smaller --map-size)", file=sys.stderr)
