@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 import gpc
-from gpc.app.sinks import Sinks, open_stream
 from gpc.envs import ENVS
 from teachers import REFERENCES, OracleTeacher
 from viz import LearnerMaps, RerunDashboard
 from viz.blueprint import make_blueprint
 from viz.inspect import read_scalars, summarize
+from viz.stream import Sinks, open_stream
 
 RERUN = str(Path(sys.executable).with_name("rerun"))
 

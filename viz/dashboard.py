@@ -2,7 +2,7 @@
 
 One ``log_*`` method per panel, entity paths as in the README's recording layout, styling logged once as
 static, and the blueprint built in one place (``viz.blueprint``). The entry point opens the stream and decides
-where it goes (``gpc.app.sinks``); logging is fire-and-forget: the loop never waits on a viewer.
+where it goes (``viz.stream``, ``gpc.app.sinks``); logging is fire-and-forget: the loop never waits on a viewer.
 
 Entity paths: ``env/frame``; ``maps/{policy,policy_uncertainty,human_uncertainty,learning_rate,
 human_state_action}/a{j}``; overlays ``maps/trajectory``, ``maps/dictionary/a{j}``, ``maps/feedback/a{j}``;
@@ -34,7 +34,7 @@ class RerunDashboard(Observer):
 
     Args:
         spec: the environment's ``EnvSpec`` (names, slice, labels).
-        rec: the recording stream to log into, its sinks already set (``gpc.app.sinks.open_stream``, or an
+        rec: the recording stream to log into, its sinks already set (``viz.stream.open_stream``, or an
             in-memory stream in tests); the dashboard closes it at the session's end.
         map_size: grid points per side of the maps.
         map_every: log the maps after this many corrections (and at every episode's end): rate caps count the

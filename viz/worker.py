@@ -36,6 +36,7 @@ class DashboardOptions:
     Attributes:
         save: the ``.rrd`` file to write, or None.
         viewer: "spawn", "serve" or "none".
+        grpc_url: the viewer's gRPC address to stream to, or None.
         map_size: grid points per side of the maps.
         map_every: log the maps after this many corrections (and at every episode end).
         frame_every: log every K-th frame.
@@ -48,6 +49,7 @@ class DashboardOptions:
 
     save: Any = None
     viewer: str = "none"
+    grpc_url: str | None = None
     map_size: int = 64
     map_every: int = 5
     frame_every: int = 1
@@ -140,15 +142,15 @@ def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options
     # Ctrl-C reaches the whole process group: the loop's process handles it and ends the session, and the
     # worker must go on to write what the session sent until then.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from gpc.app.sinks import Sinks, open_stream
     from gpc.envs import make_env
     from viz.blueprint import make_blueprint
     from viz.dashboard import RerunDashboard
+    from viz.stream import Sinks, open_stream
 
     env = make_env(spec, render_mode="rgb_array")
     blueprint = make_blueprint(spec, learner.action_low.size, is_gp=learner.has_gp_maps,
                                with_keys=bool(options.keys_text))
-    rec = open_stream(Sinks(options.save, options.viewer), blueprint)
+    rec = open_stream(Sinks(options.save, options.viewer, options.grpc_url), blueprint)
     dashboard = RerunDashboard(spec, rec, map_size=options.map_size, map_every=options.map_every,
                                frame_every=options.frame_every, teacher_label=options.teacher_label,
                                keys_text=options.keys_text)

@@ -1,66 +1,142 @@
 """Where a session's Rerun stream goes: a file, a native viewer, the web viewer, or several.
 
 Rerun's example pattern: the entry point decides save / spawn / serve, and the logging code never knows.
+The viewers run as ``rerun`` processes of their own (``ViewerProcess``): started before the session, so a busy
+port or a missing display is one clear error before the first step; with their output kept off ``gpc``'s
+(a pipe from ``gpc teach ... | tail`` ends with the session); and, for the web viewer, serving on after the
+session until Ctrl-C. The stream itself is opened where the logging happens (the dashboard worker) from a
+``viz.stream.Sinks`` that says where it goes.
 """
 
 from __future__ import annotations
 
+import os
+import signal
+import socket
+import subprocess
 import sys
-from dataclasses import dataclass
+import time
 from pathlib import Path
+from urllib.parse import quote
 
-import rerun as rr
-import rerun.blueprint as rrb
-
-__all__ = ["Sinks", "open_stream"]
+__all__ = ["ViewerError", "ViewerProcess", "rerun_executable"]
 
 
-@dataclass(frozen=True)
-class Sinks:
-    """Where to send the stream.
+class ViewerError(RuntimeError):
+    """A viewer that cannot start: a busy port, no display, or a ``rerun`` that exited at once."""
 
-    Attributes:
-        save: the ``.rrd`` file to write (None: no file).
-        viewer: "spawn" (the native viewer), "serve" (the web viewer on this machine) or "none".
+
+def rerun_executable() -> str:
+    """The venv's own ``rerun``, which need not be on PATH when gpc runs as .venv/bin/gpc."""
+    beside = Path(sys.executable).with_name("rerun")
+    return str(beside) if beside.exists() else "rerun"
+
+
+def _port_free(host: str, port: int) -> bool:
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            probe.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
+def _listening(port: int) -> bool:
+    try:
+        with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+            return True
+    except OSError:
+        return False
+
+
+class ViewerProcess:
+    """A ``rerun`` viewer process for a session: the native viewer ("spawn") or the web viewer ("serve").
+
+    Args:
+        mode: "spawn" or "serve".
+        bind: the address the web viewer's servers listen on (serve; 127.0.0.1 keeps them on this machine).
+        port: the gRPC port the stream goes to (and, for spawn, the native viewer listens on).
+        web_port: the web viewer's HTTP port (serve).
+        start_timeout: how long to wait for the viewer to listen.
     """
 
-    save: Path | None = None
-    viewer: str = "none"
+    def __init__(self, mode: str, bind: str = "127.0.0.1", port: int = 9876, web_port: int = 9090,
+                 start_timeout: float = 20.0) -> None:
+        if mode not in ("spawn", "serve"):
+            raise ValueError(f"viewer mode must be spawn or serve, got {mode!r}")
+        self.mode, self.bind, self.port, self.web_port = mode, bind, int(port), int(web_port)
+        self.start_timeout = float(start_timeout)
+        self._process: subprocess.Popen | None = None
 
     @property
-    def any(self) -> bool:
-        """Whether the stream goes anywhere."""
-        return self.save is not None or self.viewer != "none"
+    def grpc_url(self) -> str:
+        """Where the stream goes."""
+        return f"rerun+http://127.0.0.1:{self.port}/proxy"
 
     @property
     def url(self) -> str | None:
-        """The web viewer's address in serve mode: the viewer on port 9090 reads the stream served on 9876."""
-        if self.viewer != "serve":
+        """The web viewer's address (serve), with the stream's address in it."""
+        if self.mode != "serve":
             return None
-        return "http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy"
+        host = "127.0.0.1" if self.bind in ("0.0.0.0", "::", "127.0.0.1") else self.bind
+        stream = quote(f"rerun+http://{host}:{self.port}/proxy", safe="")
+        return f"http://{host}:{self.web_port}/?url={stream}"
 
+    def start(self) -> ViewerProcess:
+        """Start the viewer and wait until it listens; ``ViewerError`` says in one line why it cannot."""
+        if self.mode == "spawn" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            raise ViewerError("--viewer spawn opens a window and there is no display (DISPLAY is not set): use "
+                              "--viewer serve and open the printed address in a browser, or --viewer none")
+        ports = [("--port", self.port)] + ([("--web-port", self.web_port)] if self.mode == "serve" else [])
+        host = self.bind if self.mode == "serve" else "127.0.0.1"
+        for flag, port in ports:
+            if not _port_free(host, port):
+                raise ViewerError(f"port {port} on {host} is in use (another viewer or session?): pick a free "
+                                  f"one with {flag} PORT")
+        command = [rerun_executable(), "--port", str(self.port)]
+        if self.mode == "serve":
+            command += ["--serve-web", "--bind", self.bind, "--web-viewer-port", str(self.web_port)]
+        else:
+            command += ["--hide-welcome-screen", "--expect-data-soon"]
+        # Its own session and no share of gpc's stdout: a pipe from gpc ends when gpc does, and Ctrl-C in the
+        # terminal reaches gpc, which decides when the viewer stops.
+        self._process = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                         stderr=subprocess.PIPE, start_new_session=True)
+        deadline = time.monotonic() + self.start_timeout
+        while not _listening(self.port):
+            if self._process.poll() is not None:
+                words = (self._process.stderr.read() or b"").decode(errors="replace").strip().splitlines()
+                raise ViewerError(f"the Rerun viewer exited at once (code {self._process.returncode})"
+                                  + (f": {words[-1]}" if words else ""))
+            if time.monotonic() > deadline:
+                self.stop()
+                raise ViewerError(f"the Rerun viewer did not listen on port {self.port} within "
+                                  f"{self.start_timeout:g} s")
+            time.sleep(0.05)
+        return self
 
-def open_stream(sinks: Sinks, blueprint: rrb.Blueprint, application_id: str = "gpc") -> rr.RecordingStream:
-    """A recording stream connected to ``sinks``, with ``blueprint`` as its default layout."""
-    if sinks.viewer not in ("spawn", "serve", "none"):
-        raise ValueError(f"viewer must be spawn, serve or none, got {sinks.viewer!r}")
-    rec = rr.RecordingStream(application_id)
-    targets: list = []
-    if sinks.save is not None:
-        sinks.save.parent.mkdir(parents=True, exist_ok=True)
-        targets.append(rr.FileSink(str(sinks.save)))
-    if sinks.viewer == "serve":
-        targets.append(rr.GrpcServerSink())
-    elif sinks.viewer == "spawn":
-        # The venv's own viewer, which need not be on PATH when gpc runs as .venv/bin/gpc.
-        beside = Path(sys.executable).with_name("rerun")
-        rr.spawn(connect=False, recording=rec, executable_path=str(beside) if beside.exists() else None)
-        targets.append(rr.GrpcSink())
-    if targets:
-        rec.set_sinks(*targets, default_blueprint=blueprint)
-    if sinks.viewer == "spawn":
-        # A native viewer restores the layout it saved last time unless told to show this one.
-        rec.send_blueprint(blueprint, make_active=True)
-    if sinks.viewer == "serve":
-        rr.serve_web_viewer(open_browser=False, connect_to="rerun+http://127.0.0.1:9876/proxy")
-    return rec
+    def alive(self) -> bool:
+        """Whether the viewer process still runs."""
+        return self._process is not None and self._process.poll() is None
+
+    def wait(self) -> None:
+        """Block until the viewer exits (or KeyboardInterrupt)."""
+        if self._process is not None:
+            self._process.wait()
+
+    def stop(self) -> None:
+        """Stop the viewer (terminate, then kill after 5 s)."""
+        if self._process is None:
+            return
+        # The whole process group: the venv's `rerun` is a launcher whose viewer binary is its child.
+        for sig, wait in ((signal.SIGTERM, 5), (signal.SIGKILL, 5)):
+            try:
+                os.killpg(self._process.pid, sig)
+            except ProcessLookupError:
+                break
+            try:
+                self._process.wait(wait)
+                time.sleep(0.05)
+            except subprocess.TimeoutExpired:
+                continue

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import sys
 import time
 from pathlib import Path
@@ -86,8 +87,16 @@ def add_teach(sub: Any) -> None:
     parser.add_argument("--save", type=Path, default=None, metavar="PATH.rrd",
                        help="the recording to write (default: recordings/<env>-<learner>-<teacher>-<time>.rrd)")
     parser.add_argument("--no-record", action="store_true", help="write no recording")
+    parser.add_argument("--bind", default="127.0.0.1", metavar="ADDR",
+                        help="with --viewer serve: the address the web viewer listens on (default 127.0.0.1, this "
+                             "machine only; 0.0.0.0 for every interface)")
+    parser.add_argument("--port", type=_port, default=9876,
+                        help="the viewer's gRPC port, which the session streams to (default 9876)")
+    parser.add_argument("--web-port", type=_port, default=9090,
+                        help="with --viewer serve: the web viewer's HTTP port (default 9090)")
     parser.add_argument("--viewer", default=None, choices=("spawn", "serve", "none"),
-                       help="spawn the native Rerun viewer, serve the web viewer on localhost, or none "
+                       help="spawn the native Rerun viewer, serve the web viewer (on after the session until "
+                            "Ctrl-C), or none "
                             "(default: spawn when a display is there, none otherwise)")
     parser.add_argument("--map-size", type=count, default=64, help="grid points per side of the maps (default 64)")
     parser.add_argument("--map-every", type=count, default=None, metavar="N",
@@ -101,6 +110,16 @@ def add_teach(sub: Any) -> None:
                         help="print one JSON object with the session's results on stdout (the rest goes to stderr)")
     add_teacher_options(parser)
 
+
+
+def _port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number from 1 to 65535, got {text!r}") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a port number from 1 to 65535, got {value}")
+    return value
 
 
 def add_evaluate(sub: Any) -> None:
@@ -133,7 +152,8 @@ def _dashboard(spec: Any, env: Any, sinks: Any, args: argparse.Namespace, keys_t
     frame_every = max(1, round(env_fps / frame_hz)) if frame_hz > 0 else 1
     map_every = args.map_every if args.map_every is not None else (1 if person else 5)
     options = DashboardOptions(
-        save=sinks.save, viewer=sinks.viewer, map_size=args.map_size, map_every=map_every, frame_every=frame_every,
+        save=sinks.save, viewer=sinks.viewer, grpc_url=sinks.grpc_url, map_size=args.map_size, map_every=map_every,
+        frame_every=frame_every,
         teacher_label={"keyboard": "person", "mixed": "oracle (and a person)"}.get(args.teacher,
                                                                                  "simulated teacher (oracle)"),
         keys_text=keys_text, live=paced,
@@ -143,7 +163,8 @@ def _dashboard(spec: Any, env: Any, sinks: Any, args: argparse.Namespace, keys_t
 
 def cmd_teach(args: argparse.Namespace) -> int:
     """``gpc teach``."""
-    from gpc.app.sinks import Sinks
+    from gpc.app.sinks import ViewerError, ViewerProcess
+    from viz.stream import Sinks
 
     viewer = args.viewer or ("spawn" if has_display() else "none")
     if not 4 <= args.map_size <= 512 or (args.map_every is not None and args.map_every < 1):
@@ -153,11 +174,12 @@ def cmd_teach(args: argparse.Namespace) -> int:
         raise CLIError(f"--frame-hz must be a number ≥ 0 (0: every frame), got {args.frame_hz}")
     if args.fps is not None and not (math.isfinite(args.fps) and args.fps > 0):
         raise CLIError(f"--fps must be a positive number of steps per second, got {args.fps}")
-    person = args.teacher in ("keyboard", "mixed")
+    person = args.teacher in ("keyboard", "mixed", "terminal")
 
     record = not args.no_record
     dashboard_on = record or viewer != "none"
     spec, env = resolve_env(args.env)
+    viewer_process = None
     try:
         learner = learner_for(args, env, spec)
         if args.active_learning and not learner.has_gp_maps:
@@ -171,7 +193,13 @@ def cmd_teach(args: argparse.Namespace) -> int:
             from teachers.keyboard import describe_keymap
 
             keys_text = describe_keymap(teacher.person.keymap if args.teacher == "mixed" else teacher.keymap)
-        sinks = Sinks(_recording_path(args, spec, learner) if record else None, viewer)
+        if viewer != "none":
+            try:
+                viewer_process = ViewerProcess(viewer, bind=args.bind, port=args.port, web_port=args.web_port).start()
+            except ViewerError as exc:
+                raise CLIError(str(exc)) from exc
+        sinks = Sinks(_recording_path(args, spec, learner) if record else None, viewer,
+                      viewer_process.grpc_url if viewer_process else None)
         fps = args.fps
         if person:
             fps = args.fps or float(env.metadata.get("render_fps") or 30)
@@ -182,8 +210,8 @@ def cmd_teach(args: argparse.Namespace) -> int:
         if not args.quiet:
             print(f"teaching {spec.name} ({spec.gym_id}) with {learner.name}, {args.teacher} teacher, "
                   f"{args.episodes} episodes, seed {args.seed}", file=sys.stderr)
-        if dashboard is not None and sinks.url:
-            print(f"the web viewer is at {sinks.url}", file=sys.stderr)
+        if viewer_process is not None and viewer_process.url:
+            print(f"the web viewer is at {viewer_process.url}", file=sys.stderr)
         with StopFlag() as stop:
             try:
                 history = teach(env, learner, teacher, args.episodes, seed=args.seed, observers=observers,
@@ -222,10 +250,14 @@ def cmd_teach(args: argparse.Namespace) -> int:
         if fps and late:
             print(f"gpc: {late} steps fell more than a frame behind {fps:g} steps/s and were not made up "
                   "(try a lower --fps or a smaller --map-size)", file=sys.stderr)
+        if viewer_process is not None and viewer == "serve" and stop.signal is None and viewer_process.alive():
+            _serve_until_interrupted(viewer_process)
         # Escape (the person ending the session) is a normal end; a signal is an interruption.
         return EXIT_INTERRUPTED if stop.signal is not None else 0
     finally:
         env.close()
+        if viewer == "serve" and viewer_process is not None:
+            viewer_process.stop()
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
@@ -256,6 +288,23 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         print(f"{spec.name}: {returns.mean():.1f} ± {returns.std():.1f} over {len(returns)} episodes "
               f"(min {returns.min():.1f}, max {returns.max():.1f})")
     return 0
+
+
+def _serve_until_interrupted(viewer: Any) -> None:
+    """Keep the web viewer serving the finished session until Ctrl-C (or SIGTERM)."""
+    print(f"the session is over; the web viewer goes on serving it at {viewer.url} — press Ctrl-C to stop",
+          file=sys.stderr)
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        viewer.wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _session_json(history: Any, eval_returns: Any, late: int, fps: float | None, recording: Path | None,

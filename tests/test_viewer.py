@@ -1,0 +1,82 @@
+"""The viewer modes from the command line: serve's lifetime, bind address and ports; spawn without a display."""
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+
+import pytest
+
+from gpc.app.sinks import ViewerProcess
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def listeners(port: int) -> list[str]:
+    out = subprocess.run(["ss", "-ltnH", f"sport = :{port}"], capture_output=True, text=True).stdout
+    return [line.split()[3] for line in out.splitlines() if line.strip()]
+
+
+def gpc(*args, **kwargs):
+    return subprocess.Popen([sys.executable, "-m", "gpc", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, **kwargs)
+
+
+@pytest.mark.skipif(subprocess.run(["which", "ss"], capture_output=True).returncode != 0, reason="needs ss")
+def test_serve_binds_localhost_and_keeps_serving_until_ctrl_c(tmp_path):
+    port, web = free_port(), free_port()
+    proc = gpc("teach", "pendulum", "--episodes", "1", "--viewer", "serve", "--port", str(port), "--web-port",
+               str(web), "--quiet", "--no-record", cwd=tmp_path)
+    deadline = time.monotonic() + 90
+    lines = []
+    while time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        lines.append(line)
+        if "goes on serving" in line or proc.poll() is not None:
+            break
+    assert "goes on serving" in lines[-1], "".join(lines)
+    time.sleep(0.5)
+    assert proc.poll() is None  # the session is over, the server is not
+    assert listeners(port) == [f"127.0.0.1:{port}"] and listeners(web) == [f"127.0.0.1:{web}"]
+    assert urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=5).status == 200
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=30) == 0
+    time.sleep(0.5)
+    assert listeners(port) == [] and listeners(web) == []
+
+
+def test_a_busy_port_is_one_line_and_exit_2(tmp_path):
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        proc = gpc("teach", "pendulum", "--episodes", "1", "--viewer", "serve", "--port", str(port), "--quiet",
+                   "--no-record", cwd=tmp_path)
+        out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and f"port {port}" in lines[0] and "--port" in lines[0], err
+
+
+def test_spawn_without_a_display_is_one_line_and_exit_2(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    proc = gpc("teach", "pendulum", "--episodes", "1", "--viewer", "spawn", "--quiet", "--no-record", cwd=tmp_path,
+               env=env)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "no display" in lines[0] and "--viewer serve" in lines[0], err
+
+
+def test_the_viewer_process_stops_with_its_children():
+    viewer = ViewerProcess("serve", port=free_port(), web_port=free_port()).start()
+    assert viewer.alive()
+    viewer.stop()
+    assert not viewer.alive() and listeners(viewer.port) == []
