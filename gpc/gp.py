@@ -59,13 +59,15 @@ class OnlineGP:
         kernel: the covariance function (zero prior mean).
         noise: σ_n, the standard deviation of the observation noise (> 0).
         capacity: initial room for points; grows by doubling.
+        max_size: the most points the GP will ever hold (None: no bound); the doubling stops there, so a GP
+            that fills its budget does not hold a factor up to twice the size it needs.
 
     Attributes:
         kernel: the covariance function.
         noise: σ_n.
     """
 
-    def __init__(self, kernel: Kernel, noise: float, capacity: int = 64) -> None:
+    def __init__(self, kernel: Kernel, noise: float, capacity: int = 64, max_size: int | None = None) -> None:
         if not (np.isfinite(noise) and noise > 0):
             raise ValueError(f"GP noise must be a positive standard deviation, got {noise!r}")
         self.kernel = kernel
@@ -73,7 +75,8 @@ class OnlineGP:
         self._noise_var = max(self.noise**2, NOISE_FLOOR * kernel.variance)
         self._n = 0
         self._dim: int | None = None
-        self._cap = max(int(capacity), 1)
+        self.max_size = None if max_size is None else max(int(max_size), 1)
+        self._cap = max(int(capacity), 1) if self.max_size is None else min(max(int(capacity), 1), self.max_size)
         self._X = np.empty((0, 0))
         self._y = np.empty(self._cap)
         # Column-major, so that each column of L (each row of Lᵀ, what ``gpc._linalg`` works on) is contiguous.
@@ -345,6 +348,8 @@ class OnlineGP:
         if size <= self._cap:
             return
         cap = max(2 * self._cap, size)
+        if self.max_size is not None:
+            cap = max(min(cap, self.max_size), size)
         L = np.zeros((cap, cap), order="F")
         L[: self._n, : self._n] = self._L[: self._n, : self._n]
         self._L = L

@@ -18,7 +18,8 @@ RERUN = str(Path(sys.executable).with_name("rerun"))
 
 def recording_to(path, learner, env_name="pendulum", **kwargs):
     """The dashboard as `gpc teach` builds it, recording to ``path``."""
-    blueprint = make_blueprint(ENVS[env_name], learner.action_low.size, is_gp=learner.has_gp_maps)
+    blueprint = make_blueprint(ENVS[env_name], learner.action_low.size, is_gp=learner.has_gp_maps,
+                               map_size=kwargs.get("map_size", 64))
     return RerunDashboard(ENVS[env_name], open_stream(Sinks(save=path), blueprint), **kwargs)
 
 
@@ -139,9 +140,19 @@ def test_truncated_recording_names_the_repair(tmp_path):
         summarize(cut)
 
 
-def test_the_headless_viewer_shows_non_blank_maps(tmp_path):
+def _longest_run(flags):
+    best = run = 0
+    for flag in flags:
+        run = run + 1 if flag else 0
+        best = max(best, run)
+    return best
+
+
+def test_the_headless_viewer_shows_every_map_with_its_colour_scale(tmp_path):
     import os
     import shutil
+
+    from PIL import Image
 
     from viz.screenshots import ScreenshotError, capture, image_stats
 
@@ -149,19 +160,35 @@ def test_the_headless_viewer_shows_non_blank_maps(tmp_path):
         if os.environ.get("CI"):
             pytest.fail("CI must run the screenshot test: install mesa-vulkan-drivers (.ci/run does)")
         pytest.skip("no Vulkan driver (mesa-vulkan-drivers) for the headless viewer")
-    path, _, _ = record(tmp_path, episodes=2, rate=0.3)
+    path, _, _ = record(tmp_path, "lunarlander", episodes=2, rate=0.3, max_steps=80, map_size=32)
     try:
-        shots = capture(path, tmp_path / "shots", {"policy": "policy P(s)", "rate": "learning rate r(s)"})
+        shots = capture(path, tmp_path / "shots")
     except ScreenshotError as exc:
         if os.environ.get("CI"):
             raise
         pytest.skip(str(exc))
+    assert not (tmp_path / "shots" / ".xdg").exists()
     full = image_stats(shots["dashboard"])
     assert (full["width"], full["height"]) == (1600, 1000)
-    for name in ("policy", "rate"):
-        stats = image_stats(shots[name])
-        # a blank or single-colour view has almost no spread and a handful of colours
-        assert stats["std"] > 20 and stats["colours"] > 100, (name, stats)
+    assert "dashboard-maps-lateral-engine" in shots  # the second tab is captured too
+    maps = [name for name in shots if any(name.startswith(k) for k in (
+        "policy-P-s", "policy-uncertainty", "human-model-uncertainty", "learning-rate", "sigma_h-over-state"))]
+    assert len(maps) == 10, sorted(shots)  # five maps for each of the two engines
+    # The darkest colour of each σ or rate scale means σ = 0 or r = c_r, which the maps of a short session
+    # never reach: only the colour bar beside the map (right of its centre) shows it.
+    bottom = {"policy-uncertainty": (68, 1, 84), "human-model": (68, 1, 84), "sigma_h-over": (68, 1, 84),
+              "learning-rate": (0, 0, 4)}
+    for name in maps:
+        pixels = np.asarray(Image.open(shots[name]).convert("RGB"), dtype=np.float64)
+        height, width = pixels.shape[:2]
+        middle = pixels[height // 4: 3 * height // 4, width // 4: 3 * width // 4]
+        assert len(np.unique(middle.reshape(-1, 3), axis=0)) > 20, name  # the map is not one colour
+        colour = next((c for key, c in bottom.items() if name.startswith(key)), None)
+        if colour is not None:
+            near = np.linalg.norm(pixels - np.array(colour), axis=2) < 30
+            # a run of at least 8 pixels down one column: a bar's end, not the dictionary's dots
+            runs = [c for c in range(width) if _longest_run(near[:, c]) >= 8]
+            assert runs and min(runs) > width // 2, (name, runs[:5])
 
 
 def test_an_exception_mid_session_still_leaves_a_valid_recording(tmp_path):

@@ -191,3 +191,17 @@ def test_no_subnormal_floats_reach_the_factor_or_the_grids():
     assert np.max(np.abs(mean - ref_mean)) < 1e-8 and np.max(np.abs(std - ref_std)) < 1e-8
     np.testing.assert_allclose(grid.std, ref_std, atol=1e-5 * kernel.prior_std)
     assert rel_err(with_mean.mean, dense_posterior(kernel, 0.07, gp.inputs, gp.targets, with_mean.inputs)[0]) < 1e-8
+
+
+def test_capacity_stops_at_the_budget():
+    from gpc.kernels import SquaredExponential
+
+    gp = OnlineGP(SquaredExponential(1.0, 0.5), 0.1, capacity=4, max_size=100)
+    rng = np.random.default_rng(0)
+    for x in rng.uniform(-5, 5, size=(100, 1)):
+        gp.add(x, float(x[0]))
+    assert gp._L.shape == (100, 100)  # doubling would have reached 128
+    unbounded = OnlineGP(SquaredExponential(1.0, 0.5), 0.1, capacity=4)
+    for x in rng.uniform(-5, 5, size=(100, 1)):
+        unbounded.add(x, float(x[0]))
+    assert unbounded._L.shape == (128, 128)

@@ -3,10 +3,20 @@
 from __future__ import annotations
 
 import rerun.blueprint as rrb
+import rerun.blueprint.archetypes as rrba
+import rerun.blueprint.encodings as rrbe
 
 __all__ = ["MAP_KINDS", "explanation", "make_blueprint"]
 
 MAP_KINDS = ("policy", "policy_uncertainty", "human_uncertainty", "learning_rate", "human_state_action")
+
+# The event table: the episode and step as the text says them, then the text; no entity path or level.
+_EVENT_COLUMNS = rrba.TextLogColumns(
+    timeline_columns=[rrbe.TimelineColumn("step", visible=False), rrbe.TimelineColumn("episode", visible=False),
+                      rrbe.TimelineColumn("wall", visible=False)],
+    text_log_columns=[rrbe.TextLogColumn("EntityPath", visible=False), rrbe.TextLogColumn("LogLevel", visible=False),
+                      rrbe.TextLogColumn("Body")],
+)
 
 _TITLES = {
     "policy": "policy P(s)",
@@ -17,26 +27,32 @@ _TITLES = {
 }
 
 
-def map_view(kind: str, j: int, name: str) -> rrb.Spatial2DView:
-    """One map with the overlays that belong on it."""
+def map_view(kind: str, j: int, name: str, size: int = 64) -> rrb.Spatial2DView:
+    """One map with its colour bar and the overlays that belong on it, framed to fill its panel."""
+    scale = [f"maps/scales/{kind}/a{j}", f"maps/scales/{kind}/a{j}/labels"]
+    rows = max(2, size // 2) if kind == "human_state_action" else size
     if kind == "human_state_action":
-        contents = [f"maps/{kind}/a{j}/**", f"maps/human_state_action_axes/a{j}"]
+        contents = [f"maps/{kind}/a{j}/**", f"maps/human_state_action_axes/a{j}", *scale]
     else:
         contents = [f"maps/{kind}/a{j}", "maps/trajectory", f"maps/dictionary/a{j}", f"maps/feedback/a{j}",
-                    "maps/axes"]
+                    "maps/axes", *scale]
+    pad = max(2.5, size / 16)
+    # The map, its tick labels on the left and below, and its colour bar with labels on the right.
+    bounds = rrb.VisualBounds2D(x_range=[-3.6 * pad, size * 1.34], y_range=[-2.4 * pad, rows + 4.2 * pad])
     return rrb.Spatial2DView(origin=f"maps/{kind}/a{j}", contents=contents, name=f"{_TITLES[kind]} · {name}",
-                             background=(30, 30, 30))
+                             background=(30, 30, 30), visual_bounds=bounds)
 
 
-def make_blueprint(spec: object, action_dim: int, is_gp: bool = True, with_keys: bool = False) -> rrb.Blueprint:
+def make_blueprint(spec: object, action_dim: int, is_gp: bool = True, with_keys: bool = False,
+                   map_size: int = 64) -> rrb.Blueprint:
     """Frame and explanation on the left, the maps (a tab per action dimension) and the curves on the right."""
     labels = tuple(getattr(spec, "action_labels", ()) or ())
     names = [labels[j] if j < len(labels) else f"a{j}" for j in range(action_dim)]
     kinds = MAP_KINDS if is_gp else ("policy",)
     # Five maps and the feedback events fill a 3 × 2 grid per action dimension.
     per_action = [
-        rrb.Grid(*(map_view(kind, j, names[j]) for kind in kinds),
-                 rrb.TextLogView(origin="events/feedback", name="feedback events"),
+        rrb.Grid(*(map_view(kind, j, names[j], map_size) for kind in kinds),
+                 rrb.TextLogView(origin="events/feedback", name="feedback events", columns=_EVENT_COLUMNS),
                  grid_columns=3 if is_gp else 2, name=f"maps · {names[j]}")
         for j in range(action_dim)
     ]
@@ -44,14 +60,13 @@ def make_blueprint(spec: object, action_dim: int, is_gp: bool = True, with_keys:
     # The whole session, not a window around the time cursor: learning curves are read end to end.
     whole = rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
                                                   end=rrb.TimeRangeBoundary.infinite()))
+    # Short titles: five plots share a row; the explanation panel says what each one is.
     curves = rrb.Grid(
-        rrb.TimeSeriesView(origin="curves/return", name="return per episode", axis_x=whole),
-        rrb.TimeSeriesView(origin="curves/corrections", name="corrections per episode", axis_x=whole),
-        rrb.TimeSeriesView(origin="curves/learning_rate", name="learning rate per correction (r / r_max)",
-                           axis_x=whole),
-        rrb.TimeSeriesView(origin="curves/dictionary_size", name="policy dictionary size", axis_x=whole),
-        rrb.TimeSeriesView(origin="curves/query_probability", name="active-learning query probability",
-                           axis_x=whole),
+        rrb.TimeSeriesView(origin="curves/return", name="return", axis_x=whole),
+        rrb.TimeSeriesView(origin="curves/corrections", name="corrections", axis_x=whole),
+        rrb.TimeSeriesView(origin="curves/learning_rate", name="r / r_max", axis_x=whole),
+        rrb.TimeSeriesView(origin="curves/dictionary_size", name="dictionary", axis_x=whole),
+        rrb.TimeSeriesView(origin="curves/query_probability", name="query prob.", axis_x=whole),
         grid_columns=5,
     )
     left = rrb.Vertical(
@@ -59,6 +74,7 @@ def make_blueprint(spec: object, action_dim: int, is_gp: bool = True, with_keys:
         rrb.Tabs(
             *([rrb.TextDocumentView(origin="keys", name="your keys")] if with_keys else []),
             rrb.TextDocumentView(origin="about", name="what you see"),
+            *([rrb.TextDocumentView(origin="maps/slice", name="slice")] if _off_slice(spec) else []),
         ),
         row_shares=[1.1, 1.0],
     )
@@ -69,6 +85,11 @@ def make_blueprint(spec: object, action_dim: int, is_gp: bool = True, with_keys:
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
     )
+
+
+def _off_slice(spec: object) -> bool:
+    """Whether the maps hold some state coordinates fixed (more view coordinates than the slice's two)."""
+    return len(tuple(getattr(spec, "view_labels", ()) or ())) > 2
 
 
 def explanation(spec: object, info: object, teacher_label: str = "") -> str:
@@ -84,13 +105,16 @@ def explanation(spec: object, info: object, teacher_label: str = "") -> str:
         f"r = σ_p + σ_h + c_r with c_r = {cfg.constant_rate:g}" if gp and cfg.adaptive_rate
         else f"a constant rate r_c = {cfg.fixed_rate:g}" if gp else "COACH's |H| + c_c"
     )
+    held = ("the other state coordinates follow the teaching: at each episode's start they are re-centred on the "
+            "mean of the previous episode's corrected states (the *slice* tab says where)"
+            if _off_slice(spec) else "the other state coordinates held fixed")
     if not gp:
         return f"""# Teaching {spec.name} with {learner.name}
 
 A {teacher_label or 'teacher'} watches the agent and now and then says **more** (+1, green) or **less**
 (−1, red) for an action; each correction moves the RBF policy by {rate}.
 
-*policy P(s)* is drawn over {u} → and {v} ↑ (other state coordinates held fixed), with this episode's path
+*policy P(s)* is drawn over {u} → and {v} ↑ ({held}), with this episode's path
 (white) and corrections. COACH has no notion of uncertainty, so the σ_p, σ_h and learning-rate maps of
 GPC do not apply and are not shown.
 """
@@ -100,7 +124,9 @@ A {teacher_label or 'teacher'} watches the agent and now and then says **more** 
 (−1, red) for an action. Every correction moves the action by the learning rate ({rate}) and enters the
 policy's dictionary; the maps change at once.
 
-**Maps** (over {u} → and {v} ↑; the other state coordinates held fixed):
+**Maps** (over {u} → and {v} ↑; {held}). Each has its colour bar on the right, with the values. σ is drawn
+on [0, its prior σ] and the learning rate on [c_r, r_max], both on a scale stretched near the top (the cube root
+of the drop), so that the small drops around a single correction show.
 - *policy P(s)*: the action the agent takes; black dots are the dictionary, the white line is this
   episode's path, green/red dots this episode's corrections.
 - *σ_p(s)*: where the policy is unsure (bright: no corrections nearby yet).
@@ -112,7 +138,8 @@ policy's dictionary; the maps change at once.
 - *σ_h over state × action*: the human model along {u} (→) against the action (↑), with the policy's
   action drawn as a white curve: uncertainty shrinks where feedback was given.
 
-**Curves**: return per episode, corrections per episode, the learning rate of each correction divided by its
-largest possible value, the dictionary size, and the active-learning query probability c_a·σ_h + γ_c.
+**Curves**: *return* and *corrections* per episode, *r / r_max* (the learning rate of each correction divided by
+its largest possible value), the *dictionary* size, and the active-learning *query prob.* c_a·σ_h + γ_c, one
+colour per action dimension. Episodes are numbered from 1, as in the terminal.
 Timelines: *step* (global), *episode*, *wall* (seconds).
 """

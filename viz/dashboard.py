@@ -20,10 +20,13 @@ import rerun as rr
 
 from gpc.loop import EpisodeRecord, History, Observer, SessionInfo, StepEvent
 from viz.maps import LearnerMaps
+from viz.scales import Scale, scale_for
 
 __all__ = ["RerunDashboard"]
 
 PLUS = (46, 204, 113)  # +1: "more"
+# One colour per action dimension, the same in every curve.
+ACTION_COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75)]
 MINUS = (231, 76, 60)  # -1: "less"
 TRAJECTORY = (255, 255, 255)
 DICTIONARY = (20, 20, 20)
@@ -85,6 +88,7 @@ class RerunDashboard(Observer):
         self._last_step = 0
         self._corrections: list[tuple[int, int, float, str, np.ndarray]] = []
         self._marks_dirty = False
+        self._corrected: list[np.ndarray] = []
 
     # ------------------------------------------------------------------ session lifecycle
     def on_session_start(self, info: SessionInfo) -> None:
@@ -100,8 +104,21 @@ class RerunDashboard(Observer):
         self.log_maps()
 
     def on_episode_start(self, episode: int, state: np.ndarray) -> None:
-        """Clear the episode's trajectory and feedback marks (after logging the last episode's)."""
+        """Clear the episode's trajectory and feedback marks (after logging the last episode's).
+
+        Where the state has more coordinates than the slice shows, the slice follows the teaching: the other
+        coordinates are re-centred on the mean of the previous episode's corrected states (the grids are then
+        built anew, an O(N²·M) cost once per episode, off the loop in the dashboard worker).
+        """
         self.log_marks()
+        if self._corrected and self._maps is not None and self._maps.view_dim > 2:
+            base = np.asarray(self.spec.to_view(np.array(self._corrected)), dtype=np.float64).mean(axis=0)
+            self._maps.close()
+            self._maps = LearnerMaps(self._learner, self.spec, self.map_size, base=base)
+            self._set_time(step=None, episode=episode)
+            self.log_slice()
+            self._maps_dirty = True
+        self._corrected = []
         self._trajectory = [np.asarray(state, dtype=np.float64)]
         self._feedback = [[] for _ in self._feedback]
         self._set_time(step=None, episode=episode)
@@ -120,6 +137,7 @@ class RerunDashboard(Observer):
         if math.isfinite(q.sum()):
             self._query.append((event.step, event.episode, time.perf_counter() - self._started, q))
         if event.update is not None:
+            self._corrected.append(event.state)
             self.log_correction(event)
             self._maps_dirty = True
             self._since_map += 1
@@ -181,15 +199,17 @@ class RerunDashboard(Observer):
             self.rec.log("keys", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
         k = info.learner.action_low.size
         names = self._action_names(k)
+        colors = [ACTION_COLORS[j % len(ACTION_COLORS)] for j in range(k)]
         self.rec.log("curves/return", rr.SeriesLines(colors=[(52, 152, 219)], names=["return"], widths=[2]),
                      static=True)
-        self.rec.log("curves/corrections", rr.SeriesLines(names=[f"corrections: {n}" for n in names]), static=True)
-        self.rec.log("curves/learning_rate", rr.SeriesPoints(names=[f"r / r_max: {n}" for n in names],
-                                                             marker_sizes=[2] * k), static=True)
-        self.rec.log("curves/dictionary_size", rr.SeriesLines(names=["policy dictionary"]), static=True)
-        self.rec.log("curves/query_probability", rr.SeriesLines(names=[f"query probability: {n}" for n in names]),
+        self.rec.log("curves/corrections", rr.SeriesLines(names=names, colors=colors), static=True)
+        self.rec.log("curves/learning_rate", rr.SeriesPoints(names=names, colors=colors, marker_sizes=[2] * k),
                      static=True)
+        self.rec.log("curves/dictionary_size", rr.SeriesLines(names=["points"]), static=True)
+        self.rec.log("curves/query_probability", rr.SeriesLines(names=names, colors=colors), static=True)
         self.log_axes()
+        self.log_scales()
+        self.log_slice()
 
     def log_axes(self) -> None:
         """Tick labels around the maps, in the maps' pixel coordinates (static)."""
@@ -198,14 +218,17 @@ class RerunDashboard(Observer):
         labels = self.spec.view_labels or tuple(f"x{i}" for i in range(max(grid.dims) + 1))
         u_name, v_name = labels[grid.dims[0]], labels[grid.dims[1]]
         ticks, texts = [], []
+        # Tick labels stand off the map's edges (below it and left of it) so that the corner ones do not meet;
+        # the axis titles sit below the ticks and above the left column, clear of the map.
+        pad = max(2.5, size / 16)
         for frac in (0.0, 0.5, 1.0):
             u = grid.lo0 + frac * (grid.hi0 - grid.lo0)
             v = grid.hi1 - frac * (grid.hi1 - grid.lo1)
-            ticks.append((0.5 + frac * (size - 1), size + 2.5))
+            ticks.append((0.5 + frac * (size - 1), size + pad))
             texts.append(f"{u:.2g}")
-            ticks.append((-2.5, 0.5 + frac * (size - 1)))
+            ticks.append((-1.6 * pad, 0.5 + frac * (size - 1)))
             texts.append(f"{v:.2g}")
-        ticks += [((size) / 2, size + 6.0), (size / 2, -5.0)]
+        ticks += [(size / 2, size + 2.4 * pad), (-1.6 * pad, -1.4 * pad)]
         texts += [f"→ {u_name}", f"↑ {v_name}"]
         self.rec.log("maps/axes", rr.Points2D(ticks, labels=texts, radii=0.01, colors=[(200, 200, 200)],
                                               show_labels=True), static=True)
@@ -213,11 +236,56 @@ class RerunDashboard(Observer):
         for j, name in enumerate(self._action_names(k)):
             lo, hi = self._learner.action_low[j], self._learner.action_high[j]
             rows = self._maps.action_rows
-            sa_ticks = [(0.5, rows + 2.5), (size - 0.5, rows + 2.5), (-2.5, 0.5), (-2.5, rows - 0.5),
-                        (size / 2, rows + 6.0), (size / 2, -5.0)]
+            sa_ticks = [(0.5, rows + pad), (size - 0.5, rows + pad), (-1.6 * pad, 0.5), (-1.6 * pad, rows - 0.5),
+                        (size / 2, rows + 2.4 * pad), (-1.6 * pad, -1.4 * pad)]
             sa_texts = [f"{grid.lo0:.2g}", f"{grid.hi0:.2g}", f"{hi:.2g}", f"{lo:.2g}", f"→ {u_name}", f"↑ {name}"]
             self.rec.log(f"maps/human_state_action_axes/a{j}", rr.Points2D(
                 sa_ticks, labels=sa_texts, radii=0.01, colors=[(200, 200, 200)], show_labels=True), static=True)
+
+    def map_scales(self, j: int) -> dict[str, Scale]:
+        """The colour scale of every map of action dimension j: σ on [0, prior σ], r on [c_r, r_max]."""
+        learner = self._learner
+        scales = {"policy": scale_for("policy", float(learner.action_low[j]), float(learner.action_high[j]))}
+        if learner.has_gp_maps:
+            low_rate, r_max = learner.learning_rate_range()
+            if low_rate == r_max:  # a constant rate (the ablation's r_c): a scale from 0 keeps the map legible
+                low_rate = 0.0
+            p_max = learner.policies[j].kernel.prior_std
+            h_max = learner.human_models[j].kernel.prior_std
+            scales.update({
+                "policy_uncertainty": scale_for("policy_uncertainty", 0.0, p_max),
+                "human_uncertainty": scale_for("human_uncertainty", 0.0, h_max),
+                "learning_rate": scale_for("learning_rate", low_rate, r_max),
+                "human_state_action": scale_for("human_state_action", 0.0, h_max),
+            })
+        return scales
+
+    def log_scales(self) -> None:
+        """Beside every map, its colour bar with the values at its ends and between (static)."""
+        size = self._maps.grid.size
+        cols = max(2, round(size / 20))
+        for j in range(self._learner.action_low.size):
+            for kind, scale in self.map_scales(j).items():
+                rows = self._maps.action_rows if kind == "human_state_action" else size
+                path = f"maps/scales/{kind}/a{j}"
+                self.rec.log(path, rr.Transform3D(translation=[size + cols, 0.0, 0.0]), static=True)
+                self.rec.log(path, rr.DepthImage(scale.gradient(rows, cols), colormap=scale.colormap,
+                                                 depth_range=scale.depth_range), static=True)
+                ticks = scale.ticks()
+                self.rec.log(f"{path}/labels", rr.Points2D(
+                    [(cols + size / 10, (1 - p) * (rows - 1) + 0.5) for _, p in ticks],
+                    labels=[f"{value:.3g}" for value, _ in ticks], radii=0.01, colors=[(200, 200, 200)],
+                    show_labels=True), static=True)
+
+    def log_slice(self) -> None:
+        """Where the coordinates off the slice are held, for the maps' readers (when there are any)."""
+        grid = self._maps.grid
+        if self._maps.view_dim <= 2:
+            return
+        labels = self.spec.view_labels or tuple(f"x{i}" for i in range(self._maps.view_dim))
+        held = [f"{labels[i]} = {grid.base[i]:.2f}" for i in range(self._maps.view_dim) if i not in grid.dims]
+        self.rec.log("maps/slice", rr.TextDocument("The maps hold " + ", ".join(held)
+                                                   + " (re-centred on the last episode's corrections)."))
 
     def log_frame(self, event: StepEvent) -> None:
         """The env's rendered frame, JPEG-compressed, every ``frame_every`` steps of the session."""
@@ -250,7 +318,8 @@ class RerunDashboard(Observer):
         r_max = self._learner.learning_rate_range()[1]
         rates = np.asarray(update.rate, dtype=np.float64)
         normalised = rates / r_max if r_max > 0 else rates
-        text = f"episode {event.episode} step {event.t}: " + "; ".join(parts)
+        # Numbered from 1, as the progress lines and the summary number them.
+        text = f"episode {event.episode + 1} step {event.t + 1}: " + "; ".join(parts)
         self._corrections.append((event.step, event.episode, time.perf_counter() - self._started, text, normalised))
 
     def log_feedback(self) -> None:
@@ -311,24 +380,18 @@ class RerunDashboard(Observer):
         maps = self._maps
         learner = self._learner
         frames = maps.frames(force_human=True)
-        low_rate, r_max = learner.learning_rate_range()
-        if low_rate == r_max:  # a constant rate (the ablation's r_c): a scale from 0 keeps the map legible
-            low_rate = 0.0
         for j, frame in enumerate(frames):
             lo, hi = float(learner.action_low[j]), float(learner.action_high[j])
-            self.rec.log(f"maps/policy/a{j}", rr.DepthImage(frame.policy, colormap="CyanToYellow",
-                                                            depth_range=(lo, hi)))
+            scales = self.map_scales(j)
+            images = {"policy": frame.policy}
             if frame.human_std is not None:
-                p_max = learner.policies[j].kernel.prior_std
-                h_max = learner.human_models[j].kernel.prior_std
-                self.rec.log(f"maps/policy_uncertainty/a{j}", rr.DepthImage(frame.policy_std, colormap="Viridis",
-                                                                            depth_range=(0.0, p_max)))
-                self.rec.log(f"maps/human_uncertainty/a{j}", rr.DepthImage(frame.human_std, colormap="Viridis",
-                                                                           depth_range=(0.0, h_max)))
-                self.rec.log(f"maps/learning_rate/a{j}", rr.DepthImage(frame.learning_rate, colormap="Inferno",
-                                                                       depth_range=(low_rate, r_max)))
-                self.rec.log(f"maps/human_state_action/a{j}", rr.DepthImage(
-                    frame.state_action, colormap="Viridis", depth_range=(0.0, h_max)))
+                images.update(policy_uncertainty=frame.policy_std, human_uncertainty=frame.human_std,
+                              learning_rate=frame.learning_rate, human_state_action=frame.state_action)
+            for kind, image in images.items():
+                scale = scales[kind]
+                self.rec.log(f"maps/{kind}/a{j}", rr.DepthImage(scale.display(image), colormap=scale.colormap,
+                                                               depth_range=scale.depth_range))
+            if frame.human_std is not None:
                 size = maps.grid.size
                 ys = (hi - frame.policy_curve) / (hi - lo) * (maps.action_rows - 1) + 0.5
                 xs = np.arange(size) + 0.5

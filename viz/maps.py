@@ -23,14 +23,17 @@ class SliceGrid:
         spec: the environment's ``EnvSpec`` (slice dims, range, view ↔ observation maps).
         view_dim: how many view coordinates the env has.
         size: points per side.
+        base: the view coordinates the other dimensions are held at (None: the spec's ``slice_base``, or 0).
     """
 
-    def __init__(self, spec: object, view_dim: int, size: int) -> None:
+    def __init__(self, spec: object, view_dim: int, size: int, base: np.ndarray | None = None) -> None:
         self.spec = spec
         self.size = int(size)
         self.dims = spec.slice_dims
         (self.lo0, self.hi0), (self.lo1, self.hi1) = spec.slice_range
-        base = np.zeros(view_dim) if spec.slice_base is None else np.asarray(spec.slice_base, dtype=np.float64)
+        if base is None:
+            base = np.zeros(view_dim) if spec.slice_base is None else spec.slice_base
+        base = np.asarray(base, dtype=np.float64).copy()
         self.base = base
         u = np.linspace(self.lo0, self.hi0, self.size)
         v = np.linspace(self.hi1, self.lo1, self.size)
@@ -80,14 +83,16 @@ class LearnerMaps:
         spec: the env's ``EnvSpec``.
         size: grid points per side.
         human_budget: the largest fraction of wall time the σ_h map may take (it is recomputed from scratch).
+        base: the view coordinates off the slice are held at (None: the spec's).
     """
 
-    def __init__(self, learner: object, spec: object, size: int = 64, human_budget: float = 0.03) -> None:
+    def __init__(self, learner: object, spec: object, size: int = 64, human_budget: float = 0.03,
+                 base: np.ndarray | None = None) -> None:
         self.learner = learner
         self.spec = spec
         obs_dim = int(learner.observation_dim)
-        view_dim = np.asarray(spec.to_view(np.zeros((1, obs_dim)))).shape[1]
-        self.grid = SliceGrid(spec, view_dim, size)
+        self.view_dim = np.asarray(spec.to_view(np.zeros((1, obs_dim)))).shape[1]
+        self.grid = SliceGrid(spec, self.view_dim, size, base)
         self.k = learner.action_low.size
         self.is_gp = bool(learner.has_gp_maps)
         self.human_budget = float(human_budget)

@@ -7,16 +7,20 @@ does it on the CPU. Used by ``gpc screenshot`` (the README's pictures) and by th
 from __future__ import annotations
 
 import os
+import re
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ScreenshotError", "capture", "image_stats"]
+__all__ = ["ScreenshotError", "capture", "image_stats", "view_file_name"]
 
 
 class ScreenshotError(RuntimeError):
@@ -46,6 +50,12 @@ def _wait_stable(client: object, timeout: float = 12.0) -> None:
         time.sleep(0.3)
 
 
+def view_file_name(title: str) -> str:
+    """A file name for a view's title: "policy P(s) · main engine" → "policy-P-s-main-engine"."""
+    slug = re.sub(r"[^0-9A-Za-z_]+", "-", title.replace("σ", "sigma")).strip("-")
+    return slug or "view"
+
+
 def capture(
     recording: str | Path,
     out_dir: str | Path,
@@ -53,31 +63,45 @@ def capture(
     window_size: str = "1600x1000",
     timeline: str = "step",
     optional: bool = False,
+    at: float = 1.0,
+    progress: Callable[[str], None] | None = None,
 ) -> dict[str, Path]:
-    """Open ``recording`` in a headless viewer at its last step and save PNGs.
+    """Open ``recording`` in a headless viewer and save PNGs of the whole viewer and of every view.
+
+    Every tab is shown in turn (views in a hidden tab cannot be captured), so a learner with several action
+    dimensions gets every map of every dimension: ``dashboard.png`` (and ``dashboard-<tab>.png`` for the other
+    tabs) and one PNG per view, named after its title.
 
     Args:
         recording: the ``.rrd`` file.
         out_dir: where the PNGs go.
-        views: output name → a piece of a view's title (e.g. ``{"policy": "policy P(s)"}``); the whole
-            viewer is always saved as ``dashboard.png``.
+        views: extra output names → a piece of a view's title (e.g. ``{"policy": "policy P(s)"}``), saved
+            under those names too.
         window_size: the viewer's window, e.g. "1600x1000".
-        timeline: the timeline whose end is shown.
+        timeline: the timeline the time cursor is set on.
         optional: skip named views that the recording does not have (instead of an error).
+        at: where on the timeline, as a fraction of its length (1: its end).
+        progress: called with a short line at each stage.
 
     Returns:
         Output name → PNG path.
     """
     from rerun.experimental import ViewerClient
 
+    say = progress or (lambda text: None)
     recording = Path(recording).resolve()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     port = _free_port()
-    env = {**os.environ, "RERUN_APP_ONLY": "true"}
-    runtime = out_dir / ".xdg"
-    runtime.mkdir(mode=0o700, exist_ok=True)
-    env.setdefault("XDG_RUNTIME_DIR", str(runtime))
+    runtime = tempfile.TemporaryDirectory(prefix="gpc-viewer-")
+    env = {**os.environ, "RERUN_APP_ONLY": "true", "XDG_RUNTIME_DIR": runtime.name}
+    previous = signal.getsignal(signal.SIGTERM)
+
+    def stop(signum: int, frame: object) -> None:  # SIGTERM must not leave the viewer behind
+        raise ScreenshotError("stopped by SIGTERM")
+
+    signal.signal(signal.SIGTERM, stop)
+    say("starting the headless viewer")
     proc = subprocess.Popen(
         [_rerun_executable(), "--headless", "--window-size", window_size, "--port", str(port), "--hide-welcome-screen"],
         env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
@@ -100,6 +124,7 @@ def capture(
                 if time.monotonic() > deadline:
                     raise ScreenshotError("the headless Rerun viewer did not answer within 30 s") from None
                 time.sleep(0.1)
+        say(f"loading {recording.name}")
         client.open(str(recording))
         deadline = time.monotonic() + 60
         while True:
@@ -109,36 +134,76 @@ def capture(
             if time.monotonic() > deadline:
                 raise ScreenshotError(f"the viewer did not finish loading {recording}")
             time.sleep(0.1)
-        ends = [t.end for r in state.recordings for t in r.timelines if t.name == timeline]
-        if ends:
-            client.set_time(timeline, sequence=int(max(ends)), play_state="paused")
-        _wait_stable(client)
-        saved = {"dashboard": out_dir / "dashboard.png"}
-        client.save_screenshot(str(saved["dashboard"].resolve()))
-        known = [(str(v.view_id), str(v.name)) for v in client.get_state().views]
-        for name, title in (views or {}).items():
-            match = [vid for vid, vname in known if title in vname]
-            if not match and optional:
-                continue
-            if not match:
-                raise ScreenshotError(f"no view titled like {title!r}; the views are {[n for _, n in known]}")
-            path = out_dir / f"{name}.png"
-            for view_id in match:  # views in a tab that is not shown cannot be captured: try the next one
+        spans = [(t.start, t.end) for r in state.recordings for t in r.timelines if t.name == timeline]
+        if spans:
+            start, end = min(a for a, _ in spans), max(b for _, b in spans)
+            client.set_time(timeline, sequence=int(round(start + at * (end - start))), play_state="paused")
+        saved: dict[str, Path] = {}
+        titles = {str(v.view_id): str(v.name) for v in client.get_state().views}
+        wanted = dict(views or {})
+        found = {name: False for name in wanted}
+        for tab_index, tab_name in enumerate(_tab_pages(client)):
+            _wait_stable(client)
+            shot = "dashboard" if tab_index == 0 else f"dashboard-{view_file_name(tab_name)}"
+            saved[shot] = out_dir / f"{shot}.png"
+            say(f"saving {saved[shot].name}")
+            client.save_screenshot(str(saved[shot].resolve()))
+            for view_id, title in titles.items():
+                path = out_dir / f"{view_file_name(title)}.png"
+                if path.name in {p.name for p in saved.values()}:
+                    continue
                 try:
                     client.save_screenshot(str(path.resolve()), view_id=view_id)
-                except ConnectionError:
+                except ConnectionError:  # in a tab that is not shown now: captured when its tab is
                     continue
-                saved[name] = path
-                break
-            else:
-                raise ScreenshotError(f"no view titled like {title!r} is on screen to capture")
+                saved[path.stem] = path
+                for name, piece in wanted.items():
+                    if piece in title and not found[name]:
+                        found[name] = True
+                        alias = out_dir / f"{name}.png"
+                        shutil.copyfile(path, alias)
+                        saved[name] = alias
+        missing = [name for name, ok in found.items() if not ok]
+        if missing and not optional:
+            raise ScreenshotError(f"no view titled like {[wanted[m] for m in missing]}; the views are "
+                                  f"{sorted(titles.values())}")
         return saved
     finally:
+        signal.signal(signal.SIGTERM, previous)
+        _stop(proc)
+        runtime.cleanup()
+
+
+def _tab_pages(client: object):
+    """Show each page of the maps' tabs in turn (yielding its name); a layout without tabs is one page."""
+    info = client.get_blueprint()
+    blueprint = info.blueprint if hasattr(info, "blueprint") else {}
+    tabs = [(path, entry["ContainerBlueprint"]) for path, entry in blueprint.items()
+            if "ContainerBlueprint" in entry and entry["ContainerBlueprint"].get("container_kind") == "Tabs"
+            and entry["ContainerBlueprint"].get("display_name") == "maps"]
+    if not tabs:
+        yield ""
+        return
+    path, tab = tabs[0]
+    for page in tab.get("contents", []):
+        changed = {**blueprint, path: {"ContainerBlueprint": {**tab, "active_tab": page}}}
+        client.set_blueprint(changed, store_id=getattr(info, "store_id", None))
+        name = blueprint.get(page, {}).get("ContainerBlueprint", {}).get("display_name", page)
+        yield str(name)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """Stop the viewer's whole process group, whether or not it is still there."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
         try:
-            os.killpg(proc.pid, signal.SIGTERM)
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            break
+        try:
             proc.wait(timeout=10)
-        except (ProcessLookupError, subprocess.TimeoutExpired):
-            os.killpg(proc.pid, signal.SIGKILL)
+            break
+        except subprocess.TimeoutExpired:
+            continue
 
 
 def image_stats(path: str | Path) -> dict[str, float]:

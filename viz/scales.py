@@ -1,0 +1,77 @@
+"""Colour scales of the maps: what each colour means, in numbers, and a stretch that shows small drops.
+
+A GP's σ sits at its prior almost everywhere a short length-scale has seen no correction, so on a linear
+scale from 0 to the prior σ nearly the whole map is one colour and the drop near a correction is a thin
+ring. The σ and learning-rate maps therefore show ``v = d^(1/3)`` of the relative drop ``d`` below the
+prior (or below r_max): half the colour range covers the top eighth of the values (d ≤ 1/8), so a σ 5 %
+below the prior is already a third of the way along. Each map's bar is labelled with the values
+themselves at the positions the stretch puts them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Scale", "scale_for"]
+
+_STRETCH = 1.0 / 3.0
+
+
+@dataclass(frozen=True)
+class Scale:
+    """How one map's values become colours.
+
+    Attributes:
+        low: the value at the bottom of the bar.
+        high: the value at the top of the bar.
+        colormap: Rerun's colour map name.
+        stretched: values are shown as the cube root of their relative drop from ``high`` (see the module).
+        unit: a short name of the quantity, for the bar's title.
+    """
+
+    low: float
+    high: float
+    colormap: str
+    stretched: bool = False
+    unit: str = ""
+
+    def display(self, values: np.ndarray) -> np.ndarray:
+        """The image to log: the values themselves, or their stretched position in [0, 1] (1: the top)."""
+        values = np.asarray(values, dtype=np.float32)
+        if not self.stretched:
+            return values
+        span = self.high - self.low
+        drop = np.clip((self.high - values) / span, 0.0, 1.0) if span > 0 else np.zeros_like(values)
+        return (1.0 - drop ** _STRETCH).astype(np.float32)
+
+    @property
+    def depth_range(self) -> tuple[float, float]:
+        """The range the colour map spans, in the logged image's units."""
+        return (0.0, 1.0) if self.stretched else (self.low, self.high)
+
+    def ticks(self) -> list[tuple[float, float]]:
+        """(value, position along the bar from the bottom, 0…1) for the bar's labels."""
+        if not self.stretched:
+            return [(self.low, 0.0), ((self.low + self.high) / 2, 0.5), (self.high, 1.0)]
+        out = []
+        for position in (0.0, 0.5, 1.0):
+            drop = (1.0 - position) ** (1.0 / _STRETCH)
+            out.append((self.high - drop * (self.high - self.low), position))
+        return out
+
+    def gradient(self, rows: int, cols: int = 3) -> np.ndarray:
+        """A ``(rows, cols)`` strip from the top of the bar (row 0) to its bottom, in the image's units."""
+        top, bottom = (1.0, 0.0) if self.stretched else (self.high, self.low)
+        column = np.linspace(top, bottom, rows, dtype=np.float32)
+        return np.repeat(column[:, None], cols, axis=1)
+
+
+def scale_for(kind: str, low: float, high: float) -> Scale:
+    """The scale of one kind of map (see ``viz.blueprint.MAP_KINDS``) over [low, high]."""
+    if kind == "policy":
+        return Scale(low, high, "CyanToYellow", unit="action")
+    if kind == "learning_rate":
+        return Scale(low, high, "Inferno", stretched=high > low, unit="r")
+    return Scale(low, high, "Viridis", stretched=True, unit="σ")
