@@ -111,13 +111,21 @@ class GPC(BoundedLearner):
             self._human_scalings = [NormalizedScaling(d + 1, human_w) for _ in range(k)]
         self._policy_weights_used = self._policy_scaling.weights()
         self._human_weights_used = [s.weights() for s in self._human_scalings]
-        self.policies = tuple(OnlineGP(self._policy_kernel(), config.policy_noise) for _ in range(k))
-        self.human_models = tuple(OnlineGP(self._human_kernel(j), config.human_noise) for j in range(k))
+        # Capacities stop at the budgets: a 5000-point human model holds a 5000², not an 8192², factor.
+        self.policies = tuple(OnlineGP(self._policy_kernel(), config.policy_noise,
+                                       max_size=config.max_policy_points) for _ in range(k))
+        self.human_models = tuple(OnlineGP(self._human_kernel(j), config.human_noise,
+                                           max_size=config.max_human_points) for j in range(k))
         self.name = "gpc-ns" if config.scaling == "normalized" else "gpc"
         # The states act() was called with and the actions it gave, newest last (credit assignment only).
         self._trace: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=config.credit_delay + 1)
 
     has_gp_maps = True
+
+    @property
+    def remembers_acts(self) -> bool:
+        """With credit assignment a correction goes to a state ``act`` saw ``credit_delay`` steps before."""
+        return self.config.credit_delay > 0
 
     def new_episode(self) -> None:
         """Forget the steps credit assignment reaches back to: a correction never lands in the last episode."""
@@ -258,10 +266,15 @@ class GPC(BoundedLearner):
             for j in range(learner.action_dim):
                 learner._human_scalings[j] = scaling_cls.from_state(_prefixed(arrays, f"human{j}_scaling_"))
                 learner._human_weights_used[j] = arrays[f"human{j}_weights_used"]
-                policies.append(_gp_from(arrays, f"policy{j}", learner._policy_kernel(), config.policy_noise))
-                humans.append(_gp_from(arrays, f"human{j}", learner._human_kernel(j), config.human_noise))
+                d = learner.observation_dim
+                policies.append(_gp_from(arrays, f"policy{j}", learner._policy_kernel(), config.policy_noise, d))
+                humans.append(_gp_from(arrays, f"human{j}", learner._human_kernel(j), config.human_noise, d + 1))
         except (KeyError, TypeError, ValueError) as exc:
             raise PolicyFileError(f"{path}: the GPC policy is incomplete or inconsistent ({exc})") from exc
+        for gp in policies:
+            gp.max_size = max(config.max_policy_points, len(gp))
+        for gp in humans:
+            gp.max_size = max(config.max_human_points, len(gp))
         learner.policies, learner.human_models = tuple(policies), tuple(humans)
         return learner
 
@@ -347,13 +360,28 @@ def _prefixed(arrays: dict[str, np.ndarray], prefix: str) -> dict[str, np.ndarra
     return {key[len(prefix):]: value for key, value in arrays.items() if key.startswith(prefix)}
 
 
-def _gp_from(arrays: dict[str, np.ndarray], prefix: str, kernel: Any, noise: float) -> OnlineGP:
-    X, y, packed = arrays[f"{prefix}_X"], arrays[f"{prefix}_y"], arrays[f"{prefix}_L"]
+def _gp_from(arrays: dict[str, np.ndarray], prefix: str, kernel: Any, noise: float, dim: int) -> OnlineGP:
+    """One GP of a policy file, checked: inputs of width ``dim``, finite data, and a usable factor.
+
+    A factor that is not finite or not positive on its diagonal (a damaged file) is rebuilt from the data,
+    which fully determine it; data that are not finite make the file unusable (``ValueError``).
+    """
+    X = np.asarray(arrays[f"{prefix}_X"], dtype=np.float64)
+    y = np.asarray(arrays[f"{prefix}_y"], dtype=np.float64).reshape(-1)
+    packed = np.asarray(arrays[f"{prefix}_L"], dtype=np.float64)
     n = y.size
     if n == 0:
         return OnlineGP(kernel, noise)
+    if X.shape != (n, dim):
+        raise ValueError(f"{prefix}: inputs of shape {X.shape}, expected ({n}, {dim})")
+    if not (np.isfinite(X).all() and np.isfinite(y).all()):
+        raise ValueError(f"{prefix}: its inputs or targets are not all finite")
     if packed.size != n * (n + 1) // 2:
         raise ValueError(f"{prefix}: a factor of {packed.size} entries does not fit {n} points")
     factor = np.zeros((n, n))
     factor[np.tril_indices(n)] = packed
-    return OnlineGP.from_data(kernel, noise, X, y, factor=factor, whitened=arrays.get(f"{prefix}_beta"))
+    beta = arrays.get(f"{prefix}_beta")
+    if not (np.isfinite(packed).all() and np.all(np.diag(factor) > 0)) or (
+            beta is not None and not np.isfinite(beta).all()):
+        return OnlineGP.from_data(kernel, noise, X, y)  # refactorised from the data
+    return OnlineGP.from_data(kernel, noise, X, y, factor=factor, whitened=beta)

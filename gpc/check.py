@@ -61,7 +61,7 @@ def check_learner(learner: Learner, env: Any, steps: int = 30, seed: int = 0) ->
 def check_attributes(learner: Learner, name: str) -> None:
     """The names and bounds every learner exposes."""
     for attribute in ("name", "env_id", "observation_dim", "action_low", "action_high", "config", "corrections",
-                      "has_gp_maps"):
+                      "has_gp_maps", "remembers_acts"):
         if not hasattr(learner, attribute):
             raise _fail(name, f"has no attribute {attribute!r} (see gpc.Learner)")
     low, high = np.asarray(learner.action_low), np.asarray(learner.action_high)

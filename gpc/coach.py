@@ -175,6 +175,11 @@ class Coach(BoundedLearner):
         self._last_state: np.ndarray | None = None
         self._last_features: np.ndarray | None = None
 
+    @property
+    def remembers_acts(self) -> bool:
+        """With the credit assigner on, a correction spreads over the features of the recent acts."""
+        return self.config.credit_assignment > 0
+
     def learning_rate_range(self) -> tuple[float, float]:
         """[min(c_c, cap), cap]: α = min(|H(s)| + c_c, max_rate) (Alg. 1, line 10)."""
         return min(self.config.constant_rate, self.config.max_rate), self.config.max_rate
@@ -279,6 +284,8 @@ class Coach(BoundedLearner):
                 expected = (learner.action_dim, config.feature_count)
                 if weights.shape != expected:
                     raise ValueError(f"{name} has shape {weights.shape}, the config needs {expected}")
+                if not np.isfinite(weights).all():
+                    raise ValueError(f"{name} are not all finite")
                 setattr(learner, name, weights.copy())
         except (KeyError, TypeError, ValueError) as exc:
             raise PolicyFileError(f"{path}: the COACH policy is incomplete or inconsistent ({exc})") from exc

@@ -9,6 +9,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
+import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -42,6 +44,11 @@ class BoundedLearner:
     """
 
     has_gp_maps = False
+
+    @property
+    def remembers_acts(self) -> bool:
+        """Whether a correction depends on the states ``act`` saw before it (credit assignment)."""
+        return False
 
     def __init__(self, config: Any, observation_dim: int, action_low: np.ndarray, action_high: np.ndarray,
                  env_id: str = "") -> None:
@@ -99,6 +106,8 @@ class BoundedLearner:
         header, arrays = read_policy_file(path)
         if header.get("learner") not in kinds:
             raise PolicyFileError(f"{path}: a {header.get('learner')!r} policy, not a {what} one")
+        if not isinstance(header.get("config"), dict) or not header["config"]:
+            raise PolicyFileError(f"{path}: the {what} policy has no settings (an empty or missing config)")
         try:
             learner = cls(config_type(**header["config"]), int(header["observation_dim"]), arrays["action_low"],
                           arrays["action_high"], env_id=str(header.get("env_id", "")))
@@ -135,10 +144,37 @@ def write_policy_file(path: str | Path, learner: str, meta: dict[str, Any], arra
         path = path.with_suffix(path.suffix + ".npz") if path.suffix else path.with_suffix(".npz")
     path.parent.mkdir(parents=True, exist_ok=True)
     header = {"format": "gpc-policy", "format_version": FORMAT_VERSION, "learner": learner, **meta}
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, header=np.array(json.dumps(header)), **arrays)
-    tmp.replace(path)  # never leave a half-written policy behind, even if interrupted
+    # A temporary file of its own beside the target (two processes saving the same policy never share one),
+    # flushed to the disk, then renamed over the target: a reader, a crash or a second signal sees the old
+    # policy or the new one, never half of one.
+    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    tmp = Path(tmp_name)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, header=np.array(json.dumps(header)), **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp's 0o600 would keep the policy from the user's other accounts
+        tmp.replace(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    _sync_folder(path.parent)
     return path
+
+
+def _sync_folder(folder: Path) -> None:
+    """Make a rename durable (the folder's entry), where the platform allows it."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def read_policy_file(path: str | Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:

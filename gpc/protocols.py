@@ -99,6 +99,8 @@ class Learner(Protocol):
         config: the learner's settings (a frozen dataclass).
         corrections: how many corrections (steps with any h ≠ 0) it has taken.
         has_gp_maps: whether it keeps GPs whose maps the dashboard can draw (``policies``, ``human_models``).
+        remembers_acts: whether a correction depends on the states ``act`` saw before it (credit assignment),
+            so that a copy of the learner must see every ``act`` to learn the same.
     """
 
     name: str
@@ -109,6 +111,7 @@ class Learner(Protocol):
     config: Any
     corrections: int
     has_gp_maps: bool
+    remembers_acts: bool
 
     def act(self, state: np.ndarray) -> Action:
         """The action in ``state`` and the uncertainties that go with it."""

@@ -8,7 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["RecordingError", "read_scalars", "summarize"]
+from viz.replaylog import STEPS_ENTITY, SessionLog, read_log
+
+__all__ = ["RecordingError", "read_scalars", "read_session", "repair_hint", "summarize"]
 
 _MAGIC = b"RRF2"
 
@@ -27,11 +29,27 @@ def _reader(path: Path):
     if head != _MAGIC:
         raise RecordingError(f"{path}: not a Rerun recording (an .rrd file starts with {_MAGIC!r}, this one with "
                              f"{head!r})")
+    if path.stat().st_size < 16:
+        raise RecordingError(f"{path}: the recording is truncated ({path.stat().st_size} bytes); {_repair_hint(path)}")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        reader = RrdReader(str(path))
+        try:
+            reader = RrdReader(str(path))
+        except (RuntimeError, ValueError, OSError) as exc:
+            raise RecordingError(f"{path}: the recording is truncated or damaged ({_first_line(exc)}); "
+                                 f"{_repair_hint(path)}") from exc
     footerless = any("no footer" in str(w.message) for w in caught)
     return reader, footerless
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0][:200] if text else type(exc).__name__
+
+
+def repair_hint(path: Path) -> str:
+    """How to repair a damaged recording into a new file (never over the original)."""
+    return _repair_hint(path)
 
 
 def _repair_hint(path: Path) -> str:
@@ -43,8 +61,9 @@ def _chunks(path: Path):
     reader, footerless = _reader(path)
     try:
         yield from reader.stream()
-    except RuntimeError as exc:
-        raise RecordingError(f"{path}: the recording is truncated or damaged ({exc}); {_repair_hint(path)}") from exc
+    except (RuntimeError, ValueError, OSError) as exc:
+        raise RecordingError(f"{path}: the recording is truncated or damaged ({_first_line(exc)}); "
+                             f"{_repair_hint(path)}") from exc
     if footerless:
         # Everything was readable, but the writer never closed the file (the process was killed).
         warnings.warn(f"{path}: the recording has no footer (its process did not close it); {_repair_hint(path)}",
@@ -63,6 +82,9 @@ def read_scalars(path: str | Path, entity: str, timeline: str = "episode") -> tu
         batch = chunk.to_record_batch()
         if "Scalars:scalars" not in batch.schema.names:
             continue
+        if timeline not in batch.schema.names:
+            raise RecordingError(f"{path}: {entity} has no {timeline!r} timeline: not a recording of `gpc teach` "
+                                 "(or of another version)")
         times.extend(batch.column(timeline).to_pylist())
         values.extend(batch.column("Scalars:scalars").to_pylist())
     order = np.argsort(np.asarray(times), kind="stable")
@@ -85,8 +107,9 @@ def summarize(path: str | Path) -> dict:
     reader, _ = _reader(path)
     try:
         has_blueprint = bool(reader.blueprints())
-    except RuntimeError as exc:
-        raise RecordingError(f"{path}: the recording is truncated or damaged ({exc}); {_repair_hint(path)}") from exc
+    except (RuntimeError, ValueError, OSError) as exc:
+        raise RecordingError(f"{path}: the recording is truncated or damaged ({_first_line(exc)}); "
+                             f"{_repair_hint(path)}") from exc
     for chunk in _chunks(path):
         entity = chunk.entity_path
         if entity.startswith("/__"):
@@ -104,6 +127,10 @@ def summarize(path: str | Path) -> dict:
             feedback_events += chunk.num_rows
             continue
         values = batch.column("Scalars:scalars").to_pylist()
+        if entity in ("/curves/return", "/curves/corrections") and "episode" not in names:
+            continue  # another application's series of that name, without our timeline
+        if entity == "/curves/dictionary_size" and "step" not in names:
+            continue
         if entity == "/curves/return":
             returns.update(zip(batch.column("episode").to_pylist(), (v[0] for v in values), strict=True))
         elif entity == "/curves/corrections":
@@ -112,6 +139,7 @@ def summarize(path: str | Path) -> dict:
             dictionary.extend(zip(batch.column("step").to_pylist(), (v[0] for v in values), strict=True))
     timelines.discard("log_time")
     episodes = sorted(returns)
+    scalar_series = sorted(e for e, a in archetypes.items() if "Scalars" in a)
     return {
         "path": str(path),
         "bytes": path.stat().st_size,
@@ -123,4 +151,26 @@ def summarize(path: str | Path) -> dict:
         "timelines": sorted(timelines),
         "has_blueprint": has_blueprint,
         "entities": {e: {"archetypes": sorted(archetypes[e]), "rows": rows[e]} for e in sorted(rows)},
+        "kind": _kind(rows, scalar_series, episodes),
+        "scalar_series": len(scalar_series),
+        "session_log": f"/{STEPS_ENTITY}" in rows,
     }
+
+
+def _kind(rows: dict[str, int], scalar_series: list[str], episodes: list[int]) -> str:
+    """What the recording is: a session of `gpc teach`, the curves of `gpc reproduce`, or something else."""
+    if "/curves/return" in rows and episodes:
+        return "session"
+    if any(e.startswith("/curves/") for e in rows) and "/curves/return" not in rows and scalar_series:
+        return "curves"
+    if not rows:
+        return "empty"
+    return "session" if any(e.startswith(("/maps/", "/env/", "/curves/")) for e in rows) else "foreign"
+
+
+def read_session(path: str | Path) -> SessionLog | None:
+    """The session log a recording holds (``viz.replaylog``), or None; ``RecordingError`` if unreadable."""
+    path = Path(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return read_log(_chunks(path))

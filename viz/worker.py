@@ -7,19 +7,23 @@ actions to render frames, and runs ``RerunDashboard`` on them. The loop never wa
 in real time a worker that falls behind skips intermediate map states (never steps or corrections) and
 catches up; in an unpaced session it keeps every map state, and the session waits for it at the end.
 
-The worker is forked from the loop's process before the first step, so its learner starts as an exact copy;
-the loop's process never imports Rerun. If the loop's process dies, the worker notices and closes the
-recording (the file keeps its footer).
+The worker is forked from the loop's process before the first step, so its learner starts as an exact copy.
+The dashboard's modules (Rerun and what its blueprint types load) are imported when the observer is made,
+before the session, so the fork inherits them and the worker starts at once; the loop's process makes no
+recording stream and logs nothing. If the loop's process dies, the worker notices and closes the recording
+(the file keeps its footer).
 """
 
 from __future__ import annotations
 
+import json
 import multiprocessing
 import os
 import queue
 import signal
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -45,6 +49,8 @@ class DashboardOptions:
         live: paced in real time: skip map states while behind instead of keeping every one.
         replica_out: save the worker's replica of the learner here at the end (a check that it equals the
             learner), or None.
+        stats_out: write the worker's measurements here as JSON at the end (each correction's delay until a
+            map state showing it was logged, in seconds; map states drawn), or None.
     """
 
     save: Any = None
@@ -57,6 +63,7 @@ class DashboardOptions:
     keys_text: str = ""
     live: bool = False
     replica_out: Any = None
+    stats_out: Any = None
 
 
 class BackgroundDashboard(Observer):
@@ -72,6 +79,10 @@ class BackgroundDashboard(Observer):
 
     def __init__(self, spec: Any, options: DashboardOptions, flush_seconds: float = 0.05,
                  close_timeout: float = 600.0) -> None:
+        import viz.blueprint
+        import viz.dashboard  # noqa: F401  (loaded here, inherited by the fork)
+
+        viz.blueprint.make_blueprint(spec, 1)  # the blueprint types load their encoders on first use
         self.spec = spec
         self.options = options
         self.flush_seconds = float(flush_seconds)
@@ -79,6 +90,7 @@ class BackgroundDashboard(Observer):
         self._queue: Any = None
         self._process: Any = None
         self._buffer: list[StepEvent] = []
+        self._times: list[float] = []  # when each buffered step happened (for the maps' latency)
         self._last_flush = 0.0
         self._closed = False
         self.worker_exitcode: int | None = None
@@ -101,8 +113,9 @@ class BackgroundDashboard(Observer):
 
     def on_step(self, event: StepEvent) -> None:
         """Buffer the step; send the buffer after a correction or every ``flush_seconds``."""
-        self._buffer.append(event)
         now = time.perf_counter()
+        self._buffer.append(event)
+        self._times.append(now)
         if event.update is not None or now - self._last_flush >= self.flush_seconds or len(self._buffer) >= 512:
             self._flush(now)
 
@@ -131,8 +144,8 @@ class BackgroundDashboard(Observer):
 
     def _flush(self, now: float | None = None) -> None:
         if self._buffer:
-            self._queue.put(("steps", self._buffer))
-            self._buffer = []
+            self._queue.put(("steps", self._buffer, self._times))
+            self._buffer, self._times = [], []
         self._last_flush = time.perf_counter() if now is None else now
 
 
@@ -142,6 +155,9 @@ def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options
     # Ctrl-C reaches the whole process group: the loop's process handles it and ends the session, and the
     # worker must go on to write what the session sent until then.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # The fork inherited the queue's writing end too; closed here, a parent that dies (even mid-message) leaves
+    # the pipe with no writer, so reading it ends (EOFError) instead of waiting forever.
+    inbox._writer.close()
     from gpc.envs import make_env
     from viz.blueprint import make_blueprint
     from viz.dashboard import RerunDashboard
@@ -149,7 +165,7 @@ def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options
 
     env = make_env(spec, render_mode="rgb_array")
     blueprint = make_blueprint(spec, learner.action_low.size, is_gp=learner.has_gp_maps,
-                               with_keys=bool(options.keys_text))
+                               with_keys=bool(options.keys_text), map_size=options.map_size)
     rec = open_stream(Sinks(options.save, options.viewer, options.grpc_url), blueprint)
     dashboard = RerunDashboard(spec, rec, map_size=options.map_size, map_every=options.map_every,
                                frame_every=options.frame_every, teacher_label=options.teacher_label,
@@ -158,11 +174,17 @@ def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options
     class _Teacher:  # what the explanation panel reads of the session's teacher
         control = None
 
-    dashboard.on_session_start(SessionInfo(env=env, learner=learner, teacher=_Teacher(), episodes=episodes,
-                                           seed=seed))
-    # A learner whose corrections depend on what it acted on (COACH's credit assigner) must see every act.
-    replays_acts = not learner.has_gp_maps
+    info = SessionInfo(env=env, learner=learner, teacher=_Teacher(), episodes=episodes, seed=seed)
+    dashboard.on_session_start(info)
+    from viz.replaylog import ReplayLog  # the recording is also the session's log, for `gpc replay`
+
+    log = ReplayLog(rec, spec)
+    log.on_session_start(info)  # before the replica learns: its config and starting policy
+    # A learner whose corrections depend on what it acted on (credit assignment) must see every act.
+    replays_acts = learner.remembers_acts
     history = History()
+    pending: list[float] = []  # when the corrections not yet on a logged map happened
+    latencies: list[float] = []
     try:
         while True:
             try:
@@ -171,6 +193,8 @@ def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options
                 if os.getppid() != parent:  # the loop's process died: keep what came, close the file
                     break
                 continue
+            except (EOFError, OSError):  # the loop's process died while sending: keep what came
+                break
             kind = message[0]
             if kind == "end":
                 break
@@ -182,21 +206,37 @@ def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options
             elif kind == "steps":
                 if options.live:
                     dashboard.skip_maps = not inbox.empty()  # behind: draw only once caught up
-                for event in message[1]:
+                for event, at in zip(message[1], message[2], strict=True):
                     if replays_acts:
                         learner.act(event.state)
                     if event.update is not None:
                         learner.correct(event.state, event.action.action, event.h)
+                        pending.append(at)
                     env.step(event.action.action.astype(env.action_space.dtype))
+                    drawn = dashboard.map_states
                     dashboard.on_step(event)
+                    log.on_step(event)
+                    if dashboard.map_states != drawn and pending:
+                        now = time.perf_counter()
+                        latencies.extend(now - t for t in pending)
+                        pending.clear()
                 if dashboard.skip_maps and inbox.empty():
                     dashboard.catch_up()
+                    if pending:
+                        now = time.perf_counter()
+                        latencies.extend(now - t for t in pending)
+                        pending.clear()
             elif kind == "episode_end":
                 dashboard.skip_maps = False
                 dashboard.on_episode_end(message[1])
+                log.on_episode_end(message[1])
                 history.episodes.append(message[1])
     finally:
+        log.on_session_end(history)
         dashboard.on_session_end(history)
         env.close()
         if options.replica_out is not None:
             learner.save(options.replica_out)
+        if options.stats_out is not None:
+            Path(options.stats_out).write_text(json.dumps({"map_latency_s": latencies,
+                                                          "map_states": dashboard.map_states}))

@@ -3,6 +3,7 @@
 gpc teach ENV [--learner gpc|gpc-ns|coach] [--teacher oracle|keyboard|mixed] [--episodes N] ...
 gpc evaluate POLICY.npz [--episodes N] [--seed S] [--json]
 gpc inspect RECORDING.rrd [--json]
+gpc replay RECORDING.rrd --policy-out POLICY.npz [--learner gpc|gpc-ns|coach]
 gpc screenshot RECORDING.rrd [--out DIR]
 gpc reproduce robustness|learning-rate|active-learning|all [--seeds N] ...
 gpc study plan|run|report PROTOCOL.toml|DIR ...
@@ -35,8 +36,10 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
     from gpc.app.recordings import add_inspect, add_screenshot
+    from gpc.app.replay import add_replay
     from gpc.app.reproduce import add_reproduce
     from gpc.app.study import add_study
+    from gpc.app.tune import add_tune
 
     parser = _Parser(prog="gpc", description="Gaussian Process Coach: teach a controller with corrections.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -45,7 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_reproduce(sub)
     add_screenshot(sub)
     add_inspect(sub)
+    add_replay(sub)
     add_study(sub)
+    add_tune(sub)
     envs = sub.add_parser("envs", help="list the environments, presets and reference controllers")
     envs.add_argument("--json", action="store_true", help="print the list as JSON")
     return parser
@@ -88,10 +93,18 @@ def _command(name: str) -> Callable[[argparse.Namespace], int]:
         from gpc.app import recordings
 
         return getattr(recordings, f"cmd_{name}")
+    if name == "replay":
+        from gpc.app.replay import cmd_replay
+
+        return cmd_replay
     if name == "reproduce":
         from gpc.app.reproduce import cmd_reproduce
 
         return cmd_reproduce
+    if name == "tune":
+        from gpc.app.tune import cmd_tune
+
+        return cmd_tune
     if name == "study":
         from gpc.app.study import cmd_study
 

@@ -10,6 +10,8 @@ import math
 import os
 import signal
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from types import FrameType
 from typing import Any
 
@@ -75,21 +77,51 @@ def setting_pair(text: str) -> tuple[str, str]:
 
 
 class StopFlag:
-    """SIGINT/SIGTERM end the session after the current step; a second Ctrl-C stops at once."""
+    """SIGINT/SIGTERM end the session after the current step; a second Ctrl-C stops the loop at once.
+
+    Once the loop is over, ``hold()`` makes every further signal a note: the final save and the summary are
+    never cut short by a second Ctrl-C or SIGTERM. ``interruptible()`` makes a signal a ``KeyboardInterrupt``
+    again for what may be abandoned (waiting for the dashboard to finish its recording).
+    """
 
     def __init__(self) -> None:
         self.signal: int | None = None
         self._previous: dict[int, Any] = {}
+        self._mode = "loop"
+        self._told = False
 
     def __call__(self) -> bool:
         """Whether a signal asked the session to stop."""
         return self.signal is not None
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
-        if self.signal is not None and signum == signal.SIGINT:
+        first = self.signal is None
+        self.signal = self.signal or signum
+        if self._mode == "interruptible":
             raise KeyboardInterrupt
-        self.signal = signum
-        print("\ngpc: stopping after this step (saving what there is)…", file=sys.stderr)
+        if self._mode == "held":
+            if not self._told:
+                self._told = True
+                print("\ngpc: saving: this finishes first (only SIGKILL would stop it)", file=sys.stderr)
+            return
+        if not first and signum == signal.SIGINT:
+            self._mode = "held"  # one KeyboardInterrupt stops the loop; what follows is the save
+            raise KeyboardInterrupt
+        if first:
+            print("\ngpc: stopping after this step (saving what there is)…", file=sys.stderr)
+
+    def hold(self) -> None:
+        """From now on a signal is only noted (the final save and the summary)."""
+        self._mode = "held"
+
+    @contextmanager
+    def interruptible(self) -> Iterator[None]:
+        """Within the block a signal raises ``KeyboardInterrupt``; afterwards signals are held again."""
+        self._mode = "interruptible"
+        try:
+            yield
+        finally:
+            self._mode = "held"
 
     def __enter__(self) -> StopFlag:
         for sig in (signal.SIGINT, signal.SIGTERM):

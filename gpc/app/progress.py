@@ -73,16 +73,24 @@ class ProgressBar(Observer):
 
 
 def summary_table(history: History, eval_returns: np.ndarray | None = None) -> str:
-    """A short markdown-style summary of a session."""
+    """A short markdown-style summary of a session.
+
+    "corrections per step" is the fraction of steps with any feedback, which the oracle's γ bounds from above
+    (it corrects only wrong actions); the mean return over the last episodes covers five of them, or as many as
+    there were.
+    """
     eps = history.episodes
     if not eps:
         return "no episode was run"
     returns = history.returns
-    last = returns[-min(5, len(returns)):]
+    n_last = min(5, len(returns))
+    last = returns[-n_last:]
     corrections = int(sum(int(e.corrections.sum()) for e in eps))
     steps = int(sum(e.steps for e in eps))
+    last_label = "last-5 mean return" if n_last == 5 else ("mean return" if n_last == len(returns) else
+                                                            f"last-{n_last} mean return")
     lines = [
-        "| episodes | steps | corrections | feedback rate | dictionary | first return | last-5 mean return |"
+        f"| episodes | steps | corrections | corrections per step | dictionary | first return | {last_label} |"
         " best return | time |",
         "|---|---|---|---|---|---|---|---|---|",
         f"| {len(eps)}{' (interrupted)' if history.interrupted else ''} | {steps} | {corrections} | "
@@ -90,8 +98,9 @@ def summary_table(history: History, eval_returns: np.ndarray | None = None) -> s
         f"{last.mean():.1f} | {returns.max():.1f} | {sum(e.wall_time for e in eps):.1f} s |",
     ]
     if eval_returns is not None and len(eval_returns):
+        n = len(eval_returns)
         lines.append(
-            f"\nno-feedback evaluation over {len(eval_returns)} episodes: "
+            f"\nno-feedback evaluation over {n} {'episode' if n == 1 else 'episodes'}: "
             f"{eval_returns.mean():.1f} ± {eval_returns.std():.1f}"
         )
     return "\n".join(lines)

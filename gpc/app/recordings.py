@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from gpc.app.common import CLIError
+from gpc.app.common import EXIT_USAGE, CLIError
 from viz.inspect import RecordingError, summarize
 from viz.screenshots import ScreenshotError, capture
 
@@ -31,39 +31,61 @@ def add_screenshot(sub: Any) -> None:
 
 def add_inspect(sub: Any) -> None:
     """The ``inspect`` subcommand's arguments."""
-    parser = sub.add_parser("inspect", help="summarise a recording",
-                         description="Summarise a recording: episodes, returns, corrections and entities.")
-    parser.add_argument("recording", type=Path, metavar="RECORDING.rrd")
-    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    parser = sub.add_parser("inspect", help="summarise recordings",
+                            description="Summarise recordings: episodes, returns, corrections and entities (a "
+                                        "summary per file; a reproduction's curves.rrd is described as such).")
+    parser.add_argument("recording", type=Path, nargs="+", metavar="RECORDING.rrd")
+    parser.add_argument("--json", action="store_true", help="print the summaries as JSON (a list for several files)")
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
-    """``gpc inspect``."""
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        try:
-            summary = summarize(args.recording)
-        except RecordingError as exc:
-            raise CLIError(str(exc)) from exc
-    notes = [str(w.message) for w in caught if "no footer" in str(w.message)]
-    if args.json:
-        print(json.dumps({**summary, "notes": notes}, indent=2))
+    """``gpc inspect``: one summary per file; an unreadable file is one line on stderr and exit code 2."""
+    summaries, failed = [], 0
+    for path in args.recording:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                summary = summarize(path)
+            except RecordingError as exc:
+                print(f"gpc: error: {exc}", file=sys.stderr)
+                failed += 1
+                continue
+        notes = [str(w.message) for w in caught if "no footer" in str(w.message)]
+        summaries.append({**summary, "notes": notes})
+        if not args.json:
+            if len(summaries) > 1:
+                print()
+            _print_summary(summary)
+        for note in notes:
+            print(f"gpc: warning: {note}", file=sys.stderr)
+    if args.json and summaries:
+        print(json.dumps(summaries[0] if len(args.recording) == 1 else summaries, indent=2))
+    return EXIT_USAGE if failed else 0
+
+
+def _print_summary(summary: dict) -> None:
+    print(f"{summary['path']} ({summary['bytes'] / 1e6:.1f} MB)")
+    kind = summary.get("kind", "session")
+    if kind == "curves":
+        print(f"  the curves of `gpc reproduce`: {summary['scalar_series']} series (mean and band per study, "
+              "environment and cell); open it in the viewer")
+        return
+    if kind in ("foreign", "empty"):
+        print("  not a recording of `gpc teach`: " + ("it is empty" if kind == "empty" else
+                                                     "it has no episodes, curves or maps of a session"))
     else:
         returns = np.array(summary["returns"])
-        print(f"{summary['path']} ({summary['bytes'] / 1e6:.1f} MB)")
         print(f"  episodes     {summary['episodes']}")
         if returns.size:
             print(f"  returns      first {returns[0]:.1f}, last {returns[-1]:.1f}, best {returns.max():.1f}")
         print(f"  corrections  {summary['corrections']} ({summary['feedback_events']} feedback events)")
         print(f"  dictionary   {summary['dictionary_size']} points at the end")
-        blueprint = "yes" if summary["has_blueprint"] else "no"
-        print(f"  timelines    {', '.join(summary['timelines'])}; blueprint: {blueprint}")
-        print("  entities")
-        for entity, info in summary["entities"].items():
-            print(f"    {entity:40s} {info['rows']:7d} rows  {', '.join(info['archetypes'])}")
-    for note in notes:
-        print(f"gpc: warning: {note}", file=sys.stderr)
-    return 0
+        print(f"  replay       {'yes: `gpc replay` rebuilds the policy' if summary.get('session_log') else 'no'}")
+    blueprint = "yes" if summary["has_blueprint"] else "no"
+    print(f"  timelines    {', '.join(summary['timelines']) or 'none'}; blueprint: {blueprint}")
+    print("  entities")
+    for entity, info in summary["entities"].items():
+        print(f"    {entity:40s} {info['rows']:7d} rows  {', '.join(info['archetypes'])}")
 
 
 def cmd_screenshot(args: argparse.Namespace) -> int:

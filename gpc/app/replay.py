@@ -1,0 +1,186 @@
+"""``gpc replay``: rebuild a session's learner from its recording, or feed its corrections to another learner.
+
+A recording of ``gpc teach`` holds the session's log (``viz.replaylog``): the learner's kind and config, the
+policy it started from, and every step with its state, action and feedback, in order. Replaying the same
+learner's updates in the same order gives the same policy, to the last bit (the updates are deterministic);
+``--learner`` feeds the same corrections to another learner offline. A recording cut short (the session was
+killed) is read as it is when it can be, or from a repaired copy made with ``rerun rrd optimize``; the
+original is never changed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gpc.app.common import CLIError, plural, resolve_env, setting_pair
+from gpc.app.outputs import OutputLock, check_output, ignore_file_size_signal, policy_bytes_bound
+from gpc.learner import PolicyFileError
+from gpc.registry import LEARNERS, learner_names, load_learner, make_learner
+from gpc.settings import SettingError, parse_setting
+
+__all__ = ["add_replay", "cmd_replay", "replay_log"]
+
+
+def add_replay(sub: Any) -> None:
+    """The ``replay`` subcommand's arguments."""
+    parser = sub.add_parser(
+        "replay", help="rebuild a session's policy from its recording (or teach another learner with it)",
+        description="Rebuild the learner of a `gpc teach` session from its recording: the same corrections in the "
+                    "same order give the same policy. With --learner, feed the same corrections to another "
+                    "learner offline. A recording cut short by a crash is read from a repaired copy (the "
+                    "original is left as it is).")
+    parser.add_argument("recording", type=Path, metavar="RECORDING.rrd")
+    parser.add_argument("--policy-out", type=Path, required=True, metavar="PATH.npz", help="where to save the policy")
+    parser.add_argument("--learner", default=None, choices=learner_names(),
+                        help="feed the corrections to this learner instead of the session's own (its preset "
+                             "for the environment; --set changes it)")
+    parser.add_argument("--preset", default="tuned", choices=("tuned", "paper"),
+                        help="with --learner: the preset to start from (default tuned)")
+    parser.add_argument("--set", dest="settings", type=setting_pair, action="append", default=[], metavar="KEY=VALUE",
+                        help="with --learner: override a setting of the other learner (repeatable)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --policy-out file")
+    parser.add_argument("--json", action="store_true", help="print what was replayed as JSON on stdout")
+
+
+def _read(path: Path) -> tuple[Any, bool]:
+    """The session log, read from the file or, if it is damaged, from a repaired copy; and whether repaired."""
+    from viz.inspect import RecordingError, read_session
+
+    try:
+        return read_session(path), False
+    except RecordingError as first:
+        if not path.is_file() or path.read_bytes()[:4] != b"RRF2":
+            raise CLIError(str(first)) from first
+        from gpc.app.sinks import rerun_executable
+
+        with tempfile.TemporaryDirectory(prefix="gpc-replay-") as folder:
+            copy, repaired = Path(folder) / "copy.rrd", Path(folder) / "repaired.rrd"
+            shutil.copyfile(path, copy)
+            run = subprocess.run([rerun_executable(), "rrd", "optimize", str(copy), "-o", str(repaired)],
+                                 capture_output=True, text=True, timeout=600)
+            if run.returncode != 0 or not repaired.is_file():
+                raise CLIError(f"{first} (a repaired copy could not be made either)") from first
+            print(f"gpc: {path} is damaged (cut short?); reading a repaired copy, the original is left as it is",
+                  file=sys.stderr)
+            try:
+                return read_session(repaired), True
+            except RecordingError as exc:
+                raise CLIError(f"{path}: even a repaired copy cannot be read ({exc})") from exc
+
+
+def _session_learner(log: Any, env: Any) -> Any:
+    """The learner as the session started: its policy file if it had one, else built from the logged config."""
+    header = log.header
+    kind = header["learner"]
+    if kind not in LEARNERS:
+        raise CLIError(f"the recording's learner {kind!r} is not one of {', '.join(LEARNERS)}")
+    if log.initial_policy:
+        with tempfile.TemporaryDirectory() as folder:
+            start = Path(folder) / "initial.npz"
+            start.write_bytes(log.initial_policy)
+            try:
+                return load_learner(start)
+            except PolicyFileError as exc:
+                raise CLIError(f"the recording's starting policy cannot be read: {exc}") from exc
+    entry = LEARNERS[kind]
+    try:
+        config = entry.config_type(**header["config"])
+        return entry.build(config, env, header.get("env_id") or header["env"], {})
+    except (TypeError, ValueError) as exc:
+        raise CLIError(f"the recording's learner config cannot be used: {exc}") from exc
+
+
+def replay_log(log: Any, learner: Any, check_actions: bool = True) -> dict[str, Any]:
+    """Feed a session log's steps to ``learner`` in order: act on every state, correct where the teacher did.
+
+    Args:
+        log: a ``viz.replaylog.SessionLog``.
+        learner: the learner to teach (changed in place).
+        check_actions: count the steps where the learner's action differs from the logged one (for the
+            session's own learner: zero when the replay follows the session exactly).
+
+    Returns:
+        ``{"steps", "corrections", "episodes", "action_mismatches"}``.
+    """
+    episodes, corrected, states, actions, hs = log.split()
+    if states.shape[1] != learner.observation_dim or actions.shape[1] != learner.action_dim:
+        raise CLIError(f"the recording has {states.shape[1]} states and {actions.shape[1]} actions; the learner "
+                       f"takes {learner.observation_dim} and {learner.action_dim}")
+    mismatches = 0
+    previous = None
+    for episode, fix, s, a, h in zip(episodes.tolist(), corrected.tolist(), states, actions, hs, strict=True):
+        if episode != previous:
+            learner.new_episode()
+            previous = episode
+        acted = learner.act(s).action
+        if check_actions and not np.array_equal(acted, a):
+            mismatches += 1
+        if fix:
+            learner.correct(s, a, h)
+    return {"steps": int(len(episodes)), "corrections": int(corrected.sum()),
+            "episodes": int(np.unique(episodes).size), "action_mismatches": mismatches}
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """``gpc replay``."""
+    ignore_file_size_signal()
+    if args.policy_out.suffix != ".npz":
+        raise CLIError(f"--policy-out expects a path ending in .npz, got {args.policy_out}")
+    if args.learner is None and args.settings:
+        raise CLIError("--set changes another learner's settings: use it with --learner")
+    log, repaired = _read(args.recording)
+    if log is None:
+        raise CLIError(f"{args.recording} holds no session log (not recorded by `gpc teach`, or by a version "
+                       "before `gpc replay`): there is nothing to replay")
+    header = log.header
+    _, env = resolve_env(header.get("gym_id") or header["env"])
+    try:
+        session_kind = header["learner"]
+        if args.learner is None or args.learner == session_kind and not args.settings:
+            learner = _session_learner(log, env)
+            same = True
+        else:
+            config_type = LEARNERS[args.learner].config_type
+            try:
+                overrides = {key: parse_setting(config_type, key, raw) for key, raw in args.settings}
+                learner = make_learner(args.learner, env, variant=args.preset, **overrides)
+            except (ValueError, TypeError, SettingError) as exc:
+                raise CLIError(str(exc)) from exc
+            same = False
+        with OutputLock([args.policy_out]):
+            check_output(args.policy_out, "the policy", overwrite=args.overwrite, flag="--policy-out",
+                         need_bytes=policy_bytes_bound(learner, log.corrections))
+            result = replay_log(log, learner, check_actions=same)
+            try:
+                path = learner.save(args.policy_out)
+            except OSError as exc:
+                raise CLIError(f"could not save the policy to {args.policy_out}: {exc.strerror or exc}") from exc
+    finally:
+        env.close()
+    planned = int(header.get("episodes", 0))
+    cut = result["episodes"] < planned
+    result.update({"recording": str(args.recording), "repaired": repaired, "policy": str(path),
+                   "learner": learner.name, "session_learner": session_kind, "same_learner": same,
+                   "planned_episodes": planned})
+    if args.json:
+        print(json.dumps(result))
+    print(f"replayed {plural(result['corrections'], 'correction')} over {plural(result['steps'], 'step')} "
+          f"({plural(result['episodes'], 'episode')}{f' of {planned}, cut short' if cut else ''}) into a "
+          f"{learner.name} learner: policy saved to {path}", file=sys.stderr)
+    if same and result["action_mismatches"]:
+        print(f"gpc: warning: at {plural(result['action_mismatches'], 'step')} the rebuilt learner acted otherwise "
+              "than the session's: the recording may have lost steps, and the policy differs from the session's",
+              file=sys.stderr)
+    if not same:
+        print(f"gpc: note: {learner.name} learned from corrections given to {session_kind}'s actions; it would have "
+              "acted otherwise, and the teacher would have corrected otherwise (docs/guarantees.md)", file=sys.stderr)
+    return 0
