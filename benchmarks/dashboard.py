@@ -19,6 +19,9 @@ one_blas_thread()
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import resource  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -51,16 +54,17 @@ def pendulum_session(record: Path | None, episodes: int = 30) -> float:
     return elapsed
 
 
-def filled_lunar_learner(points: int) -> gpc.GPC:
-    """A learner whose dictionaries hold ``points`` states of reference flights with the reference's actions."""
+def filled_lunar_learner(points: int, human_points: int = 0) -> gpc.GPC:
+    """A learner whose policy dictionaries hold ``points`` states of reference flights with the reference's
+    actions, and whose human models hold ``human_points`` (state, action) pairs near them."""
     env = gpc.make_env("lunarlander")
     learner = gpc.make_learner("gpc", env)
     states, actions = [], []
     seed = 0
-    while len(states) < points:
+    while len(states) < max(points, human_points):
         state, _ = env.reset(seed=seed)
         done = False
-        while not done and len(states) < points:
+        while not done and len(states) < max(points, human_points):
             action = REFERENCES["lunarlander"](state)
             states.append(state.astype(np.float64))
             actions.append(action)
@@ -69,23 +73,43 @@ def filled_lunar_learner(points: int) -> gpc.GPC:
         seed += 1
     env.close()
     S, A = np.array(states), np.array(actions)
+    cfg = learner.config
     learner.policies = tuple(
-        OnlineGP.from_data(learner.policies[j].kernel, learner.config.policy_noise, S, A[:, j]) for j in range(2)
+        OnlineGP.from_data(learner.policies[j].kernel, cfg.policy_noise, S[:points], A[:points, j])
+        for j in range(2)
     )
+    if human_points:
+        rng = np.random.default_rng(0)
+        learner.human_models = tuple(
+            OnlineGP.from_data(learner.human_models[j].kernel, cfg.human_noise,
+                               np.column_stack([S[:human_points], A[:human_points, j]
+                                                + rng.normal(scale=0.2, size=human_points)]),
+                               rng.choice([-1.0, 1.0], human_points))
+            for j in range(2)
+        )
     return learner
 
 
-def lunar_paced(points: int, steps: int, dashboard: bool, tmp: Path) -> dict:
-    """Step intervals of a Lunar Lander session paced at 50 steps/s, with or without the recording worker."""
+def lunar_paced(points: int, human_points: int, steps: int, dashboard: bool, tmp: Path) -> dict:
+    """A Lunar Lander session paced at 50 steps/s, with or without the recording worker: its step intervals,
+    the maps' latency after a correction and the peak resident memory of both processes."""
     env = gpc.make_env("lunarlander")
-    learner = filled_lunar_learner(points)
+    learner = filled_lunar_learner(points, human_points)
     teacher = OracleTeacher.for_env("lunarlander", env, feedback_rate=0.2, seed=0)
-    observers = [recording(ENVS["lunarlander"], tmp / "lunar.rrd", live=True)] if dashboard else []
+    stats = tmp / "stats.json"
+    observers = [BackgroundDashboard(ENVS["lunarlander"], DashboardOptions(
+        save=tmp / "lunar.rrd", frame_every=1, map_every=1, live=True, stats_out=stats))] if dashboard else []
     history = gpc.teach(env, learner, teacher, 50, seed=0, observers=observers, stop=_after(steps), fps=50)
     env.close()
     ms = np.asarray(history.step_intervals) * 1e3
-    return {"p99_ms": round(float(np.percentile(ms, 99)), 1), "max_ms": round(float(ms.max()), 1),
-            "over_30ms": int(np.sum(ms > 30)), "intervals": int(ms.size)}
+    out = {"p50_ms": round(float(np.percentile(ms, 50)), 1), "p99_ms": round(float(np.percentile(ms, 99)), 1),
+           "max_ms": round(float(ms.max()), 1), "over_30ms": int(np.sum(ms > 30)), "intervals": int(ms.size),
+           "peak_rss_mb": round((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+                                 + resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) / 1024, 0)}
+    if dashboard:
+        latency = np.asarray(json.loads(stats.read_text())["map_latency_s"]) * 1e3
+        out["map_latency_ms_median"] = round(float(np.median(latency)), 1) if latency.size else None
+    return out
 
 
 def _after(steps: int):
@@ -130,12 +154,30 @@ def map_refresh_ms(points: int, repeats: int = 21) -> tuple[float, float, float]
     return (1e3 * (np.median(tracked) - np.median(bare)), 1e3 * np.median(scratch), 1e3 * maps.human_seconds)
 
 
+def _pairs(text: str) -> list[tuple[int, int]]:
+    return [tuple(int(x) for x in pair.split("/")) for pair in text.split(",")]
+
+
+def _in_fresh_process(points: int, human: int, steps: int, recorded: bool) -> dict:
+    """One paced session in a process of its own, so that its peak memory is its own."""
+    run = subprocess.run([sys.executable, __file__, "--one", f"{points},{human},{steps},{int(recorded)}"],
+                         capture_output=True, text=True, check=True)
+    return json.loads(run.stdout.strip().splitlines()[-1])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true")
-    parser.add_argument("--lunar-points", type=lambda t: [int(x) for x in t.split(",")], default=[300, 3000])
+    parser.add_argument("--lunar-points", type=_pairs, default=[(300, 300), (3000, 5000)],
+                        help="policy/human-model dictionary sizes, e.g. 300/300,3000/5000")
     parser.add_argument("--lunar-steps", type=int, default=1500)
+    parser.add_argument("--one", default=None, help=argparse.SUPPRESS)  # one paced session, in a fresh process
     args = parser.parse_args()
+    if args.one:
+        points, human, steps, recorded = (int(x) for x in args.one.split(","))
+        with tempfile.TemporaryDirectory() as tmp:
+            print(json.dumps(lunar_paced(points, human, steps, bool(recorded), Path(tmp))))
+        return
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         pendulum_session(tmp / "warmup.rrd", 2)  # warm up (numba, imports, the recording stream)
@@ -147,9 +189,11 @@ def main() -> None:
         plain, recorded = float(np.median(plains)), float(np.median(recordeds))
         size_mb = (tmp / "pendulum.rrd").stat().st_size / 1e6
         lunar = {}
-        for points in args.lunar_points:
-            lunar[points] = {"plain": lunar_paced(points, args.lunar_steps, False, tmp),
-                             "recorded": lunar_paced(points, args.lunar_steps, True, tmp)}
+        for points, human in args.lunar_points:
+            lunar[f"{points}/{human}"] = {
+                mode: _in_fresh_process(points, human, args.lunar_steps, mode == "recorded")
+                for mode in ("plain", "recorded")
+            }
     refresh_ms, scratch_ms, human_ms = map_refresh_ms(1000)
     result = {
         "pendulum_plain_s": round(plain, 2), "pendulum_recorded_s": round(recorded, 2),
@@ -169,8 +213,11 @@ def main() -> None:
     for points, pair in lunar.items():
         p, r = pair["plain"], pair["recorded"]
         print(f"| lunar lander at 50 steps/s, {points}-point dictionaries: p99 / longest / intervals > 30 ms, "
-              f"recorded vs not | {r['p99_ms']} / {r['max_ms']} / {r['over_30ms']} ms vs {p['p99_ms']} / "
+              f"recorded vs not | {r['p99_ms']} / {r['max_ms']} / {r['over_30ms']} vs {p['p99_ms']} / "
               f"{p['max_ms']} / {p['over_30ms']} (of {r['intervals']}) | p99 within 3 ms, none > 60 ms |")
+        print(f"| … maps' latency after a correction (median) | {r['map_latency_ms_median']} ms | ≤ 250 ms |")
+        print(f"| … peak resident memory, recorded / not | {r['peak_rss_mb'] / p['peak_rss_mb']:.2f}× "
+              f"({r['peak_rss_mb']:.0f} / {p['peak_rss_mb']:.0f} MB) | ≤ 1.3× |")
     print(f"| map refresh after a correction, one action, N = 1000 (tracked) | {refresh_ms:.2f} ms "
           f"(from scratch: {scratch_ms:.0f} ms) | ≤ 5 ms |")
     print(f"| σ_h(s, P(s)) map recomputed (every other point, time-budgeted), N = 1000 | {human_ms:.1f} ms | — |")

@@ -210,7 +210,8 @@ def test_an_exception_mid_session_still_leaves_a_valid_recording(tmp_path):
     assert summarize(path)["feedback_events"] > 0
 
 
-def test_a_killed_session_is_reported_with_the_repair_command(tmp_path):
+def test_a_killed_session_still_leaves_a_complete_recording(tmp_path):
+    """SIGKILL gives the loop's process no chance to close anything; the dashboard worker closes the file."""
     import os
     import signal
     import time
@@ -223,17 +224,19 @@ def test_a_killed_session_is_reported_with_the_repair_command(tmp_path):
     deadline = time.monotonic() + 90
     while time.monotonic() < deadline and "episode   2/100" not in proc.stderr.readline():
         pass
-    proc.send_signal(signal.SIGKILL)  # no chance to close the stream: the file has no footer
+    proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
+    deadline = time.monotonic() + 60
+    while True:  # the orphaned worker writes what reached it and the footer, then exits
+        verify = subprocess.run([RERUN, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
+        if verify.returncode == 0 or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
+    assert verify.returncode == 0, verify.stderr
     run = subprocess.run([sys.executable, "-m", "gpc", "inspect", str(path)], capture_output=True, text=True,
                          timeout=120)
-    assert "rerun rrd optimize" in run.stderr, run.stderr
-    assert run.returncode in (0, 2)  # readable without a footer (a warning) or cut mid-message (an error)
-    repaired = tmp_path / "killed-repaired.rrd"
-    subprocess.run([RERUN, "rrd", "optimize", str(path), "-o", str(repaired)], capture_output=True, timeout=120,
-                   check=True)
-    verify = subprocess.run([RERUN, "rrd", "verify", str(repaired)], capture_output=True, text=True, timeout=60)
-    assert verify.returncode == 0, verify.stderr
+    assert run.returncode == 0 and "no footer" not in run.stderr, run.stderr
+    assert summarize(path)["feedback_events"] > 0  # what reached the worker is there
 
 
 def test_without_the_alr_the_rate_map_shows_the_constant_rate():
@@ -286,3 +289,20 @@ def test_recordings_follow_the_sessions_own_clock(tmp_path):
     entities = summarize(tmp_path / "d.rrd")["entities"]
     assert entities["/env/frame"]["rows"] >= 600 // 10
     assert entities["/maps/policy/a0"]["rows"] >= result["corrections"] // 5 + 3
+
+
+def test_sigma_h_skips_only_points_far_from_every_correction():
+    from viz.maps import _std_where_data_is
+
+    learner = gpc.make_learner("gpc", "pendulum")
+    rng = np.random.default_rng(1)
+    for _ in range(60):
+        s = np.array([np.cos(t := rng.uniform(-0.5, 0.5)), np.sin(t), rng.uniform(-1, 1)])
+        learner.correct(s, learner.act(s).action, np.array([1]))
+    human = learner.human_models[0]
+    grid = np.column_stack([np.cos(th := rng.uniform(-np.pi, np.pi, 500)), np.sin(th), rng.uniform(-8, 8, 500),
+                            rng.uniform(-2, 2, 500)])
+    exact = human.predict(grid)[1]
+    fast = _std_where_data_is(human, grid)
+    assert np.max(np.abs(fast - exact)) < 1e-9 * human.kernel.prior_std
+    assert np.sum(fast == human.kernel.prior_std) > 100  # most of the grid needed no solve

@@ -10,10 +10,8 @@ __all__ = ["MAP_KINDS", "explanation", "make_blueprint"]
 
 MAP_KINDS = ("policy", "policy_uncertainty", "human_uncertainty", "learning_rate", "human_state_action")
 
-# The event table: the episode and step as the text says them, then the text; no entity path or level.
+# The event table: the text (which says the episode and step), no entity path or level.
 _EVENT_COLUMNS = rrba.TextLogColumns(
-    timeline_columns=[rrbe.TimelineColumn("step", visible=False), rrbe.TimelineColumn("episode", visible=False),
-                      rrbe.TimelineColumn("wall", visible=False)],
     text_log_columns=[rrbe.TextLogColumn("EntityPath", visible=False), rrbe.TextLogColumn("LogLevel", visible=False),
                       rrbe.TextLogColumn("Body")],
 )

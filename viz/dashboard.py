@@ -19,6 +19,7 @@ import numpy as np
 import rerun as rr
 
 from gpc.loop import EpisodeRecord, History, Observer, SessionInfo, StepEvent
+from viz.frames import encode_jpeg, frame_source
 from viz.maps import LearnerMaps
 from viz.scales import Scale, scale_for
 
@@ -72,6 +73,7 @@ class RerunDashboard(Observer):
         # Set by a live worker that has fallen behind the loop: due map states are skipped (the next one drawn
         # shows every correction so far), never steps or corrections.
         self.skip_maps = False
+        self.map_states = 0  # how many map states have been logged
         self._since_map = 0
         self._maps: LearnerMaps | None = None
         self._closed = False
@@ -95,6 +97,7 @@ class RerunDashboard(Observer):
         """The static parts and the first maps."""
         self._env, self._learner = info.env, info.learner
         self._renders = getattr(info.env, "render_mode", None) == "rgb_array"
+        self._frame = frame_source(info.env)
         k = info.learner.action_low.size
         self._started = time.perf_counter()
         self._feedback = [[] for _ in range(k)]
@@ -291,10 +294,11 @@ class RerunDashboard(Observer):
         """The env's rendered frame, JPEG-compressed, every ``frame_every`` steps of the session."""
         if self._env is None or not self._renders or event.step % self.frame_every:
             return
-        frame = self._env.render()
+        frame = self._frame()
         if frame is not None:
             self._stamp()
-            self.rec.log("env/frame", rr.Image(np.ascontiguousarray(frame)).compress(jpeg_quality=self.jpeg_quality))
+            self.rec.log("env/frame", rr.EncodedImage(contents=encode_jpeg(frame, self.jpeg_quality),
+                                                      media_type="image/jpeg"))
 
     def log_correction(self, event: StepEvent) -> None:
         """Queue the correction's text line, its mark on the maps and its learning rate.
@@ -377,6 +381,7 @@ class RerunDashboard(Observer):
         self.log_episodes()
         self._since_map = 0
         self._maps_dirty = False
+        self.map_states += 1
         maps = self._maps
         learner = self._learner
         frames = maps.frames(force_human=True)
@@ -389,8 +394,9 @@ class RerunDashboard(Observer):
                               learning_rate=frame.learning_rate, human_state_action=frame.state_action)
             for kind, image in images.items():
                 scale = scales[kind]
-                self.rec.log(f"maps/{kind}/a{j}", rr.DepthImage(scale.display(image), colormap=scale.colormap,
-                                                               depth_range=scale.depth_range))
+                # Half-precision floats: a map's colours need no more, and a recording holds hundreds of maps.
+                self.rec.log(f"maps/{kind}/a{j}", rr.DepthImage(scale.display(image).astype(np.float16),
+                                                               colormap=scale.colormap, depth_range=scale.depth_range))
             if frame.human_std is not None:
                 size = maps.grid.size
                 ys = (hi - frame.policy_curve) / (hi - lo) * (maps.action_rows - 1) + 0.5

@@ -177,6 +177,29 @@ class LearnerMaps:
             low, high = self.learner.action_low[j], self.learner.action_high[j]
             actions = np.clip(fine.mean[self._coarse], low, high)
             z = np.column_stack([coarse_states, actions])
-            std = self.learner.human_models[j].predict(z)[1].reshape(half, half)
+            std = _std_where_data_is(self.learner.human_models[j], z).reshape(half, half)
             self._human_cache[j] = np.repeat(np.repeat(std, 2, axis=0), 2, axis=1)[:size, :size]
         self.human_seconds = time.perf_counter() - started
+
+
+# A grid point whose covariance with every training input is below this fraction of the prior variance has
+# σ² within N·(1e-6)²·σ⁴/σ_n² of the prior (for N ≤ 10⁴ and the human model's σ_n, far below a pixel's
+# colour step): it is set to the prior without a solve.
+_FAR = 1e-6
+
+
+def _std_where_data_is(gp: object, Z: np.ndarray) -> np.ndarray:
+    """σ of ``gp`` at ``Z`` ``(M, d)``, solving only where some training input is near.
+
+    The SE kernel's short length-scale leaves most of a map at the prior, and the solve costs O(N²) per point.
+    """
+    prior = gp.kernel.prior_std
+    if len(gp) == 0:
+        return np.full(Z.shape[0], prior)
+    k = gp.kernel(Z, gp.inputs.reshape(len(gp), -1))
+    near = k.max(axis=1) > _FAR * gp.kernel.variance
+    std = np.full(Z.shape[0], prior)
+    if near.any():
+        std[near] = gp.predict(Z[near])[1]
+    return std
+
