@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 import urllib.request
+from pathlib import Path
 
 import pytest
 
@@ -80,3 +81,27 @@ def test_the_viewer_process_stops_with_its_children():
     assert viewer.alive()
     viewer.stop()
     assert not viewer.alive() and listeners(viewer.port) == []
+
+
+def test_a_spawned_viewer_does_not_hold_gpcs_output(tmp_path):
+    """Under a virtual display: `gpc teach ... --viewer spawn | tail` ends with the session; the viewer stays."""
+    import shutil
+
+    if not (shutil.which("Xvfb") and Path("/usr/share/vulkan/icd.d").exists()):
+        pytest.skip("needs Xvfb and a Vulkan driver")
+    display = f":{50 + os.getpid() % 40}"
+    xvfb = subprocess.Popen(["Xvfb", display, "-screen", "0", "1280x800x24"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    port = free_port()
+    try:
+        time.sleep(1.0)
+        proc = gpc("teach", "pendulum", "--episodes", "1", "--viewer", "spawn", "--port", str(port), "--quiet",
+                   "--no-record", cwd=tmp_path, env={**os.environ, "DISPLAY": display})
+        out, err = proc.communicate(timeout=120)  # returns only once nobody holds the pipe
+        assert proc.returncode == 0, err
+        assert "| episodes |" in out
+        assert listeners(port) == [f"127.0.0.1:{port}"]  # the viewer stays open, on this machine only
+    finally:
+        subprocess.run(["pkill", "-f", f"rerun --port {port}"], check=False)
+        xvfb.terminate()
+        xvfb.wait(10)

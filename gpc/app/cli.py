@@ -51,7 +51,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_replay(sub)
     add_study(sub)
     add_tune(sub)
-    envs = sub.add_parser("envs", help="list the environments, presets and reference controllers")
+    envs = sub.add_parser("envs", help="list the environments, presets and reference controllers",
+                          description="List the benchmark environments: what each task is, its states and actions, "
+                                      "the GPC preset, the reference controller's return (what the oracle "
+                                      "teaches towards) and the slice the maps are drawn over. Any other "
+                                      "gymnasium id with a Box action space works with default settings.")
     envs.add_argument("--json", action="store_true", help="print the list as JSON")
     return parser
 

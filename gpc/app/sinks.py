@@ -55,7 +55,7 @@ class ViewerProcess:
 
     Args:
         mode: "spawn" or "serve".
-        bind: the address the web viewer's servers listen on (serve; 127.0.0.1 keeps them on this machine).
+        bind: the address the viewer's servers listen on (127.0.0.1 keeps them on this machine).
         port: the gRPC port the stream goes to (and, for spawn, the native viewer listens on).
         web_port: the web viewer's HTTP port (serve).
         start_timeout: how long to wait for the viewer to listen.
@@ -89,14 +89,14 @@ class ViewerProcess:
             raise ViewerError("--viewer spawn opens a window and there is no display (DISPLAY is not set): use "
                               "--viewer serve and open the printed address in a browser, or --viewer none")
         ports = [("--port", self.port)] + ([("--web-port", self.web_port)] if self.mode == "serve" else [])
-        host = self.bind if self.mode == "serve" else "127.0.0.1"
+        host = self.bind
         for flag, port in ports:
             if not _port_free(host, port):
                 raise ViewerError(f"port {port} on {host} is in use (another viewer or session?): pick a free "
                                   f"one with {flag} PORT")
-        command = [rerun_executable(), "--port", str(self.port)]
+        command = [rerun_executable(), "--port", str(self.port), "--bind", self.bind]
         if self.mode == "serve":
-            command += ["--serve-web", "--bind", self.bind, "--web-viewer-port", str(self.web_port)]
+            command += ["--serve-web", "--web-viewer-port", str(self.web_port)]
         else:
             command += ["--hide-welcome-screen", "--expect-data-soon"]
         # Its own session and no share of gpc's stdout: a pipe from gpc ends when gpc does, and Ctrl-C in the
