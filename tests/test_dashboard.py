@@ -306,3 +306,45 @@ def test_sigma_h_skips_only_points_far_from_every_correction():
     fast = _std_where_data_is(human, grid)
     assert np.max(np.abs(fast - exact)) < 1e-9 * human.kernel.prior_std
     assert np.sum(fast == human.kernel.prior_std) > 100  # most of the grid needed no solve
+
+
+@pytest.mark.parametrize("learner_name", ["coach", "gpc"])
+def test_a_blind_explanation_names_no_learner(learner_name):
+    import types
+
+    from gpc.loop import SessionInfo
+    from viz.blueprint import explanation
+
+    env = gpc.make_env("pendulum")
+    learner = gpc.make_learner(learner_name, env)
+    shown = types.SimpleNamespace(name="method A", has_gp_maps=learner.has_gp_maps, config=learner.config)
+    text = explanation(ENVS["pendulum"], SessionInfo(env, shown, None, 1, 0), "person", blind=True)
+    env.close()
+    assert "method A" in text
+    for word in ("COACH", "coach", "RBF", "GPC-NS", "with gpc", "|H|"):
+        assert word not in text, word
+
+
+def test_a_mixed_session_records_whose_corrections_they_were(tmp_path):
+    from gpc.protocols import Feedback
+
+    class Mixed(OracleTeacher):  # the oracle, with every third correction of its said to come from a person
+        calls = 0
+
+        def advise(self, state, action):
+            feedback = super().advise(state, action)
+            Mixed.calls += 1
+            who = "person" if Mixed.calls % 3 == 0 else "oracle"
+            return Feedback(feedback.h, tuple(who if v else "" for v in feedback.h))
+
+    env = gpc.make_env("pendulum", render_mode="rgb_array")
+    learner = gpc.make_learner("gpc", env)
+    teacher = Mixed(REFERENCES["pendulum"], env.action_space.low, env.action_space.high, feedback_rate=0.5, seed=0)
+    path = tmp_path / "mixed.rrd"
+    history = gpc.teach(env, learner, teacher, 3, seed=0, observers=[recording_to(path, learner)])
+    env.close()
+    entities = summarize(path)["entities"]
+    assert entities["/curves/corrections_by/person"]["rows"] >= 2 and "/curves/corrections_by/oracle" in entities
+    person = sum(src == "person" for c in history.corrections for src in c.sources)
+    _, values = read_scalars(path, "curves/corrections_by/person")
+    assert 0 < values.sum() <= person

@@ -247,7 +247,7 @@ def test_a_person_teaches_pendulum_from_the_command_line(xvfb, tmp_path):
     recording, policy = tmp_path / "keys.rrd", tmp_path / "keys.npz"
     proc = subprocess.Popen(
         [sys.executable, "-m", "gpc", "teach", "pendulum", "--teacher", "keyboard", "--episodes", "3",
-         "--fps", "30", "--viewer", "none", "--save", str(recording), "--policy-out", str(policy)],
+         "--fps", "30", "--viewer", "none", "--save", str(recording), "--policy-out", str(policy), "--start", "now"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path,
         env={**os.environ, "DISPLAY": xvfb, "PYTHONUNBUFFERED": "1"},
     )

@@ -133,7 +133,7 @@ def test_without_a_display_a_person_teaches_from_the_terminal(tmp_path):
     policy = tmp_path / "p.npz"
     proc, master = _spawn_on_pty(
         [sys.executable, "-m", "gpc", "teach", "pendulum", "--teacher", "keyboard", "--episodes", "2", "--fps", "40",
-         "--no-record", "--viewer", "none", "--policy-out", str(policy)], tmp_path)
+         "--no-record", "--viewer", "none", "--policy-out", str(policy), "--start", "now"], tmp_path)
     try:
         seen = _read_until(master, "teaching pendulum")
         assert "reading your keys from this terminal instead" in seen

@@ -61,7 +61,8 @@ def make_blueprint(spec: object, action_dim: int, is_gp: bool = True, with_keys:
     # Short titles: five plots share a row; the explanation panel says what each one is.
     curves = rrb.Grid(
         rrb.TimeSeriesView(origin="curves/return", name="return", axis_x=whole),
-        rrb.TimeSeriesView(origin="curves/corrections", name="corrections", axis_x=whole),
+        rrb.TimeSeriesView(origin="curves/corrections", contents=["$origin", "/curves/corrections_by/**"],
+                           name="corrections", axis_x=whole),
         rrb.TimeSeriesView(origin="curves/learning_rate", name="r / r_max", axis_x=whole),
         rrb.TimeSeriesView(origin="curves/dictionary_size", name="dictionary", axis_x=whole),
         rrb.TimeSeriesView(origin="curves/query_probability", name="query prob.", axis_x=whole),
@@ -90,8 +91,12 @@ def _off_slice(spec: object) -> bool:
     return len(tuple(getattr(spec, "view_labels", ()) or ())) > 2
 
 
-def explanation(spec: object, info: object, teacher_label: str = "") -> str:
-    """Markdown that tells a newcomer what each view shows."""
+def explanation(spec: object, info: object, teacher_label: str = "", blind: bool = False) -> str:
+    """Markdown that tells a newcomer what each view shows.
+
+    With ``blind`` (a study's participant is not told which learner they teach) nothing names the learner or
+    its algorithm; ``info.learner.name`` is then the neutral label ("method A").
+    """
     learner = info.learner
     labels = tuple(getattr(spec, "view_labels", ()) or ())
     dims = getattr(spec, "slice_dims", (0, 1))
@@ -106,6 +111,17 @@ def explanation(spec: object, info: object, teacher_label: str = "") -> str:
     held = ("the other state coordinates follow the teaching: at each episode's start they are re-centred on the "
             "mean of the previous episode's corrected states (the *slice* tab says where)"
             if _off_slice(spec) else "the other state coordinates held fixed")
+    if not gp and blind:
+        return f"""# Teaching {spec.name} with {learner.name}
+
+A {teacher_label or 'teacher'} watches the agent and now and then says **more** (+1, green) or **less**
+(−1, red) for an action; each correction moves the policy.
+
+*policy P(s)* is drawn over {u} → and {v} ↑ ({held}), with this episode's path (white) and corrections.
+This method draws no uncertainty maps.
+"""
+    if blind:
+        rate = "which this method sets itself"
     if not gp:
         return f"""# Teaching {spec.name} with {learner.name}
 

@@ -47,6 +47,7 @@ class RerunDashboard(Observer):
         jpeg_quality: the frames' JPEG quality.
         teacher_label: who teaches, for the explanation panel.
         keys_text: the key map, shown in a panel when a person teaches.
+        blind: say nothing that names the learner or its algorithm (a study's participant).
     """
 
     def __init__(
@@ -59,6 +60,7 @@ class RerunDashboard(Observer):
         jpeg_quality: int = 75,
         teacher_label: str = "",
         keys_text: str = "",
+        blind: bool = False,
     ) -> None:
         if map_size < 4 or frame_every < 1 or map_every < 1:
             raise ValueError("map_size must be ≥ 4, frame_every ≥ 1 and map_every ≥ 1")
@@ -70,6 +72,7 @@ class RerunDashboard(Observer):
         self.jpeg_quality = int(jpeg_quality)
         self.keys_text = keys_text
         self.teacher_label = teacher_label
+        self.blind = bool(blind)
         # Set by a live worker that has fallen behind the loop: due map states are skipped (the next one drawn
         # shows every correction so far), never steps or corrections.
         self.skip_maps = False
@@ -91,6 +94,7 @@ class RerunDashboard(Observer):
         self._corrections: list[tuple[int, int, float, str, np.ndarray]] = []
         self._marks_dirty = False
         self._corrected: list[np.ndarray] = []
+        self._by_source: dict[str, int] = {}
 
     # ------------------------------------------------------------------ session lifecycle
     def on_session_start(self, info: SessionInfo) -> None:
@@ -140,6 +144,9 @@ class RerunDashboard(Observer):
         if math.isfinite(q.sum()):
             self._query.append((event.step, event.episode, time.perf_counter() - self._started, q))
         if event.update is not None:
+            for who in event.sources:
+                if who:
+                    self._by_source[who] = self._by_source.get(who, 0) + 1
             self._corrected.append(event.state)
             self.log_correction(event)
             self._maps_dirty = True
@@ -156,6 +163,12 @@ class RerunDashboard(Observer):
         """Per-episode curves, queued like the per-step columns and sent with them."""
         self._episodes.append((self._last_step, record.episode, time.perf_counter() - self._started, record.ret,
                                record.corrections.astype(np.float64), float(record.dictionary_size)))
+        if len(self._by_source) > 1:
+            # A person and the oracle teaching together: whose corrections these were, episode by episode.
+            self._set_time(step=self._last_step, episode=record.episode)
+            for who in ("person", "oracle"):
+                self.rec.log(f"curves/corrections_by/{who}", rr.Scalars([float(self._by_source.get(who, 0))]))
+            self._by_source = {who: 0 for who in self._by_source}
         if self._maps_dirty and not self.skip_maps:
             self.log_maps()  # every episode's end shows the maps it left
         if len(self._episodes) >= 64:
@@ -194,7 +207,7 @@ class RerunDashboard(Observer):
         """The explanation panel, the series' styles and the maps' axis labels."""
         from viz.blueprint import explanation
 
-        self.rec.log("about", rr.TextDocument(explanation(self.spec, info, self.teacher_label),
+        self.rec.log("about", rr.TextDocument(explanation(self.spec, info, self.teacher_label, blind=self.blind),
                                               media_type=rr.MediaType.MARKDOWN), static=True)
         if self.keys_text:
             text = (f"# Your keys\n\n```\n{self.keys_text}\n```\n\n"
@@ -222,7 +235,7 @@ class RerunDashboard(Observer):
         u_name, v_name = labels[grid.dims[0]], labels[grid.dims[1]]
         ticks, texts = [], []
         # Tick labels stand off the map's edges (below it and left of it) so that the corner ones do not meet;
-        # the axis titles sit below the ticks and above the left column, clear of the map.
+        # the axis titles sit below the ticks and above the map.
         pad = max(2.5, size / 16)
         for frac in (0.0, 0.5, 1.0):
             u = grid.lo0 + frac * (grid.hi0 - grid.lo0)
@@ -231,7 +244,7 @@ class RerunDashboard(Observer):
             texts.append(f"{u:.2g}")
             ticks.append((-1.6 * pad, 0.5 + frac * (size - 1)))
             texts.append(f"{v:.2g}")
-        ticks += [(size / 2, size + 2.4 * pad), (-1.6 * pad, -1.4 * pad)]
+        ticks += [(size / 2, size + 2.4 * pad), (size * 0.3, -1.4 * pad)]  # a long title fits above the map
         texts += [f"→ {u_name}", f"↑ {v_name}"]
         self.rec.log("maps/axes", rr.Points2D(ticks, labels=texts, radii=0.01, colors=[(200, 200, 200)],
                                               show_labels=True), static=True)
@@ -240,7 +253,7 @@ class RerunDashboard(Observer):
             lo, hi = self._learner.action_low[j], self._learner.action_high[j]
             rows = self._maps.action_rows
             sa_ticks = [(0.5, rows + pad), (size - 0.5, rows + pad), (-1.6 * pad, 0.5), (-1.6 * pad, rows - 0.5),
-                        (size / 2, rows + 2.4 * pad), (-1.6 * pad, -1.4 * pad)]
+                        (size / 2, rows + 2.4 * pad), (size * 0.3, -1.4 * pad)]
             sa_texts = [f"{grid.lo0:.2g}", f"{grid.hi0:.2g}", f"{hi:.2g}", f"{lo:.2g}", f"→ {u_name}", f"↑ {name}"]
             self.rec.log(f"maps/human_state_action_axes/a{j}", rr.Points2D(
                 sa_ticks, labels=sa_texts, radii=0.01, colors=[(200, 200, 200)], show_labels=True), static=True)

@@ -47,6 +47,7 @@ class DashboardOptions:
         teacher_label: who teaches, for the explanation panel.
         keys_text: the key map for a person.
         live: paced in real time: skip map states while behind instead of keeping every one.
+        blind: the explanation panel names neither the learner nor its algorithm (a study's participant).
         replica_out: save the worker's replica of the learner here at the end (a check that it equals the
             learner), or None.
         stats_out: write the worker's measurements here as JSON at the end (each correction's delay until a
@@ -62,6 +63,7 @@ class DashboardOptions:
     teacher_label: str = ""
     keys_text: str = ""
     live: bool = False
+    blind: bool = False
     replica_out: Any = None
     stats_out: Any = None
 
@@ -169,7 +171,7 @@ def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options
     rec = open_stream(Sinks(options.save, options.viewer, options.grpc_url), blueprint)
     dashboard = RerunDashboard(spec, rec, map_size=options.map_size, map_every=options.map_every,
                                frame_every=options.frame_every, teacher_label=options.teacher_label,
-                               keys_text=options.keys_text)
+                               keys_text=options.keys_text, blind=options.blind)
 
     class _Teacher:  # what the explanation panel reads of the session's teacher
         control = None

@@ -229,7 +229,9 @@ def teacher_for(args: argparse.Namespace, env: Any, spec: EnvSpec, start: Any = 
               file=sys.stderr)
         terminal = True
     if start is None:
-        start = EpisodeStart("paused", first="now")
+        # A first-time teacher needs a moment before the agent moves: the first episode starts as --start says
+        # (a countdown by default), every later one waits for Space.
+        start = EpisodeStart("paused", first=getattr(args, "start", None) or "countdown")
     try:
         keymap = load_keymap(args.keys, k) if args.keys is not None else default_keymap(spec.name, k)
         oracle = oracle_for(args, env, spec) if args.teacher == "mixed" else None

@@ -136,6 +136,9 @@ def add_teach(sub: Any) -> None:
                        help="frames per second of the session's own clock, paced or not (default 5; every frame "
                             "when a person teaches; 0: every frame)")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
+    parser.add_argument("--start", default="countdown", choices=("countdown", "paused", "now"),
+                        help="when a person teaches: how the first episode begins (a 3-second countdown, waiting "
+                             "for Space, or at once); every later episode waits for Space (default countdown)")
     parser.add_argument("--json", action="store_true",
                         help="print one JSON object with the session's results on stdout (the rest goes to stderr)")
     add_teacher_options(parser)
