@@ -29,8 +29,11 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/dashboard.py
 	$(BIN)/python benchmarks/learning.py
 
+# `make reproduce BACKEND=ray` runs on a local Ray; add ADDRESS=auto (or ray://HOST:PORT) for a cluster.
+BACKEND ?= local
+ADDRESS ?=
 reproduce: $(STAMP)
-	$(BIN)/gpc reproduce all --seeds 5
+	$(BIN)/gpc reproduce all --backend $(BACKEND) $(if $(ADDRESS),--address $(ADDRESS))
 
 clean:
 	rm -rf $(VENV) build *.egg-info

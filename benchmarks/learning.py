@@ -1,9 +1,12 @@
 """Learning targets: teach with an oracle, then evaluate the final policy without feedback.
 
-Every cell: 3 training seeds; each final policy is evaluated on 10 fresh seeds; the cell's value is the
-mean over training seeds of the evaluation mean. Runs cells in parallel processes with one BLAS thread each.
+Every cell: 10 training seeds, 100–109 by default (seeds no search has seen: ``gpc tune`` trains on 0 … K−1 and
+evaluates on seeds from 2 000 000); each final policy is evaluated on 10 fresh seeds; the cell's value is the
+mean over training seeds of the evaluation mean, and the table gives every seed's value beside it. Runs cells in
+parallel processes with one BLAS thread each.
 
-    python benchmarks/learning.py [--seeds 3] [--first-seed 0] [--variant tuned|paper] [--jobs 2] [--json]
+    python benchmarks/learning.py [--seeds 10] [--first-seed 100] [--variant tuned|paper] [--preset FILE]
+                                  [--jobs 2] [--json]
     python benchmarks/learning.py --delay    # the reaction-delay cells: credit-assigned GPC and the naive one
 """
 
@@ -73,9 +76,10 @@ def run_delayed(args: tuple) -> dict:
     }
 
 
-def delay_rows(cells: list, seeds: range, variant: str, overrides: dict, jobs: int) -> list[dict]:
-    """Every delay cell, credit-assigned and naive, over the training seeds."""
-    work = [(*c[:5], credit, seed, variant, overrides) for c in cells for credit in (True, False) for seed in seeds]
+def delay_rows(cells: list, seeds: range, setting, jobs: int) -> list[dict]:
+    """Every delay cell, credit-assigned and naive, over the training seeds (``setting(env, learner)``)."""
+    work = [(*c[:5], credit, seed, *setting(c[0], "gpc")) for c in cells for credit in (True, False)
+            for seed in seeds]
     with ProcessPoolExecutor(max_workers=jobs) as pool:
         results = list(pool.map(run_delayed, work))
     rows = []
@@ -116,21 +120,37 @@ def run_one(args: tuple) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=3)
-    parser.add_argument("--first-seed", type=int, default=0, help="training seeds are first-seed, first-seed + 1, …")
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--first-seed", type=int, default=100,
+                        help="training seeds are first-seed, first-seed + 1, … (default 100–109)")
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--variant", default="tuned", choices=("tuned", "paper"))
     parser.add_argument("--only", default="", help="run only cells whose env matches this name")
     parser.add_argument("--set", default="{}", help="JSON of config overrides applied to every cell")
+    parser.add_argument("--preset", default=None, metavar="FILE",
+                        help="a preset file (as gpc tune writes it): its settings for the cells it names, on top of "
+                             "its base variant (--set still applies on top)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     parser.add_argument("--delay", action="store_true",
                         help="run the reaction-delay cells (credit-assigned and naive GPC) instead of the others")
     args = parser.parse_args()
     overrides = json.loads(args.set)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
+    presets = None
+    if args.preset:
+        from gpc.presets import load_preset_file
+
+        presets = load_preset_file(args.preset)
+
+    def setting(env_name: str, learner: str) -> tuple[str, dict]:
+        """The variant and overrides of one cell: the preset file's where it names the cell, then --set."""
+        if presets is None or not presets.overrides(env_name, learner):
+            return args.variant, overrides
+        return presets.base, {**presets.overrides(env_name, learner), **overrides}
+
     if args.delay:
         delayed = [c for c in DELAY_CELLS if not args.only or c[0] == args.only]
-        rows = delay_rows(delayed, seeds, args.variant, overrides, args.jobs)
+        rows = delay_rows(delayed, seeds, setting, args.jobs)
         if args.json:
             print(json.dumps({"variant": args.variant, "delay_rows": rows}))
             return
@@ -142,7 +162,7 @@ def main() -> None:
                   f"{r['eval_return']} | {r['per_seed']} | {r['target']} | {r['met']} | {r['corrections']} |")
         return
     cells = [c for c in CELLS if not args.only or c[0] == args.only]
-    jobs = [(*c[:5], seed, args.variant, overrides) for c in cells for seed in seeds]
+    jobs = [(*c[:5], seed, *setting(c[0], c[1])) for c in cells for seed in seeds]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         results = list(pool.map(run_one, jobs))
     rows = []
@@ -154,20 +174,22 @@ def main() -> None:
         rows.append({
             "env": env_name, "learner": learner, "feedback_rate": rate, "error_rate": error,
             "episodes": episodes, "eval_return": round(value, 1), "per_seed": [round(float(m), 1) for m in means],
+            "sd": round(float(means.std(ddof=1)), 1) if means.size > 1 else None, "worst": round(float(means.min()), 1),
             "target": target, "met": met,
             "corrections": round(float(np.mean([r["corrections"] for r in runs])), 1),
             "seconds": round(float(np.mean([r["seconds"] for r in runs])), 1),
         })
     if args.json:
-        print(json.dumps({"variant": args.variant, "rows": rows}))
+        print(json.dumps({"variant": args.variant, "preset": args.preset, "seeds": list(seeds), "rows": rows}))
         return
-    print(f"| env | γ | e | episodes | eval return (mean of {args.seeds} seeds) | per seed | target | met | "
-          "corrections | s/run |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print(f"| env | γ | e | episodes | eval return (mean ± sd over seeds {seeds.start}–{seeds.stop - 1}) | worst seed "
+          "| per seed | target | met | corrections | s/run |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         target = f"{'all ≥' if r['target'] == 200 and r['env'] == 'cartpole' else '≥'} {r['target']:g}"
-        print(f"| {r['env']} | {r['feedback_rate']} | {r['error_rate']} | {r['episodes']} | {r['eval_return']} | "
-              f"{r['per_seed']} | {target} | {'yes' if r['met'] else 'no'} | {r['corrections']} | {r['seconds']} |")
+        print(f"| {r['env']} | {r['feedback_rate']} | {r['error_rate']} | {r['episodes']} | {r['eval_return']} ± "
+              f"{r['sd']} | {r['worst']} | {r['per_seed']} | {target} | {'yes' if r['met'] else 'no'} | "
+              f"{r['corrections']} | {r['seconds']} |")
 
 
 if __name__ == "__main__":

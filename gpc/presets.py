@@ -6,13 +6,20 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import os
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from gpc.agent import GPCConfig
 from gpc.coach import CoachConfig
 
-__all__ = ["COACH_PRESETS", "GPC_PRESETS", "PAPER_PRESETS", "VARIANTS", "preset"]
+__all__ = ["COACH_PRESETS", "GPC_PRESETS", "PAPER_PRESETS", "VARIANTS", "PresetFile", "PresetFileError",
+           "load_preset_file", "preset", "write_preset_file"]
 
 VARIANTS = ("tuned", "paper")
 
@@ -135,3 +142,135 @@ def preset(env: str, learner: str, variant: str = "tuned") -> Any | None:
         return COACH_PRESETS.get(env)
     table = GPC_PRESETS if variant == "tuned" else PAPER_PRESETS
     return table.get((env, learner))
+
+
+# ------------------------------------------------------------------------------------------ preset files
+class PresetFileError(ValueError):
+    """A preset file that cannot be read or holds a setting its learner does not take (one line)."""
+
+
+_LEARNER_CONFIGS: dict[str, type] = {"gpc": GPCConfig, "gpc-ns": GPCConfig, "coach": CoachConfig}
+
+
+@dataclass(frozen=True)
+class PresetFile:
+    """Settings per (environment, learner) on top of a base variant, as ``gpc tune`` writes them.
+
+    Attributes:
+        base: the variant the settings change ("tuned" or "paper").
+        settings: per (env, learner), the settings that differ from the base (validated, JSON-able).
+        path: where it was read from (None if made in memory).
+    """
+
+    base: str = "tuned"
+    settings: dict[tuple[str, str], dict[str, Any]] = field(default_factory=dict)
+    path: Path | None = None
+
+    def overrides(self, env: str, learner: str) -> dict[str, Any]:
+        """The settings for ``learner`` on ``env`` (empty where the file has none: the base applies)."""
+        return dict(self.settings.get((env, learner), {}))
+
+    def config(self, env: str, learner: str) -> Any | None:
+        """The whole config: the base variant's preset with this file's settings (None if neither has any)."""
+        base = preset(env, learner, self.base)
+        changes = self.overrides(env, learner)
+        if base is None:
+            return _LEARNER_CONFIGS[learner](**changes) if changes and learner != "coach" else None
+        return base.replace(**changes) if changes else base
+
+
+def _check_settings(where: str, learner: str, table: Any) -> dict[str, Any]:
+    if learner not in _LEARNER_CONFIGS:
+        raise PresetFileError(f"{where}: unknown learner {learner!r} (use {', '.join(_LEARNER_CONFIGS)})")
+    if not isinstance(table, dict):
+        raise PresetFileError(f"{where}.{learner} must be a table of settings")
+    fields = {f.name: f for f in dataclasses.fields(_LEARNER_CONFIGS[learner])}
+    out = {}
+    for key, value in table.items():
+        if key not in fields:
+            raise PresetFileError(f"{where}.{learner}: unknown setting {key!r}; known: {', '.join(fields)}")
+        constraint = fields[key].metadata.get("constraint")
+        try:
+            value = constraint.convert(f"{where}.{learner}.{key}", value) if constraint else value
+        except ValueError as exc:
+            raise PresetFileError(str(exc)) from None
+        out[key] = list(value) if isinstance(value, tuple) else value
+    return out
+
+
+def load_preset_file(path: str | Path) -> PresetFile:
+    """Read a preset file (TOML) written by ``gpc tune`` or by hand; every value is checked against its setting.
+
+    The format: an optional top-level ``base = "tuned"`` or ``"paper"`` (default "tuned": the variant the
+    settings change), then one table per environment and learner holding the settings that differ, e.g.::
+
+        base = "paper"
+
+        [pendulum.gpc]
+        human_variance = 1.5
+        policy_weights = [1.0, 1.0, 2.0]
+
+    A learner is built from it as ``make_learner(learner, env, variant=f.base, **f.overrides(env_name,
+    learner))`` (``gpc.registry``), which is what ``gpc teach --preset FILE``, ``gpc reproduce --preset FILE``
+    and ``gpc tune --from FILE`` do. Environments or learners the file does not name keep the base variant.
+
+    Raises:
+        PresetFileError: the file is missing, not TOML, names an unknown learner or setting, or holds a value
+            its setting refuses (one line, naming the table and key).
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        raise PresetFileError(f"cannot read preset file {path}: {exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise PresetFileError(f"preset file {path} is not valid TOML: {exc}") from None
+    base = data.pop("base", "tuned")
+    if base not in VARIANTS:
+        raise PresetFileError(f"{path}: base must be one of {', '.join(VARIANTS)}, got {base!r}")
+    settings: dict[tuple[str, str], dict[str, Any]] = {}
+    for env, learners in data.items():
+        if not isinstance(learners, dict):
+            raise PresetFileError(f"{path}: {env!r} must be a table [{env}.LEARNER] of settings")
+        for learner, table in learners.items():
+            settings[(env, learner)] = _check_settings(f"{path.name}: {env}", learner, table)
+    return PresetFile(base, settings, path)
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        if isinstance(value, float) and not math.isfinite(value):
+            raise PresetFileError(f"a preset value must be finite, got {value!r}")
+        return repr(value)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise PresetFileError(f"cannot write {value!r} to a preset file")
+
+
+def _toml_key(name: str) -> str:
+    return name if re.fullmatch(r"[A-Za-z0-9_-]+", name) else _toml_value(name)
+
+
+def write_preset_file(path: str | Path, presets: PresetFile, comments: list[str] = ()) -> Path:
+    """Write ``presets`` as TOML that ``load_preset_file`` reads back to the same values; atomically.
+
+    Args:
+        path: where to write.
+        presets: the base and the settings per (env, learner).
+        comments: lines written as ``#`` comments at the top (e.g. how the settings were found).
+    """
+    path = Path(path)
+    lines = [f"# {c}" for c in comments]
+    lines += [f"base = {_toml_value(presets.base)}", ""]
+    for (env, learner), table in sorted(presets.settings.items()):
+        lines.append(f"[{_toml_key(env)}.{_toml_key(learner)}]")
+        lines += [f"{name} = {_toml_value(value)}" for name, value in sorted(table.items())]
+        lines.append("")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text("\n".join(lines))
+    tmp.replace(path)
+    return path

@@ -147,3 +147,20 @@ def test_the_command_runs_blas_on_one_thread_and_respects_a_choice():
     env["OPENBLAS_NUM_THREADS"] = "2"
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=60)
     assert out.stdout.strip() == "[2]", out.stderr
+
+
+def test_teach_takes_a_preset_file_and_set_goes_on_top(tmp_path):
+    from gpc.presets import load_preset_file
+
+    preset = tmp_path / "best.toml"
+    preset.write_text('base = "paper"\n\n[pendulum.gpc]\nconstant_rate = 0.07\nthreshold = 0.2\n')
+    assert load_preset_file(preset).overrides("pendulum", "gpc") == {"constant_rate": 0.07, "threshold": 0.2}
+    policy = tmp_path / "p.npz"
+    run = gpc_cli("teach", "pendulum", "--episodes", "1", "--quiet", "--no-record", "--preset", str(preset),
+                  "--set", "threshold=0.3", "--policy-out", str(policy), cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    config = load_learner(policy).config
+    assert config.constant_rate == 0.07 and config.threshold == 0.3  # the file, then --set
+    assert config.human_variance == 0.7  # the base variant is Table II's, not the tuned preset's 1.5
+    bad = gpc_cli("teach", "pendulum", "--preset", str(tmp_path / "missing.toml"), cwd=tmp_path)
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1

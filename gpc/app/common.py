@@ -12,11 +12,13 @@ import signal
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 from types import FrameType
 from typing import Any
 
 from gpc.envs import EnvSpec, UnknownEnvironment, UnsupportedEnvironment, make_env, resolve
 from gpc.learner import PolicyFileError
+from gpc.presets import VARIANTS
 from gpc.protocols import Learner, Teacher
 from gpc.registry import LEARNERS, load_learner, make_learner
 from gpc.settings import SettingError, parse_setting
@@ -177,7 +179,17 @@ def learner_for(args: argparse.Namespace, env: Any, spec: EnvSpec) -> Learner:
         overrides.update({key: parse_setting(config_type, key, raw) for key, raw in args.settings})
         if args.no_alr:
             overrides["adaptive_rate"] = False
-        return make_learner(name, env, variant=args.preset or "tuned", **overrides)
+        variant = args.preset or "tuned"
+        if variant not in VARIANTS:  # a preset file, as `gpc tune` writes it: its settings, then --set
+            from gpc.presets import PresetFileError, load_preset_file
+
+            try:
+                found = load_preset_file(Path(variant))
+            except PresetFileError as exc:
+                raise CLIError(str(exc)) from exc
+            overrides = {**found.overrides(spec.name, name), **overrides}
+            variant = found.base
+        return make_learner(name, env, variant=variant, **overrides)
     except (ValueError, TypeError) as exc:
         raise CLIError(str(exc)) from exc
 

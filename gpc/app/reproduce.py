@@ -6,7 +6,6 @@ The verdicts and their statistics come from ``gpc.app.claims``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -14,7 +13,9 @@ from pathlib import Path
 from typing import Any
 
 from gpc.app import studies as ex
+from gpc.app.backends import BACKENDS, make_backend
 from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, count
+from gpc.presets import PresetFileError, load_preset_file
 from viz.curves import write_curves
 
 __all__ = ["add_reproduce", "cmd_reproduce"]
@@ -34,6 +35,15 @@ def add_reproduce(sub: Any) -> None:
     parser.add_argument("--envs", default="pendulum,cartpole,lunarlander",
                      help="comma-separated environments for the robustness study (default: all three)")
     parser.add_argument("--jobs", type=count, default=None, help="parallel processes (default: the cores there are)")
+    parser.add_argument("--backend", choices=BACKENDS, default="local",
+                        help="local: a process pool on this machine (the default); ray: Ray tasks, on a local Ray or "
+                             "on the cluster at --address (needs pip install 'gpc[ray]')")
+    parser.add_argument("--address", default=None,
+                        help="with --backend ray: the cluster to join (auto, or ray://HOST:PORT); default: start a "
+                             "local Ray with --jobs CPUs")
+    parser.add_argument("--preset", type=Path, default=None, metavar="FILE",
+                        help="a preset file (TOML, as gpc tune writes it): its settings for the envs and learners it "
+                             "names, on top of its base variant")
     parser.add_argument("--out", type=Path, default=None,
                      help="output folder (default recordings/reproduce-<time>/); finished runs there are not rerun")
 
@@ -47,15 +57,25 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     if args.seeds < 1 or (args.episodes is not None and args.episodes < 1):
         raise CLIError("--seeds and --episodes must be at least 1")
     studies = ex.STUDIES if args.study == "all" else (args.study,)
+    jobs = args.jobs or os.cpu_count() or 1
+    backend = make_backend(args.backend, jobs, args.address)  # before any output: a missing Ray is exit 2
+    presets = None
+    if args.preset is not None:
+        try:
+            presets = load_preset_file(args.preset)
+        except PresetFileError as exc:
+            raise CLIError(str(exc)) from None
     out = args.out or Path("recordings") / f"reproduce-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
-    jobs = args.jobs or os.cpu_count() or 1
     runs = [run for study in studies for run in ex.plan(study, args.seeds, args.episodes, envs)]
+    if presets is not None:
+        runs = ex.with_preset(runs, presets)
     started = time.perf_counter()
+    where = backend.describe()
 
     def progress(done: int, total: int, result: dict | None) -> None:
         if result is None:
-            print(f"gpc reproduce: {total} runs, {done} already done in {out}, {jobs} processes", file=sys.stderr)
+            print(f"gpc reproduce: {total} runs, {done} already done in {out}, on {where}", file=sys.stderr)
             return
         run = result["run"]
         case = f" ({run['case']})" if run["case"] else ""
@@ -68,22 +88,19 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     try:
         # SIGINT/SIGTERM: let the running sessions finish, keep them, write what there is, exit 130.
         with StopFlag() as stop:
-            results = ex.run_sweep(runs, out, jobs, progress, stop=stop)
+            results = ex.run_sweep(runs, out, jobs, progress, stop=stop, backend=backend)
             if "active-learning" in studies and not stop():
                 follow = ex.follow_up(runs, results)
-                results.update(ex.run_sweep(follow, out, jobs, progress, stop=stop))
+                if presets is not None:
+                    follow = ex.with_preset(follow, presets)
+                results.update(ex.run_sweep(follow, out, jobs, progress, stop=stop, backend=backend))
         if stop.signal is not None:
             raise KeyboardInterrupt
     except (KeyboardInterrupt, ex.SweepError) as exc:
         interrupted = True
         reason = "interrupted" if isinstance(exc, KeyboardInterrupt) else str(exc)
         print(f"gpc reproduce: {reason}; finished runs are kept and the next call resumes", file=sys.stderr)
-        results = {}
-        for path in (out / "runs").glob("*.json"):
-            try:
-                results[path.stem] = json.loads(path.read_text())
-            except json.JSONDecodeError:
-                continue
+        results = ex.load_results(out)
     seconds = time.perf_counter() - started
     cells = ex.write_outputs(out, results, seconds)
     write_curves(out / "curves.rrd", cells)

@@ -19,20 +19,20 @@ evaluation) is what every run, and the learning benchmark, does.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import json
-import multiprocessing
+import os
 import time
 from collections.abc import Callable, Iterable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from gpc._threads import one_blas_thread
 from gpc.app import claims as claim_table
+from gpc.app.backends import Backend, LocalBackend
 from gpc.envs import make_env
 from gpc.loop import EpisodeRecord, History, Observer, SessionInfo, StepEvent, evaluate, teach
 from gpc.protocols import Action, Feedback, Learner, Teacher
@@ -40,8 +40,8 @@ from gpc.registry import make_learner
 from teachers import FeedbackSchedule, OracleTeacher
 from viz.curves import walking_mean
 
-__all__ = ["STUDIES", "Run", "SessionResult", "SweepError", "oracle_session", "plan", "run_sweep", "summarize_runs",
-           "verdicts",
+__all__ = ["REQUIRED", "STUDIES", "Run", "SessionResult", "SweepError", "load_result", "load_results", "oracle_session",
+           "plan", "run_sweep", "summarize_runs", "verdicts", "with_preset",
            "write_outputs"]
 
 
@@ -167,6 +167,24 @@ def follow_up(runs: list[Run], results: dict[str, dict]) -> list[Run]:
                            overrides=tuple(sorted(settings.items())),
                            feedback_rates=tuple(round(float(x), 6) for x in gamma), preset=r.preset,
                            correction_budget=tuple(int(e["corrections"]) for e in episodes)))
+    return out
+
+
+def with_preset(runs: list[Run], presets: Any) -> list[Run]:
+    """The runs with a preset file's settings (``gpc.presets.PresetFile``) for their env and learner.
+
+    A run the file has settings for uses the file's base variant, with the file's settings under the run's own
+    (a study's fixed settings, such as the ablation's, win); the others are unchanged.
+    """
+    out = []
+    for run in runs:
+        settings = presets.overrides(run.env, run.learner)
+        if not settings:
+            out.append(run)
+            continue
+        merged = {**settings, **dict(run.overrides)}
+        frozen = tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in merged.items()))
+        out.append(dataclasses.replace(run, overrides=frozen, preset=presets.base))
     return out
 
 
@@ -385,14 +403,53 @@ class _MatchedFeedback:
         self.oracle.close()
 
 
+REQUIRED = ("run", "key", "eval_return", "eval_returns", "episodes", "rate_range")
+"""The fields every stored run has; a file without them (e.g. ``{}``) is run again."""
+
+
+def load_result(path: Path, key: str | None = None) -> dict | None:
+    """A stored run's results, or None if the file is unreadable, half-written or malformed (or for another key)."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    if not isinstance(data, dict) or any(k not in data for k in REQUIRED):
+        return None
+    if not isinstance(data["run"], dict) or not isinstance(data["episodes"], list):
+        return None
+    if key is not None and data["key"] != key:
+        return None
+    return data
+
+
+def load_results(out: Path) -> dict[str, dict]:
+    """Every well-formed run stored under ``out/runs`` by key (the malformed ones are skipped)."""
+    results = {}
+    for path in sorted((out / "runs").glob("*.json")):
+        data = load_result(path, path.stem)
+        if data is not None:
+            results[path.stem] = data
+    return results
+
+
 def run_sweep(
     runs: list[Run],
     out: Path,
     jobs: int,
     progress: Callable[[int, int, dict | None], None] | None = None,
     stop: Callable[[], bool] | None = None,
+    backend: Backend | None = None,
 ) -> dict[str, dict]:
-    """Run what is not done yet in ``out/runs``, ``jobs`` at a time; returns every run's results by key."""
+    """Run what is not done yet in ``out/runs``, ``jobs`` at a time; returns every run's results by key.
+
+    Args:
+        runs: the runs of the sweep.
+        out: the sweep's folder; each run's results are stored by this driver as ``out/runs/KEY.json``.
+        jobs: parallel processes of the default backend.
+        progress: called with (done, total, None) before the first run and (done, total, result) after each.
+        stop: checked after each run; True cancels what has not started.
+        backend: where the runs execute (default: a local process pool of ``jobs`` workers).
+    """
     store = out / "runs"
     store.mkdir(parents=True, exist_ok=True)
     results: dict[str, dict] = {}
@@ -400,48 +457,37 @@ def run_sweep(
     for run in runs:
         path = store / f"{run.key}.json"
         if path.is_file():
-            try:
-                results[run.key] = json.loads(path.read_text())
+            data = load_result(path, run.key)
+            if data is not None:
+                results[run.key] = data
                 continue
-            except json.JSONDecodeError:
-                path.unlink()  # a half-written file from an interrupted sweep: run it again
+            path.unlink()  # half-written or malformed (e.g. ``{}``): run it again
         todo.append(run)
     done = len(runs) - len(todo)
     if progress:
         progress(done, len(runs), None)
     if not todo:
         return results
-    # Spawned workers inherit one BLAS thread each: on 2 cores, oversubscription costs many times over.
-    one_blas_thread(force=True)
-    context = multiprocessing.get_context("spawn")
     # Long runs first, so that the last minutes are not spent waiting on one Lunar Lander run.
     todo.sort(key=lambda r: -(r.episodes * {"lunarlander": 10, "pendulum": 2}.get(r.env, 1)))
     failures: list[str] = []
-    with ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=context) as pool:
-        futures = {pool.submit(execute, run): run for run in todo}
-        try:
-            for future in as_completed(futures):
-                run = futures[future]
-                try:
-                    result = future.result()
-                except Exception as exc:  # one broken run must not lose the others: report, go on
-                    failures.append(f"{run.key}: {type(exc).__name__}: {exc}")
-                    continue
-                tmp = store / f"{run.key}.json.tmp"
-                tmp.write_text(json.dumps(result))
-                tmp.replace(store / f"{run.key}.json")
-                results[run.key] = result
-                done += 1
-                if progress:
-                    progress(done, len(runs), result)
-                if stop and stop():
-                    for f in futures:
-                        f.cancel()
-                    break
-        except KeyboardInterrupt:
-            for f in futures:
-                f.cancel()
-            raise
+    outcomes = (backend or LocalBackend(jobs)).map_unordered(execute, todo)
+    try:
+        for run, result, error in outcomes:
+            if error is not None:  # one broken run must not lose the others: report, go on
+                failures.append(f"{run.key}: {type(error).__name__}: {error}")
+                continue
+            tmp = store / f"{run.key}.json.{os.getpid()}.tmp"
+            tmp.write_text(json.dumps(result))
+            tmp.replace(store / f"{run.key}.json")
+            results[run.key] = result
+            done += 1
+            if progress:
+                progress(done, len(runs), result)
+            if stop and stop():
+                break
+    finally:
+        outcomes.close()  # cancels what has not finished
     if failures:
         raise SweepError(f"{len(failures)} of {len(todo)} runs failed (the rest are stored in {store}): "
                          + "; ".join(failures[:3]))

@@ -95,8 +95,9 @@ def add_teach(sub: Any) -> None:
                        help="switch the adaptive learning rate off: every correction moves the action by the "
                             "fixed rate r_c (setting fixed_rate); not to be confused with constant_rate c_r, the "
                             "floor added to σ_p + σ_h by the adaptive rate")
-    parser.add_argument("--preset", default=None, choices=("tuned", "paper"),
-                       help="tuned presets (the default) or the paper's Table II values")
+    parser.add_argument("--preset", default=None, metavar="tuned|paper|FILE",
+                       help="tuned presets (the default), the paper's Table II values, or a preset file (TOML) as "
+                            "`gpc tune` writes it")
     parser.add_argument("--set", dest="settings", type=setting_pair, action="append", default=[], metavar="KEY=VALUE",
                        help="override a learner setting, e.g. --set constant_rate=0.1 (repeatable; booleans are "
                             "true/false/1/0; --help-settings lists them)")

@@ -1,0 +1,173 @@
+"""Where the runs of a sweep execute: a local process pool (the default) or Ray (a local Ray, or a cluster).
+
+A backend maps a function over items and yields each (item, result, error) as it finishes, in any order;
+the driver (``gpc.app.studies.run_sweep``) stores every result itself, so the files a sweep leaves do not
+depend on the backend. The runs are seeded, so a run's result is the same whichever backend ran it.
+
+- ``LocalBackend``: a spawned ``ProcessPoolExecutor``. Its workers watch their parent and exit when it is
+  gone, so a SIGKILL of the driver leaves no worker blocked on a pipe.
+- ``RayBackend``: Ray tasks of one CPU each. Without an address it starts a local Ray (``jobs`` CPUs, no
+  dashboard) and stops it afterwards; with ``--address auto`` or ``ray://HOST:PORT`` it joins a running
+  cluster, whose nodes must have this package installed. Ray is an optional extra (``pip install
+  'gpc[ray]'``); ``require_ray`` says so in one line when it is missing.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from typing import Any
+
+from gpc._threads import BLAS_VARIABLES, one_blas_thread
+from gpc.app.common import CLIError
+
+__all__ = ["BACKENDS", "INSTALL_RAY", "Backend", "LocalBackend", "RayBackend", "make_backend", "require_ray"]
+
+BACKENDS = ("local", "ray")
+INSTALL_RAY = "--backend ray needs Ray: pip install 'gpc[ray]' (from a checkout: pip install -e '.[ray]')"
+
+Outcome = tuple[Any, Any, BaseException | None]
+"""What a backend yields per item: the item, its result (None on failure) and the error (None on success)."""
+
+
+def require_ray() -> Any:
+    """The ``ray`` module, or a ``CLIError`` saying how to install it."""
+    try:
+        import ray
+    except ImportError:
+        raise CLIError(INSTALL_RAY) from None
+    return ray
+
+
+def _watch_parent(parent: int, interval: float = 0.5) -> None:
+    """In a worker: exit as soon as the process that started the pool is gone (reparented)."""
+
+    def watch() -> None:
+        while True:
+            if os.getppid() != parent:
+                os._exit(1)
+            time.sleep(interval)
+
+    threading.Thread(target=watch, name="watch-parent", daemon=True).start()
+
+
+class Backend:
+    """Runs a function over items in parallel; subclasses say where."""
+
+    name = ""
+
+    def map_unordered(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Outcome]:
+        """Yield (item, result, error) per item as each finishes; closing the iterator cancels what is left."""
+        raise NotImplementedError  # pragma: no cover - every backend overrides it
+
+    def describe(self) -> str:
+        """A few words for progress lines, e.g. "2 processes"."""
+        raise NotImplementedError  # pragma: no cover - every backend overrides it
+
+
+class LocalBackend(Backend):
+    """A spawned process pool of ``jobs`` workers with one BLAS thread each (the default backend)."""
+
+    name = "local"
+
+    def __init__(self, jobs: int) -> None:
+        self.jobs = max(1, int(jobs))
+
+    def describe(self) -> str:
+        """E.g. "2 processes"."""
+        return f"{self.jobs} process{'es' if self.jobs != 1 else ''}"
+
+    def map_unordered(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Outcome]:
+        """The items as pool tasks; leaving early cancels the queued ones and waits for the running ones."""
+        import multiprocessing
+
+        # Spawned workers inherit one BLAS thread each: on 2 cores, oversubscription costs many times over.
+        one_blas_thread(force=True)
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=self.jobs, mp_context=context, initializer=_watch_parent,
+                                 initargs=(os.getpid(),)) as pool:
+            futures = {pool.submit(fn, item): item for item in items}
+            try:
+                for future in as_completed(futures):
+                    error = future.exception()
+                    yield futures[future], None if error else future.result(), error
+            finally:
+                for future in futures:
+                    future.cancel()
+
+
+class RayBackend(Backend):
+    """Ray tasks of one CPU each, on a local Ray (``address`` None) or on the cluster at ``address``.
+
+    Args:
+        jobs: the CPUs of the local Ray (ignored on a cluster, which offers what its nodes have).
+        address: None for a local Ray started here; ``auto`` or ``ray://HOST:PORT`` for a running cluster.
+    """
+
+    name = "ray"
+
+    def __init__(self, jobs: int, address: str | None = None) -> None:
+        self.ray = require_ray()
+        self.jobs = max(1, int(jobs))
+        self.address = address
+
+    def describe(self) -> str:
+        """E.g. "a local Ray of 2 CPUs" or "the Ray cluster at auto"."""
+        return f"the Ray cluster at {self.address}" if self.address else f"a local Ray of {self.jobs} CPUs"
+
+    def start(self) -> bool:
+        """Connect to (or start) Ray unless already connected; True if this call did (and should shut it down)."""
+        ray = self.ray
+        if ray.is_initialized():
+            return False
+        env = {"env_vars": {var: "1" for var in BLAS_VARIABLES}}
+        try:
+            if self.address:
+                ray.init(address=self.address, runtime_env=env, log_to_driver=False, logging_level="error")
+            else:
+                ray.init(num_cpus=self.jobs, include_dashboard=False, runtime_env=env, log_to_driver=False,
+                         logging_level="error", object_store_memory=256 * 1024 * 1024)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            where = f"at {self.address}" if self.address else "locally"
+            raise CLIError(f"could not start or reach Ray {where}: {str(exc).splitlines()[0]}") from exc
+        return True
+
+    def map_unordered(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Outcome]:
+        """The items as Ray tasks; leaving early cancels every task not yet finished."""
+        ray = self.ray
+        started = self.start()
+        try:
+            task = ray.remote(num_cpus=1, max_retries=0)(fn)
+            refs = {task.remote(item): item for item in items}
+            pending = list(refs)
+            try:
+                while pending:
+                    ready, pending = ray.wait(pending, num_returns=1)
+                    for ref in ready:
+                        try:
+                            yield refs[ref], ray.get(ref), None
+                        except ray.exceptions.RayTaskError as exc:  # the function's own error, as a pool gives it
+                            cause = exc.cause if isinstance(exc.cause, BaseException) else exc
+                            yield refs[ref], None, cause
+                        except ray.exceptions.RayError as exc:  # a lost worker or node
+                            yield refs[ref], None, exc
+            finally:
+                for ref in pending:
+                    ray.cancel(ref, force=True)
+        finally:
+            if started:
+                ray.shutdown()
+
+
+def make_backend(name: str, jobs: int, address: str | None = None) -> Backend:
+    """The backend called ``name`` ("local" or "ray"); ``address`` only with Ray."""
+    if name == "local":
+        if address:
+            raise CLIError("--address needs --backend ray")
+        return LocalBackend(jobs)
+    if name == "ray":
+        return RayBackend(jobs, address)
+    raise CLIError(f"unknown backend {name!r}: use {' or '.join(BACKENDS)}")

@@ -1,0 +1,177 @@
+"""`gpc tune`: search spaces from the declared settings, preset files, the local and Ray searches, resuming."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from gpc.agent import GPCConfig
+from gpc.app import studies as ex
+from gpc.app import tune
+from gpc.app.cli import main
+from gpc.presets import PAPER_PRESETS, PresetFile, PresetFileError, load_preset_file, preset, write_preset_file
+
+# A tiny task: 2 Cart-Pole episodes per session, 2 sessions per trial.
+TINY = ["--episodes", "2", "--seeds", "2", "--eval-episodes", "1"]
+
+
+def test_the_space_follows_the_declared_ranges() -> None:
+    task = tune.Task("pendulum", "gpc", 0.05, 0.2, 2, 2, base="paper")
+    dims, start = tune.search_space(task)
+    by_name = {d.name: d for d in dims}
+    fields = {f.name: f.metadata["constraint"] for f in dataclasses.fields(GPCConfig)}
+    paper = PAPER_PRESETS[("pendulum", "gpc")]
+    # Variances and length-scales (declared log, unbounded): DECADE either side of Table II's value.
+    for name in ("policy_variance", "policy_lengthscale", "human_variance", "human_lengthscale"):
+        assert fields[name].log and by_name[name].log
+        assert by_name[name].low == pytest.approx(getattr(paper, name) / tune.DECADE)
+        assert by_name[name].high == pytest.approx(getattr(paper, name) * tune.DECADE)
+    # The GPC-CS weights (Pendulum has 3 states), on a log scale; ν from its choices; c_r from RANGES.
+    assert [n for n in by_name if n.startswith("policy_weights")] == [f"policy_weights[{i}]" for i in range(3)]
+    assert all(by_name[f"policy_weights[{i}]"].log for i in range(3))
+    assert by_name["policy_nu"].choices == tune.NU_CHOICES
+    assert (by_name["constant_rate"].low, by_name["constant_rate"].high) == tune.RANGES[("gpc", "constant_rate")][:2]
+    # Every point of the space is a config the settings accept, and the start is Table II's row.
+    assert start["policy_variance"] == paper.policy_variance and start["policy_nu"] == paper.policy_nu
+    for pick in (lambda d: d.choices[0] if d.choices else d.low, lambda d: d.choices[-1] if d.choices else d.high):
+        settings = task.settings({d.name: pick(d) for d in dims})
+        config = paper.replace(**settings)
+        assert config.human_weights == (*config.policy_weights, 1.0)  # tied, as in every preset
+        assert config.policy_noise / config.policy_variance ** 0.5 == pytest.approx(0.01)  # follows its variance
+    # GPC-NS searches no weights; COACH its own rates.
+    ns = {d.name for d in tune.search_space(tune.Task("pendulum", "gpc-ns", 0.05, 0.0, 2, 2))[0]}
+    assert not any(n.startswith("policy_weights") for n in ns) and "human_variance" in ns
+    coach = {d.name for d in tune.search_space(tune.Task("cartpole", "coach", 0.05, 0.0, 2, 2))[0]}
+    assert coach == {"width", "error_magnitude", "human_rate", "constant_rate"}
+
+
+def test_preset_files_round_trip_and_refuse_bad_values(tmp_path: Path) -> None:
+    table = {("pendulum", "gpc"): {"human_variance": 1.5, "policy_weights": [1.0, 1.0, 2.0], "sparsify": False},
+             ("cartpole", "coach"): {"width": 0.4}}
+    path = write_preset_file(tmp_path / "p.toml", PresetFile("paper", table), ["a comment"])
+    back = load_preset_file(path)
+    assert back.base == "paper" and back.settings == table
+    assert back.config("pendulum", "gpc") == PAPER_PRESETS[("pendulum", "gpc")].replace(
+        human_variance=1.5, policy_weights=(1.0, 1.0, 2.0), sparsify=False)
+    assert back.config("lunarlander", "gpc") == preset("lunarlander", "gpc", "paper")  # not named: the base
+    bad = {"[pendulum.gpc]\nhuman_variance = -1\n": "human_variance",
+           "[pendulum.gpc]\nno_such = 1\n": "unknown setting",
+           "[pendulum.gcp]\nhuman_variance = 1\n": "unknown learner",
+           'base = "best"\n': "base must be",
+           "[pendulum.gpc\n": "not valid TOML"}
+    for text, message in bad.items():
+        (tmp_path / "bad.toml").write_text(text)
+        with pytest.raises(PresetFileError, match=message):
+            load_preset_file(tmp_path / "bad.toml")
+    with pytest.raises(PresetFileError, match="cannot read"):
+        load_preset_file(tmp_path / "missing.toml")
+
+
+def test_tune_writes_a_preset_a_table_and_a_recording_and_resumes(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "search"
+    assert main(["tune", "cartpole", "--from", "paper", "--trials", "4", *TINY, "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert captured.err.count("  trial ") == 4  # a progress line per finished trial
+    first = (out / "trials.jsonl").read_text().splitlines()
+    assert len(first) == 4
+    records = tune.read_trials(out)
+    start = tune.search_space(tune.Task("cartpole", "gpc", 0.05, 0.0, 2, 2, 1, "paper"))[1]
+    assert records[0]["params"] == start  # the first trial is the starting point
+    best = tune.best_trial(records)
+    assert best is not None
+    assert best["objective"] == max(r["objective"] for r in records if r["state"] == "complete")
+    rows = (out / "trials.csv").read_text().splitlines()
+    assert len(rows) == 5 and rows[0].startswith("trial,state,objective")
+    assert (out / "tune.rrd").stat().st_size > 0
+    found = load_preset_file(out / "best.toml")
+    assert found.base == "paper" and found.overrides("cartpole", "gpc") == tune.Task(
+        "cartpole", "gpc", 0.05, 0.0, 2, 2, 1, "paper").settings(best["params"])
+
+    # The same folder resumes: the finished trials stay, two more are added.
+    assert main(["tune", "cartpole", "--from", "paper", "--trials", "6", *TINY, "--out", str(out)]) == 0
+    assert "4 of 6 trials already" in capsys.readouterr().err
+    again = (out / "trials.jsonl").read_text().splitlines()
+    assert again[:4] == first and len(again) == 6
+
+    # Another task in the same folder is refused; the preset is accepted by --from and by reproduce --preset.
+    assert main(["tune", "cartpole", "--from", "paper", "--trials", "6", "--episodes", "3", "--out", str(out)]) == 2
+    assert "holds a search of another task" in capsys.readouterr().err
+    assert main(["tune", "cartpole", "--from", str(out / "best.toml"), "--trials", "1", *TINY,
+                 "--out", str(tmp_path / "from-file")]) == 0
+    assert tune.read_trials(tmp_path / "from-file")[0]["params"] == pytest.approx(best["params"])
+    capsys.readouterr()
+    sweep = tmp_path / "sweep"
+    assert main(["reproduce", "robustness", "--envs", "cartpole", "--seeds", "1", "--episodes", "1", "--jobs", "2",
+                 "--preset", str(out / "best.toml"), "--out", str(sweep)]) == 0
+    stored = ex.load_results(sweep)
+    gpc_runs = [r["run"] for r in stored.values() if r["run"]["learner"] == "gpc"]
+    assert gpc_runs and all(r["preset"] == "paper" for r in gpc_runs)
+    assert all(dict(map(tuple, r["overrides"]))["policy_variance"] == pytest.approx(
+        found.overrides("cartpole", "gpc")["policy_variance"]) for r in gpc_runs)
+
+
+def test_bad_tune_input_is_one_line_and_exit_2(tmp_path: Path, capsys) -> None:
+    for argv, message in ((["tune", "cartpole", "--from", str(tmp_path / "none.toml")], "cannot read"),
+                          (["tune", "nosuchenv"], "nosuchenv"),
+                          (["tune", "cartpole", "--time-budget", "-1"], "--time-budget"),
+                          (["tune", "cartpole", "--address", "auto"], "--address needs --backend ray")):
+        assert main([*argv, "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0]
+
+
+def test_without_optuna_the_local_search_is_a_seeded_random_search(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "optuna", None)
+    task = tune.Task("cartpole", "gpc", 0.05, 0.0, 2, 2, 1, "paper")
+    dims, start = tune.search_space(task)
+    found: list[dict] = []
+    name = tune.search_local(task, dims, start, [], 3, float("inf"), lambda: False, found.append)
+    assert name == "random" and len(found) == 3 and found[0]["params"] == start
+    assert all(d.low <= r["params"][d.name] <= d.high for r in found for d in dims if not d.choices)
+    again: list[dict] = []
+    tune.search_local(task, dims, start, [], 3, float("inf"), lambda: False, again.append)
+    assert [r["params"] for r in again] == [r["params"] for r in found]  # seeded
+    assert [r["objective"] for r in again] == [r["objective"] for r in found]  # and the trials are seeded too
+
+
+def test_ctrl_c_keeps_the_finished_trials(tmp_path: Path) -> None:
+    out = tmp_path / "search"
+    proc = subprocess.Popen([sys.executable, "-m", "gpc", "tune", "pendulum", "--trials", "50", "--episodes", "3",
+                             "--seeds", "2", "--eval-episodes", "1", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and len(tune.read_trials(out)) < 2:
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err[-2000:]
+    assert "Traceback" not in err and "resumes" in err
+    records = tune.read_trials(out)
+    assert 2 <= len(records) < 50
+    assert (out / "best.toml").is_file() and len((out / "trials.csv").read_text().splitlines()) == len(records) + 1
+    assert json.loads((out / "tune.json").read_text())["env"] == "pendulum"
+
+
+def test_the_ray_search_runs_through_ray_tune(tmp_path: Path) -> None:
+    pytest.importorskip("ray.tune")
+    pytest.importorskip("optuna")
+    out = tmp_path / "search"
+    done = subprocess.run([sys.executable, "-m", "gpc", "tune", "cartpole", "--from", "paper", "--backend", "ray",
+                           "--jobs", "2", "--trials", "3", *TINY, "--out", str(out)], capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    records = tune.read_trials(out)
+    assert len(records) == 3 and done.stderr.count("  trial ") == 3
+    start = tune.search_space(tune.Task("cartpole", "gpc", 0.05, 0.0, 2, 2, 1, "paper"))[1]
+    first = next(r for r in records if r["params"] == pytest.approx(start))
+    local = tune.run_trial(tune.Task("cartpole", "gpc", 0.05, 0.0, 2, 2, 1, "paper"), start)
+    # A trial's result does not depend on the backend.
+    assert first["per_seed"] == pytest.approx(local["per_seed"][:len(first["per_seed"])])
+    assert load_preset_file(out / "best.toml").base == "paper"
