@@ -157,6 +157,9 @@ def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options
     # Ctrl-C reaches the whole process group: the loop's process handles it and ends the session, and the
     # worker must go on to write what the session sent until then.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # The loop comes first: where the two compete for a core (the worker's Rerun threads, a busy machine), the
+    # scheduler gives the loop its time and the worker what is left.
+    os.nice(10)
     # The fork inherited the queue's writing end too; closed here, a parent that dies (even mid-message) leaves
     # the pipe with no writer, so reading it ends (EOFError) instead of waiting forever.
     inbox._writer.close()
@@ -230,7 +233,12 @@ def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options
                         pending.clear()
             elif kind == "episode_end":
                 dashboard.skip_maps = False
+                drawn = dashboard.map_states
                 dashboard.on_episode_end(message[1])
+                if dashboard.map_states != drawn and pending:
+                    now = time.perf_counter()
+                    latencies.extend(now - t for t in pending)
+                    pending.clear()
                 log.on_episode_end(message[1])
                 history.episodes.append(message[1])
     finally:
