@@ -164,3 +164,33 @@ def test_teach_takes_a_preset_file_and_set_goes_on_top(tmp_path):
     assert config.human_variance == 0.7  # the base variant is Table II's, not the tuned preset's 1.5
     bad = gpc_cli("teach", "pendulum", "--preset", str(tmp_path / "missing.toml"), cwd=tmp_path)
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_help_settings_lists_every_setting_with_its_meaning_and_preset_values(tmp_path):
+    from gpc.agent import GPCConfig
+
+    run = gpc_cli("teach", "pendulum", "--help-settings", cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    text = run.stdout + run.stderr
+    import dataclasses
+
+    for f in dataclasses.fields(GPCConfig):
+        assert f.name in text, f.name
+    assert "fixed_rate" in text and "constant_rate" in text and "1.5" in text  # the pendulum preset's c_h
+
+
+def test_evaluate_can_record_a_saved_policy_flying(tmp_path):
+    policy = tmp_path / "p.npz"
+    assert gpc_cli("teach", "pendulum", "--episodes", "1", "--quiet", "--no-record", "--policy-out", str(policy),
+                   cwd=tmp_path).returncode == 0
+    recording = tmp_path / "watch.rrd"
+    run = gpc_cli("evaluate", str(policy), "--episodes", "2", "--save", str(recording), "--viewer", "none",
+                  cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    verify = subprocess.run([RERUN, "rrd", "verify", str(recording)], capture_output=True, text=True, timeout=60)
+    assert verify.returncode == 0, verify.stderr
+    from viz.inspect import summarize
+
+    summary = summarize(recording)
+    assert summary["episodes"] == 2 and summary["corrections"] == 0
+    assert summary["entities"]["/env/frame"]["rows"] > 0

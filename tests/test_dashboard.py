@@ -348,3 +348,57 @@ def test_a_mixed_session_records_whose_corrections_they_were(tmp_path):
     person = sum(src == "person" for c in history.corrections for src in c.sources)
     _, values = read_scalars(path, "curves/corrections_by/person")
     assert 0 < values.sum() <= person
+
+
+def test_sigterm_to_screenshot_leaves_no_viewer_behind(tmp_path):
+    import shutil
+    import signal
+    import time
+
+    if not Path("/usr/share/vulkan/icd.d").exists() and not shutil.which("vulkaninfo"):
+        pytest.skip("no Vulkan driver (mesa-vulkan-drivers) for the headless viewer")
+    path, _, _ = record(tmp_path, episodes=1, rate=0.3)
+
+    def viewers() -> set[str]:
+        found = subprocess.run(["pgrep", "-f", "rerun_cli/rerun --headless"], capture_output=True, text=True)
+        return set(found.stdout.split())
+
+    before = viewers()
+    proc = subprocess.Popen([sys.executable, "-m", "gpc", "screenshot", str(path), "--out", str(tmp_path / "s")],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    started = set()
+    while time.monotonic() < deadline and not started:
+        time.sleep(0.2)
+        started = viewers() - before
+    assert started, "the headless viewer did not start"
+    proc.send_signal(signal.SIGTERM)
+    err = proc.communicate(timeout=60)[1]
+    assert proc.returncode == 2 and "Traceback" not in err, err
+    deadline = time.monotonic() + 15
+    while time.monotonic() < deadline and started & viewers():
+        time.sleep(0.2)
+    assert not started & viewers(), "the headless viewer was left running"
+
+
+def test_the_active_learning_cue_shows_when_the_learner_asks(tmp_path):
+    import dataclasses
+
+    from gpc.loop import SessionInfo, StepEvent
+
+    env = gpc.make_env("pendulum", render_mode="rgb_array")
+    learner = gpc.make_learner("gpc", env)
+    path = tmp_path / "cue.rrd"
+    dashboard = recording_to(path, learner, cue_threshold=0.5)
+    dashboard.on_session_start(SessionInfo(env, learner, None, 1, 0))
+    state, _ = env.reset(seed=0)
+    dashboard.on_episode_start(0, state)
+    action = learner.act(state)
+    asks = [0.9, 0.95, 0.2, 0.1, 0.7]  # on, (still on), off, (still off), on
+    for t, q in enumerate(asks):
+        event = StepEvent(0, t, t, state, dataclasses.replace(action, query_probability=np.array([q])),
+                          np.zeros(1, dtype=int), None, 0.0, state, t == len(asks) - 1)
+        dashboard.on_step(event)
+    dashboard.close()
+    env.close()
+    assert summarize(path)["entities"]["/env/cue"]["rows"] == 3

@@ -48,6 +48,8 @@ class RerunDashboard(Observer):
         teacher_label: who teaches, for the explanation panel.
         keys_text: the key map, shown in a panel when a person teaches.
         blind: say nothing that names the learner or its algorithm (a study's participant).
+        cue_threshold: with active learning and a person, show "feedback wanted" over the environment's frame
+            while the learner's largest query probability (eq. 9) is at least this (None: no cue).
     """
 
     def __init__(
@@ -61,6 +63,7 @@ class RerunDashboard(Observer):
         teacher_label: str = "",
         keys_text: str = "",
         blind: bool = False,
+        cue_threshold: float | None = None,
     ) -> None:
         if map_size < 4 or frame_every < 1 or map_every < 1:
             raise ValueError("map_size must be ≥ 4, frame_every ≥ 1 and map_every ≥ 1")
@@ -73,6 +76,8 @@ class RerunDashboard(Observer):
         self.keys_text = keys_text
         self.teacher_label = teacher_label
         self.blind = bool(blind)
+        self.cue_threshold = cue_threshold
+        self._cue_on = False
         # Set by a live worker that has fallen behind the loop: due map states are skipped (the next one drawn
         # shows every correction so far), never steps or corrections.
         self.skip_maps = False
@@ -143,6 +148,8 @@ class RerunDashboard(Observer):
         q = event.action.query_probability
         if math.isfinite(q.sum()):
             self._query.append((event.step, event.episode, time.perf_counter() - self._started, q))
+            if self.cue_threshold is not None and (float(q.max()) >= self.cue_threshold) != self._cue_on:
+                self.log_cue(not self._cue_on)
         if event.update is not None:
             for who in event.sources:
                 if who:
@@ -302,6 +309,16 @@ class RerunDashboard(Observer):
         held = [f"{labels[i]} = {grid.base[i]:.2f}" for i in range(self._maps.view_dim) if i not in grid.dims]
         self.rec.log("maps/slice", rr.TextDocument("The maps hold " + ", ".join(held)
                                                    + " (re-centred on the last episode's corrections)."))
+
+    def log_cue(self, on: bool) -> None:
+        """The active-learning cue over the frame: the learner asks for feedback here (logged when it changes)."""
+        self._cue_on = on
+        self._stamp()
+        if on:
+            self.rec.log("env/cue", rr.Points2D([(12.0, 14.0)], labels=["feedback wanted"], colors=[MINUS],
+                                                radii=6.0, show_labels=True))
+        else:
+            self.rec.log("env/cue", rr.Clear(recursive=False))
 
     def log_frame(self, event: StepEvent) -> None:
         """The env's rendered frame, JPEG-compressed, every ``frame_every`` steps of the session."""

@@ -48,6 +48,7 @@ class DashboardOptions:
         keys_text: the key map for a person.
         live: paced in real time: skip map states while behind instead of keeping every one.
         blind: the explanation panel names neither the learner nor its algorithm (a study's participant).
+        cue_threshold: show "feedback wanted" over the frame while the query probability is at least this.
         replica_out: save the worker's replica of the learner here at the end (a check that it equals the
             learner), or None.
         stats_out: write the worker's measurements here as JSON at the end (each correction's delay until a
@@ -64,6 +65,7 @@ class DashboardOptions:
     keys_text: str = ""
     live: bool = False
     blind: bool = False
+    cue_threshold: float | None = None
     replica_out: Any = None
     stats_out: Any = None
 
@@ -174,7 +176,8 @@ def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options
     rec = open_stream(Sinks(options.save, options.viewer, options.grpc_url), blueprint)
     dashboard = RerunDashboard(spec, rec, map_size=options.map_size, map_every=options.map_every,
                                frame_every=options.frame_every, teacher_label=options.teacher_label,
-                               keys_text=options.keys_text, blind=options.blind)
+                               keys_text=options.keys_text, blind=options.blind,
+                               cue_threshold=options.cue_threshold)
 
     class _Teacher:  # what the explanation panel reads of the session's teacher
         control = None

@@ -21,12 +21,25 @@ __all__ = ["SCREENSHOT_VIEWS", "add_inspect", "add_screenshot", "cmd_inspect", "
 def add_screenshot(sub: Any) -> None:
     """The ``screenshot`` subcommand's arguments."""
     parser = sub.add_parser("screenshot", help="save PNGs of a recording as the viewer shows it",
-                          description="Open a recording in Rerun's headless viewer at its last step and save PNGs of "
-                                      "the whole dashboard and of its maps (needs a Vulkan driver; on Debian "
-                                      "mesa-vulkan-drivers renders on the CPU).")
+                          description="Open a recording in Rerun's headless viewer and save PNGs of the whole "
+                                      "dashboard (one per tab of maps) and of every view, each named after its "
+                                      "title (needs a Vulkan driver; on Debian mesa-vulkan-drivers renders on the "
+                                      "CPU).")
     parser.add_argument("recording", type=Path, metavar="RECORDING.rrd")
     parser.add_argument("--out", type=Path, default=Path("screenshots"), help="output folder (default screenshots/)")
     parser.add_argument("--size", default="1600x1000", help="the viewer's window size (default 1600x1000)")
+    parser.add_argument("--at", type=_fraction, default=1.0, metavar="FRACTION",
+                        help="where on the step timeline, as a fraction of the session (default 1: its end)")
+
+
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a fraction from 0 to 1, got {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a fraction from 0 to 1, got {value}")
+    return value
 
 
 def add_inspect(sub: Any) -> None:
@@ -92,7 +105,8 @@ def cmd_screenshot(args: argparse.Namespace) -> int:
     """``gpc screenshot``."""
     try:
         summarize(args.recording)  # a clear error for a missing or damaged file before starting a viewer
-        saved = capture(args.recording, args.out, SCREENSHOT_VIEWS, window_size=args.size, optional=True)
+        saved = capture(args.recording, args.out, SCREENSHOT_VIEWS, window_size=args.size, optional=True,
+                        at=args.at, progress=lambda text: print(f"gpc screenshot: {text}…", file=sys.stderr))
     except (RecordingError, ScreenshotError) as exc:
         raise CLIError(str(exc)) from exc
     for name, path in saved.items():
@@ -100,8 +114,12 @@ def cmd_screenshot(args: argparse.Namespace) -> int:
     return 0
 
 
+# Short names for the maps the README shows (of the first action dimension); every view is saved as well,
+# named after its title.
 SCREENSHOT_VIEWS = {
     "policy": "policy P(s)",
+    "policy_uncertainty": "policy uncertainty σ_p(s)",
+    "human_uncertainty": "human-model uncertainty σ_h(s, P(s))",
     "learning_rate": "learning rate r(s)",
-    "human_uncertainty": "σ_h over state × action",
+    "human_state_action": "σ_h over state × action",
 }

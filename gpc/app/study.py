@@ -524,7 +524,8 @@ def _run_one(protocol: Protocol, run: StudyRun, total: int, participant: str, fo
                 save=recording, viewer=viewer, map_size=args.map_size, map_every=1 if person else 5,
                 frame_every=1 if person else max(1, round(float(env.metadata.get("render_fps") or 30) / 5)),
                 teacher_label="person" if person is not None else "simulated teacher (oracle)",
-                keys_text=keys_text, live=fps is not None, blind=True))
+                keys_text=keys_text, live=fps is not None, blind=True,
+                cue_threshold=protocol.cue_threshold if protocol.active_learning and person is not None else None))
             observers.append(dashboard)
         if person is not None:
             person.start.new_run(f"run {run.index + 1} of {total} · ", protocol.episodes)

@@ -276,6 +276,9 @@ def _dashboard(spec: Any, env: Any, sinks: Any, args: argparse.Namespace, keys_t
         teacher_label=label or {"keyboard": "person", "mixed": "oracle (and a person)"}.get(
             teacher, "simulated teacher (oracle)"),
         keys_text=keys_text, live=paced,
+        # Active learning with a person: the frame says when the learner asks for feedback (the paper's open
+        # question is whether people answer such asks).
+        cue_threshold=0.5 if person and getattr(args, "active_learning", False) else None,
     )
     return BackgroundDashboard(spec, options)
 
