@@ -175,12 +175,13 @@ def capture(
 
 
 def _tab_pages(client: object):
-    """Show each page of the maps' tabs in turn (yielding its name); a layout without tabs is one page."""
+    """Show each page of the main tabs in turn (yielding its name); a layout without tabs is one page."""
     info = client.get_blueprint()
     blueprint = info.blueprint if hasattr(info, "blueprint") else {}
     tabs = [(path, entry["ContainerBlueprint"]) for path, entry in blueprint.items()
-            if "ContainerBlueprint" in entry and entry["ContainerBlueprint"].get("container_kind") == "Tabs"
-            and entry["ContainerBlueprint"].get("display_name") == "maps"]
+            if "ContainerBlueprint" in entry and entry["ContainerBlueprint"].get("container_kind") == "Tabs"]
+    # The dashboard's tab per action dimension ("maps"), else the layout's largest tabs (a study per tab).
+    tabs.sort(key=lambda item: (item[1].get("display_name") != "maps", -len(item[1].get("contents", []))))
     if not tabs:
         yield ""
         return
