@@ -34,6 +34,7 @@ __all__ = [
     "oracle_for",
     "plural",
     "probability",
+    "ranged",
     "resolve_env",
     "setting_pair",
     "teacher_for",
@@ -57,6 +58,21 @@ def probability(text: str) -> float:
     if not 0.0 <= value <= 1.0 or math.isnan(value):
         raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text}")
     return value
+
+
+def ranged(kind: type, low: float, high: float, what: str) -> Any:
+    """An argument type: a ``kind`` (int or float) from ``low`` to ``high``, else a message naming ``what``."""
+
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what} from {low:g} to {high:g}, got {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"expected {what} from {low:g} to {high:g}, got {value}")
+        return value
+
+    return parse
 
 
 def count(text: str) -> int:

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from gpc.app.common import EXIT_USAGE, CLIError
+from gpc.app.common import EXIT_USAGE, CLIError, ranged
 from viz.inspect import RecordingError, summarize
 from viz.screenshots import ScreenshotError, capture
 
@@ -28,18 +28,8 @@ def add_screenshot(sub: Any) -> None:
     parser.add_argument("recording", type=Path, metavar="RECORDING.rrd")
     parser.add_argument("--out", type=Path, default=Path("screenshots"), help="output folder (default screenshots/)")
     parser.add_argument("--size", default="1600x1000", help="the viewer's window size (default 1600x1000)")
-    parser.add_argument("--at", type=_fraction, default=1.0, metavar="FRACTION",
+    parser.add_argument("--at", type=ranged(float, 0.0, 1.0, "a fraction"), default=1.0, metavar="FRACTION",
                         help="where on the step timeline, as a fraction of the session (default 1: its end)")
-
-
-def _fraction(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a fraction from 0 to 1, got {text!r}") from None
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a fraction from 0 to 1, got {value}")
-    return value
 
 
 def add_inspect(sub: Any) -> None:

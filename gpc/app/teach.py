@@ -27,6 +27,7 @@ from gpc.app.common import (
     learner_for,
     plural,
     probability,
+    ranged,
     resolve_env,
     setting_pair,
     teacher_for,
@@ -121,9 +122,9 @@ def add_teach(sub: Any) -> None:
     parser.add_argument("--bind", default="127.0.0.1", metavar="ADDR",
                         help="with --viewer serve: the address the web viewer listens on (default 127.0.0.1, this "
                              "machine only; 0.0.0.0 for every interface)")
-    parser.add_argument("--port", type=_port, default=9876,
+    parser.add_argument("--port", type=_PORT, default=9876,
                         help="the viewer's gRPC port, which the session streams to (default 9876)")
-    parser.add_argument("--web-port", type=_port, default=9090,
+    parser.add_argument("--web-port", type=_PORT, default=9090,
                         help="with --viewer serve: the web viewer's HTTP port (default 9090)")
     parser.add_argument("--viewer", default=None, choices=("spawn", "serve", "none"),
                        help="spawn the native Rerun viewer, serve the web viewer (on after the session until "
@@ -193,14 +194,7 @@ def _short(value: Any) -> str:
     return str(value).lower() if isinstance(value, bool) else str(value)
 
 
-def _port(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a port number from 1 to 65535, got {text!r}") from None
-    if not 1 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"expected a port number from 1 to 65535, got {value}")
-    return value
+_PORT = ranged(int, 1, 65535, "a port number")
 
 
 def add_evaluate(sub: Any) -> None:
@@ -223,8 +217,8 @@ def add_evaluate(sub: Any) -> None:
     parser.add_argument("--fps", type=float, default=None,
                         help="with --save or --viewer, pace the episodes at this many steps per second")
     parser.add_argument("--bind", default="127.0.0.1", metavar="ADDR", help="with --viewer serve: the address")
-    parser.add_argument("--port", type=_port, default=9876, help="the viewer's gRPC port (default 9876)")
-    parser.add_argument("--web-port", type=_port, default=9090, help="the web viewer's port (default 9090)")
+    parser.add_argument("--port", type=_PORT, default=9876, help="the viewer's gRPC port (default 9876)")
+    parser.add_argument("--web-port", type=_PORT, default=9090, help="the web viewer's port (default 9090)")
     parser.add_argument("--map-size", type=count, default=64, help="grid points per side of the maps (default 64)")
     parser.add_argument("--map-every", type=count, default=None, metavar="N", help=argparse.SUPPRESS)
     parser.add_argument("--frame-hz", type=float, default=None,
