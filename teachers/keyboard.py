@@ -33,6 +33,7 @@ __all__ = [
     "KeyboardTeacher",
     "KeyboardUnavailable",
     "MixedTeacher",
+    "PersonTeacher",
     "default_keymap",
     "describe_keymap",
     "feedback_from_keys",
@@ -242,7 +243,61 @@ def key_name(key: object) -> str | None:
     return str(name).lower() if name else None
 
 
-class KeyboardTeacher:
+class PersonTeacher:
+    """What a person at the keyboard or in a terminal shares.
+
+    The key map, the session control, how episodes start, and the presses not yet given as feedback.
+
+    Args:
+        keymap: what each key means.
+        start: how each episode begins (default: at once).
+        taps: the container the pending presses are kept in (a set where repeats count once, a list where each
+            press counts).
+    """
+
+    def __init__(self, keymap: KeyMap, start: EpisodeStart | None = None, taps: set | list | None = None) -> None:
+        self.keymap = keymap
+        self.control = SessionControl()
+        self.start = start or EpisodeStart()
+        self.presses = 0
+        self._lock = threading.Lock()
+        self._taps = set() if taps is None else taps
+
+    def reset(self, seed: int | None = None) -> None:
+        """A new episode: it starts as ``start`` says (the loop clears the episode-end request itself)."""
+        self.clear()
+        self.start.begin(self.control)
+
+    def clear(self) -> None:
+        """Forget pending presses (e.g. keys typed into a questionnaire between runs)."""
+        with self._lock:
+            self._taps.clear()
+            self._forget()
+
+    def _forget(self) -> None:
+        """What else a teacher forgets with its pending presses (called with the lock held)."""
+
+    def _pressed(self, name: str) -> bool:
+        """A new press (with the lock held): a correction key, or Space / Backspace / Escape; False for others."""
+        self.presses += 1
+        if name in self.keymap.bindings:
+            if not self.control.paused:  # keys pressed during a pause correct nothing
+                if isinstance(self._taps, set):
+                    self._taps.add(name)
+                else:
+                    self._taps.append(name)
+        elif name == "space":
+            self.control.paused = not self.control.paused
+        elif name == "backspace":
+            self.control.end_episode = True
+        elif name == "esc":
+            self.control.end_session = True
+        else:
+            return False
+        return True
+
+
+class KeyboardTeacher(PersonTeacher):
     """Corrections from a person pressing keys, heard by pynput's global listener.
 
     Args:
@@ -261,17 +316,12 @@ class KeyboardTeacher:
                  start: EpisodeStart | None = None) -> None:
         if not correction_hz > 0 or not np.isfinite(correction_hz):
             raise ValueError(f"correction_hz must be positive, got {correction_hz}")
-        self.keymap = keymap
+        super().__init__(keymap, start, set())
         self.period = 1.0 / correction_hz
         self._clock = clock
-        self._lock = threading.Lock()
         self._held: set[str] = set()
         self._by_vk: dict[int, str] = {}
-        self._taps: set[str] = set()
         self._last_given: dict[int, float] = {}
-        self.control = SessionControl()
-        self.start = start or EpisodeStart()
-        self.presses = 0
         self._listener = None
         if listen:
             self._listener = _start_listener(self.press, self.release)
@@ -289,16 +339,7 @@ class KeyboardTeacher:
             if name in self._held:
                 return  # the keyboard's auto-repeat
             self._held.add(name)
-            self.presses += 1
-            if name in self.keymap.bindings:
-                if not self.control.paused:
-                    self._taps.add(name)
-            elif name == "space":
-                self.control.paused = not self.control.paused
-            elif name == "backspace":
-                self.control.end_episode = True
-            elif name == "esc":
-                self.control.end_session = True
+            self._pressed(name)
 
     def release(self, key: object) -> None:
         """A key went up."""
@@ -310,16 +351,8 @@ class KeyboardTeacher:
             self._held.discard(name)
 
     # the Teacher protocol ------------------------------------------------------------------------
-    def reset(self, seed: int | None = None) -> None:
-        """A new episode: it starts as ``start`` says (the loop clears the episode-end request itself)."""
-        self.clear()
-        self.start.begin(self.control)
-
-    def clear(self) -> None:
-        """Forget pending presses (e.g. keys typed into a questionnaire between runs)."""
-        with self._lock:
-            self._taps.clear()
-            self._last_given.clear()
+    def _forget(self) -> None:
+        self._last_given.clear()  # a held key's beat starts anew
 
     def advise(self, state: np.ndarray, action: Action) -> Feedback:
         """Feedback from the keys: a fresh press at once, a held key every ``1 / correction_hz`` seconds."""

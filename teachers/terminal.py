@@ -30,8 +30,8 @@ from typing import TextIO
 import numpy as np
 
 from gpc.loop import EpisodeRecord, Observer, StepEvent
-from gpc.protocols import Action, Feedback, SessionControl
-from teachers.keyboard import EpisodeStart, KeyMap, feedback_from_keys
+from gpc.protocols import Action, Feedback
+from teachers.keyboard import EpisodeStart, KeyMap, PersonTeacher, feedback_from_keys
 
 __all__ = ["TERMINAL_KEYS", "QueryCue", "TerminalTeacher", "TerminalUnavailable", "decode_keys"]
 
@@ -105,7 +105,7 @@ def _open_csi(rest: str) -> bool:
     return all(not ("@" <= c <= "~") for c in rest[2:])
 
 
-class TerminalTeacher:
+class TerminalTeacher(PersonTeacher):
     """Corrections from a person pressing keys in a terminal (one correction per press).
 
     Args:
@@ -128,12 +128,7 @@ class TerminalTeacher:
         if unreadable:
             raise ValueError(f"a terminal cannot report the key(s) {', '.join(unreadable)} on their own: "
                              "bind letters, arrows or other named keys instead (--keys FILE)")
-        self.keymap = keymap
-        self.control = SessionControl()
-        self.start = start or EpisodeStart()
-        self.presses = 0
-        self._lock = threading.Lock()
-        self._taps: list[str] = []
+        super().__init__(keymap, start, [])
         self._fd: int | None = None
         self._owns_fd = False
         self._saved: list | None = None
@@ -148,17 +143,7 @@ class TerminalTeacher:
     def press(self, name: str) -> None:
         """A key was pressed (a terminal says nothing about releases)."""
         with self._lock:
-            self.presses += 1
-            if name in self.keymap.bindings:
-                if not self.control.paused:  # keys pressed during a pause correct nothing
-                    self._taps.append(name)
-            elif name == "space":
-                self.control.paused = not self.control.paused
-            elif name == "backspace":
-                self.control.end_episode = True
-            elif name == "esc":
-                self.control.end_session = True
-            elif name == "ctrl-c":
+            if not self._pressed(name) and name == "ctrl-c":
                 import signal
 
                 os.kill(os.getpid(), signal.SIGINT)
@@ -240,16 +225,6 @@ class TerminalTeacher:
             self.clear()
 
     # the Teacher protocol --------------------------------------------------------------------------
-    def reset(self, seed: int | None = None) -> None:
-        """A new episode: it starts as ``start`` says."""
-        self.clear()
-        self.start.begin(self.control)
-
-    def clear(self) -> None:
-        """Forget presses not yet given as feedback."""
-        with self._lock:
-            self._taps.clear()
-
     def advise(self, state: np.ndarray, action: Action) -> Feedback:
         """The presses since the last step, as one correction (opposite keys of one dimension cancel)."""
         with self._lock:

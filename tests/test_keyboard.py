@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import wait_for
 
 import gpc
 from gpc.protocols import Action, Feedback, SessionControl
@@ -212,15 +213,6 @@ def xvfb():
 
 def xdotool(display, *args):
     subprocess.run(["xdotool", *args], env={**os.environ, "DISPLAY": display}, check=True, timeout=10)
-
-
-def wait_for(condition, timeout=3.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.005)
-    return False
 
 
 def test_listener_hears_presses_holds_and_releases(xvfb, monkeypatch):

@@ -8,6 +8,7 @@ import termios
 import time
 
 import numpy as np
+from helpers import wait_for
 
 from gpc.protocols import Action
 from gpc.registry import load_learner
@@ -17,15 +18,6 @@ from teachers.terminal import QueryCue, TerminalTeacher, decode_keys
 
 def action(k=1, q=np.nan):
     return Action(np.zeros(k), np.full(k, np.nan), np.full(k, np.nan), np.full(k, q))
-
-
-def wait_for(condition, timeout=3.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.005)
-    return False
 
 
 def test_decoding_arrows_control_keys_and_split_sequences():
