@@ -75,7 +75,8 @@ def filled_lunar_learner(points: int, human_points: int = 0) -> gpc.GPC:
     S, A = np.array(states), np.array(actions)
     cfg = learner.config
     learner.policies = tuple(
-        OnlineGP.from_data(learner.policies[j].kernel, cfg.policy_noise, S[:points], A[:points, j])
+        OnlineGP.from_data(learner.policies[j].kernel, cfg.policy_noise, S[:points], A[:points, j],
+                           max_size=max(cfg.max_policy_points, points))
         for j in range(2)
     )
     if human_points:
@@ -84,7 +85,7 @@ def filled_lunar_learner(points: int, human_points: int = 0) -> gpc.GPC:
             OnlineGP.from_data(learner.human_models[j].kernel, cfg.human_noise,
                                np.column_stack([S[:human_points], A[:human_points, j]
                                                 + rng.normal(scale=0.2, size=human_points)]),
-                               rng.choice([-1.0, 1.0], human_points))
+                               rng.choice([-1.0, 1.0], human_points), max_size=max(cfg.max_human_points, human_points))
             for j in range(2)
         )
     return learner

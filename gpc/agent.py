@@ -235,6 +235,45 @@ class GPC(BoundedLearner):
         """The human model's inputs z = (s, a) for states ``(M, d)`` and scalar actions ``(M,)``."""
         return np.column_stack([np.atleast_2d(states), np.asarray(action_values).reshape(-1)])
 
+    # ------------------------------------------------------------------ mirroring
+    def open_feed(self) -> None:
+        """Record every change of this learner from now on, for ``apply_feed`` on a copy of it as it is now.
+
+        A process that draws the maps keeps such a copy without re-running the corrections: each one arrives as
+        the O(N) by-products the learner computed (see ``gpc.gp.ChangeFeed``), so the copy never solves.
+        """
+        self._feeds = [gp.feed() for gp in (*self.policies, *self.human_models)]
+
+    def read_feed(self) -> tuple | None:
+        """What changed since ``open_feed`` or the last call (picklable; its arrays are copies), or None."""
+        changes = tuple(feed.drain() for feed in self._feeds)
+        if not any(changes):
+            return None
+        scaling = None
+        if self.config.scaling == "normalized":
+            scaling = (self._policy_scaling.state(), [sc.state() for sc in self._human_scalings],
+                       self._policy_weights_used.copy(), [w.copy() for w in self._human_weights_used])
+        return changes, self.corrections, self.last_update, scaling
+
+    def close_feed(self) -> None:
+        """Stop recording changes."""
+        for feed in getattr(self, "_feeds", ()):
+            feed.close()
+        self._feeds = []
+
+    def apply_feed(self, feed: tuple) -> None:
+        """Make the changes ``read_feed`` of an identical learner returned; the result equals it bit for bit."""
+        changes, corrections, last_update, scaling = feed
+        for gp, recorded in zip((*self.policies, *self.human_models), changes, strict=True):
+            if recorded:
+                gp.apply(recorded)
+        self.corrections, self.last_update = int(corrections), last_update
+        if scaling is not None:
+            policy_state, human_states, policy_used, human_used = scaling
+            self._policy_scaling = NormalizedScaling.from_state(policy_state)
+            self._human_scalings = [NormalizedScaling.from_state(st) for st in human_states]
+            self._policy_weights_used, self._human_weights_used = policy_used, list(human_used)
+
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | Path) -> Path:
         """Write config, both GPs of every dimension (data and factor) and the scaling state to ``.npz``."""
@@ -267,8 +306,10 @@ class GPC(BoundedLearner):
                 learner._human_scalings[j] = scaling_cls.from_state(_prefixed(arrays, f"human{j}_scaling_"))
                 learner._human_weights_used[j] = arrays[f"human{j}_weights_used"]
                 d = learner.observation_dim
-                policies.append(_gp_from(arrays, f"policy{j}", learner._policy_kernel(), config.policy_noise, d))
-                humans.append(_gp_from(arrays, f"human{j}", learner._human_kernel(j), config.human_noise, d + 1))
+                policies.append(_gp_from(arrays, f"policy{j}", learner._policy_kernel(), config.policy_noise, d,
+                                         config.max_policy_points))
+                humans.append(_gp_from(arrays, f"human{j}", learner._human_kernel(j), config.human_noise, d + 1,
+                                       config.max_human_points))
         except (KeyError, TypeError, ValueError) as exc:
             raise PolicyFileError(f"{path}: the GPC policy is incomplete or inconsistent ({exc})") from exc
         for gp in policies:
@@ -360,8 +401,12 @@ def _prefixed(arrays: dict[str, np.ndarray], prefix: str) -> dict[str, np.ndarra
     return {key[len(prefix):]: value for key, value in arrays.items() if key.startswith(prefix)}
 
 
-def _gp_from(arrays: dict[str, np.ndarray], prefix: str, kernel: Any, noise: float, dim: int) -> OnlineGP:
+def _gp_from(arrays: dict[str, np.ndarray], prefix: str, kernel: Any, noise: float, dim: int,
+             max_size: int | None = None) -> OnlineGP:
     """One GP of a policy file, checked: inputs of width ``dim``, finite data, and a usable factor.
+
+    Its capacity stops at ``max_size`` (the learner's budget), so a loaded 3000-point policy does not hold a
+    6000² factor.
 
     A factor that is not finite or not positive on its diagonal (a damaged file) is rebuilt from the data,
     which fully determine it; data that are not finite make the file unusable (``ValueError``).
@@ -371,7 +416,7 @@ def _gp_from(arrays: dict[str, np.ndarray], prefix: str, kernel: Any, noise: flo
     packed = np.asarray(arrays[f"{prefix}_L"], dtype=np.float64)
     n = y.size
     if n == 0:
-        return OnlineGP(kernel, noise)
+        return OnlineGP(kernel, noise, max_size=max_size)
     if X.shape != (n, dim):
         raise ValueError(f"{prefix}: inputs of shape {X.shape}, expected ({n}, {dim})")
     if not (np.isfinite(X).all() and np.isfinite(y).all()):
@@ -383,5 +428,5 @@ def _gp_from(arrays: dict[str, np.ndarray], prefix: str, kernel: Any, noise: flo
     beta = arrays.get(f"{prefix}_beta")
     if not (np.isfinite(packed).all() and np.all(np.diag(factor) > 0)) or (
             beta is not None and not np.isfinite(beta).all()):
-        return OnlineGP.from_data(kernel, noise, X, y)  # refactorised from the data
-    return OnlineGP.from_data(kernel, noise, X, y, factor=factor, whitened=beta)
+        return OnlineGP.from_data(kernel, noise, X, y, max_size=max_size)  # refactorised from the data
+    return OnlineGP.from_data(kernel, noise, X, y, factor=factor, whitened=beta, max_size=max_size)

@@ -11,6 +11,10 @@ Nothing is refactorised from scratch except when the kernel itself changes (``se
 
 A ``TrackedGrid`` keeps W, the mean and the variance for a fixed set of test inputs up to date through every
 change in O(N·M), instead of O(N²·M) for a fresh prediction: this is what keeps live maps cheap.
+
+A ``ChangeFeed`` records every change as the O(N) by-products the GP computes anyway (an append's new row of L
+and its entry of β; a deletion's index), and ``OnlineGP.apply`` makes the same change to a copy of the GP from
+them without any solve, bit for bit: this is how a process that draws the maps mirrors a learner it does not run.
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ from gpc._linalg import (
 )
 from gpc.kernels import UNDERFLOW, Kernel
 
-__all__ = ["OnlineGP", "TrackedGrid"]
+__all__ = ["ChangeFeed", "OnlineGP", "TrackedGrid"]
 
 # The smallest noise variance, relative to the signal variance: it bounds the condition number of
 # K + σ_n²I by about N·1e10, which keeps near-duplicate inputs (frequent in corrective feedback) finite.
@@ -195,18 +199,20 @@ class OnlineGP:
         y: np.ndarray,
         factor: np.ndarray | None = None,
         whitened: np.ndarray | None = None,
+        max_size: int | None = None,
     ) -> OnlineGP:
         """A GP conditioned on (X, y) in one batch.
 
         ``factor`` and ``whitened`` (L and β = L⁻¹y, as ``factor`` and ``whitened_targets`` return them)
-        restore a stored GP exactly instead of refactorising.
+        restore a stored GP exactly instead of refactorising. ``max_size`` is the constructor's (raised to
+        len(X) if smaller): the room left for growth stops there instead of at twice the data.
         """
         X = np.asarray(X, dtype=np.float64)
         y = np.asarray(y, dtype=np.float64)
         if X.ndim != 2 or y.shape != (X.shape[0],):
             raise ValueError(f"expected X of shape (N, d) and y of shape (N,), got {X.shape} and {y.shape}")
-        gp = cls(kernel, noise, capacity=max(2 * X.shape[0], 64))
         n = X.shape[0]
+        gp = cls(kernel, noise, capacity=max(2 * n, 64), max_size=None if max_size is None else max(max_size, n))
         if n:
             gp._dim = X.shape[1]
             gp._X = np.empty((gp._cap, gp._dim))
@@ -296,6 +302,43 @@ class OnlineGP:
         if not math.isfinite(x.dot(x)) and not np.isfinite(x).all():
             raise ValueError(f"GP inputs must be finite, got {x}")
         return x
+
+    def feed(self) -> ChangeFeed:
+        """Record every change from now on, for ``apply`` on a copy of this GP (see ``ChangeFeed``)."""
+        feed = ChangeFeed(self)
+        self._grids.append(feed)
+        return feed
+
+    def apply(self, changes: list[tuple]) -> None:
+        """Make the changes a ``ChangeFeed`` of an identical GP recorded, in order, without solving anything.
+
+        An append costs O(N) (its row of L is given) and a deletion what ``remove`` costs; the result equals the
+        recorded GP bit for bit, tracked grids included.
+        """
+        for change in changes:
+            kind = change[0]
+            if kind == "add":
+                _, x, y, l_vec, d, beta = change
+                x = self._check_input(x)
+                n = self._n
+                if l_vec.shape != (n,):
+                    raise ValueError(f"a recorded append for a GP of {l_vec.size} points, applied to one of {n}")
+                self._ensure_capacity(n + 1)
+                self._L[n, :n] = l_vec
+                self._L[n, n] = d
+                self._beta[n] = beta
+                self._X[n] = x
+                self._y[n] = y
+                for grid in self._grids:
+                    grid._append(x, l_vec, d, n)
+                self._n = n + 1
+                self._changed()
+            elif kind == "del":
+                self.remove(change[1])
+            elif kind == "kernel":
+                self.set_kernel(change[1])
+            else:
+                raise ValueError(f"unknown recorded change {kind!r}")
 
     def _compiled_inv_ls(self) -> np.ndarray | None:
         """The inverse length-scales per input dimension if the compiled path knows the kernel, else None."""
@@ -564,6 +607,44 @@ class TrackedGrid:
             K = np.zeros((cap, self._K.shape[1]))
             K[: self._K.shape[0]] = self._K
             self._K = K
+
+
+class ChangeFeed:
+    """The changes of an ``OnlineGP`` since the last ``drain``, for ``OnlineGP.apply`` on a copy.
+
+    Create it with ``OnlineGP.feed()``. An append is recorded as (x, y, the new row l of L, its diagonal d, the
+    new entry of β): what the GP computed for it, O(N) numbers. A deletion is its index (the copy repeats the
+    O(N²) downdate, which is exact and needs no solve). A new kernel is the kernel.
+    """
+
+    def __init__(self, gp: OnlineGP) -> None:
+        self._gp = gp
+        self._changes: list[tuple] = []
+
+    def drain(self) -> list[tuple]:
+        """The changes recorded since the last call, oldest first."""
+        changes, self._changes = self._changes, []
+        return changes
+
+    def close(self) -> None:
+        """Stop recording."""
+        self._gp.untrack(self)
+        self._changes = []
+
+    # The GP's notifications (those of a TrackedGrid).
+    def _append(self, x: np.ndarray, l_vec: np.ndarray, d: float, n: int) -> None:
+        gp = self._gp
+        self._changes.append(("add", x.copy(), float(gp._y[n]), np.array(l_vec[:n]), float(d), float(gp._beta[n])))
+
+    def _delete(self, n: int, i: int, cc: np.ndarray, ss: np.ndarray) -> None:
+        self._changes.append(("del", i))
+
+    def refresh(self) -> None:
+        """The GP's kernel changed (and it refactorised)."""
+        self._changes.append(("kernel", self._gp.kernel))
+
+    def _grow(self, cap: int) -> None:
+        pass
 
 
 def _flushed(W: np.ndarray) -> np.ndarray:

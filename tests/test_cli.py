@@ -193,4 +193,4 @@ def test_evaluate_can_record_a_saved_policy_flying(tmp_path):
 
     summary = summarize(recording)
     assert summary["episodes"] == 2 and summary["corrections"] == 0
-    assert summary["entities"]["/env/frame"]["rows"] > 0
+    assert summary["entities"]["/env/scene/rod"]["rows"] > 1

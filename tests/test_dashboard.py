@@ -19,7 +19,7 @@ RERUN = str(Path(sys.executable).with_name("rerun"))
 def recording_to(path, learner, env_name="pendulum", **kwargs):
     """The dashboard as `gpc teach` builds it, recording to ``path``."""
     blueprint = make_blueprint(ENVS[env_name], learner.action_low.size, is_gp=learner.has_gp_maps,
-                               map_size=kwargs.get("map_size", 64))
+                               map_size=kwargs.get("map_size", 64), scene_size=(250.0, 250.0))
     return RerunDashboard(ENVS[env_name], open_stream(Sinks(save=path), blueprint), **kwargs)
 
 
@@ -35,7 +35,8 @@ def record(tmp_path, env_name="pendulum", episodes=2, rate=0.3, max_steps=None, 
 
 
 LAYOUT = {
-    "/env/frame": "EncodedImage",
+    "/env/scene/rod": "LineStrips2D",  # Pendulum is drawn from its observations (viz.frames.Scene)
+    "/env/scene/pivot": "Points2D",
     "/maps/policy/a0": "DepthImage",
     "/maps/policy_uncertainty/a0": "DepthImage",
     "/maps/human_uncertainty/a0": "DepthImage",
@@ -64,7 +65,7 @@ def test_recording_has_the_whole_layout_and_matches_the_history(tmp_path):
         assert archetype in summary["entities"][entity]["archetypes"], (entity, summary["entities"][entity])
     steps = sum(e.steps for e in history.episodes)
     rows = {e: info["rows"] for e, info in summary["entities"].items()}
-    assert rows["/env/frame"] == steps  # frame_hz=0: every frame
+    assert rows["/env/scene/rod"] == steps + 1  # frame_hz=0: every frame (+ the static style)
     assert rows["/events/feedback"] == len(history.corrections)
     assert rows["/curves/learning_rate"] == len(history.corrections) + 1  # + the static style
     assert rows["/curves/query_probability"] == steps + 1
@@ -86,6 +87,7 @@ def test_two_action_dimensions_get_two_sets_of_maps(tmp_path):
     entities = summarize(path)["entities"]
     for kind in ("policy", "human_uncertainty", "learning_rate", "human_state_action"):
         assert f"/maps/{kind}/a0" in entities and f"/maps/{kind}/a1" in entities
+    assert "EncodedImage" in entities["/env/frame"]["archetypes"]  # an env we do not draw: its own frames
 
 
 def test_maps_equal_the_learner_evaluated_on_the_slice():
@@ -258,12 +260,14 @@ def test_an_env_without_a_preset_gets_a_slice_over_its_bounds():
     assert maps.grid.states[:, 0].min() == pytest.approx(-1.2) and maps.grid.states[:, 1].max() == pytest.approx(0.07)
 
 
-@pytest.mark.parametrize("learner_name", ["gpc", "coach"])
-def test_the_worker_replica_equals_the_learner_after_a_session(tmp_path, learner_name):
+@pytest.mark.parametrize("learner_name, overrides", [("gpc", {}), ("gpc-ns", {}), ("gpc", {"credit_delay": 3}),
+                                                     ("coach", {})])
+def test_the_worker_replica_equals_the_learner_after_a_session(tmp_path, learner_name, overrides):
+    """GPC's copy is fed the by-products of each correction (no solve); COACH's repeats the corrections."""
     from viz.worker import BackgroundDashboard, DashboardOptions
 
     env = gpc.make_env("pendulum")
-    learner = gpc.make_learner(learner_name, env)
+    learner = gpc.make_learner(learner_name, env, **overrides)
     teacher = OracleTeacher.for_env("pendulum", env, feedback_rate=0.3, seed=0)
     replica = tmp_path / "replica.npz"
     worker = BackgroundDashboard(ENVS["pendulum"], DashboardOptions(save=tmp_path / "s.rrd", replica_out=replica))
@@ -272,6 +276,12 @@ def test_the_worker_replica_equals_the_learner_after_a_session(tmp_path, learner
     assert worker.worker_exitcode == 0
     copy = gpc.load_learner(replica)
     assert copy.corrections == learner.corrections == len(history.corrections) > 0
+    if learner_name != "coach":
+        assert not learner._feeds and all(not gp._grids for gp in learner.policies)  # recording stopped
+        for mine, theirs in zip((*copy.policies, *copy.human_models), (*learner.policies, *learner.human_models),
+                                strict=True):
+            np.testing.assert_array_equal(mine.factor, theirs.factor)
+            np.testing.assert_array_equal(mine.whitened_targets, theirs.whitened_targets)
     for s in np.random.default_rng(0).uniform(-1, 1, size=(50, 3)):
         np.testing.assert_array_equal(copy.act(s).action, learner.act(s).action)
     summary = summarize(tmp_path / "s.rrd")
@@ -287,7 +297,7 @@ def test_recordings_follow_the_sessions_own_clock(tmp_path):
     result = __import__("json").loads(run.stdout)
     assert result["steps"] == 600 and result["recording"] == str(tmp_path / "d.rrd")
     entities = summarize(tmp_path / "d.rrd")["entities"]
-    assert entities["/env/frame"]["rows"] >= 600 // 10
+    assert entities["/env/scene/rod"]["rows"] >= 600 // 10
     assert entities["/maps/policy/a0"]["rows"] >= result["corrections"] // 5 + 3
 
 

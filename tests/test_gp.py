@@ -205,3 +205,51 @@ def test_capacity_stops_at_the_budget():
     for x in rng.uniform(-5, 5, size=(100, 1)):
         unbounded.add(x, float(x[0]))
     assert unbounded._L.shape == (128, 128)
+
+
+def test_a_copy_fed_the_recorded_changes_equals_the_gp_bit_for_bit():
+    """Appends, replacements (with the cached solve), near-duplicates and a kernel change, applied without
+    solving, leave the copy's factor, data and tracked grids identical to the original's."""
+    rng = np.random.default_rng(3)
+    gp = OnlineGP(Matern(1.3, 0.7), 0.05, capacity=4, max_size=400)
+    for x in rng.normal(size=(5, 2)):
+        gp.add(x, float(rng.normal()))
+    copy = OnlineGP.from_data(gp.kernel, gp.noise, gp.inputs, gp.targets, factor=gp.factor,
+                              whitened=gp.whitened_targets, max_size=400)
+    probe = rng.normal(size=(30, 2))
+    grid = copy.track(probe)
+    feed = gp.feed()
+    random_session(gp, rng, 120, 2)
+    gp.set_kernel(Matern(0.9, 0.5))
+    random_session(gp, rng, 20, 2)
+    changes = feed.drain()
+    assert {c[0] for c in changes} == {"add", "del", "kernel"} and feed.drain() == []
+    assert max(c[3].size for c in changes if c[0] == "add") < len(gp)  # O(N) numbers per change
+    copy.apply(changes)
+    np.testing.assert_array_equal(copy.factor, gp.factor)
+    np.testing.assert_array_equal(copy.inputs, gp.inputs)
+    np.testing.assert_array_equal(copy.whitened_targets, gp.whitened_targets)
+    assert copy._L.shape == gp._L.shape
+    mean, std = gp.predict(probe)
+    np.testing.assert_allclose(grid.mean, mean, atol=1e-9)
+    np.testing.assert_allclose(grid.std, std, atol=1e-5)
+    feed.close()
+    gp.add(rng.normal(size=2), 0.0)
+    assert feed.drain() == []
+
+
+def test_a_recorded_change_for_another_gp_is_refused():
+    gp = OnlineGP(Matern(1.0, 1.0), 0.1)
+    feed = gp.feed()
+    gp.add(np.zeros(2), 1.0)
+    gp.add(np.ones(2), 1.0)
+    changes = feed.drain()
+    with pytest.raises(ValueError, match="applied to one of 0"):
+        OnlineGP(Matern(1.0, 1.0), 0.1).apply(changes[1:])
+
+
+def test_from_data_keeps_its_capacity_within_the_budget():
+    X = np.random.default_rng(0).normal(size=(50, 2))
+    assert OnlineGP.from_data(Matern(1.0, 1.0), 0.1, X, X[:, 0])._L.shape == (100, 100)
+    assert OnlineGP.from_data(Matern(1.0, 1.0), 0.1, X, X[:, 0], max_size=60)._L.shape == (60, 60)
+    assert OnlineGP.from_data(Matern(1.0, 1.0), 0.1, X, X[:, 0], max_size=10)._L.shape == (50, 50)

@@ -42,8 +42,11 @@ def map_view(kind: str, j: int, name: str, size: int = 64) -> rrb.Spatial2DView:
 
 
 def make_blueprint(spec: object, action_dim: int, is_gp: bool = True, with_keys: bool = False,
-                   map_size: int = 64) -> rrb.Blueprint:
-    """Frame and explanation on the left, the maps (a tab per action dimension) and the curves on the right."""
+                   map_size: int = 64, scene_size: tuple[float, float] | None = None) -> rrb.Blueprint:
+    """Frame and explanation on the left, the maps (a tab per action dimension) and the curves on the right.
+
+    ``scene_size`` is the size of the env's vector drawing (``viz.frames.Scene``), None for image frames.
+    """
     labels = tuple(getattr(spec, "action_labels", ()) or ())
     names = [labels[j] if j < len(labels) else f"a{j}" for j in range(action_dim)]
     kinds = MAP_KINDS if is_gp else ("policy",)
@@ -69,7 +72,7 @@ def make_blueprint(spec: object, action_dim: int, is_gp: bool = True, with_keys:
         grid_columns=5,
     )
     left = rrb.Vertical(
-        rrb.Spatial2DView(origin="env/frame", name="environment"),
+        _environment_view(scene_size),
         rrb.Tabs(
             *([rrb.TextDocumentView(origin="keys", name="your keys")] if with_keys else []),
             rrb.TextDocumentView(origin="about", name="what you see"),
@@ -84,6 +87,15 @@ def make_blueprint(spec: object, action_dim: int, is_gp: bool = True, with_keys:
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
     )
+
+
+def _environment_view(scene_size: tuple[float, float] | None) -> rrb.Spatial2DView:
+    """The env's frames, or its vector drawing on white within the drawing's bounds (``viz.frames.Scene``)."""
+    if scene_size is None:
+        return rrb.Spatial2DView(origin="env", name="environment")
+    width, height = scene_size
+    return rrb.Spatial2DView(origin="env", name="environment", background=[255, 255, 255],
+                             visual_bounds=rrb.VisualBounds2D(x_range=[0.0, width], y_range=[0.0, height]))
 
 
 def _off_slice(spec: object) -> bool:

@@ -19,7 +19,7 @@ import numpy as np
 import rerun as rr
 
 from gpc.loop import EpisodeRecord, History, Observer, SessionInfo, StepEvent
-from viz.frames import encode_jpeg, frame_source
+from viz.frames import encode_jpeg, frame_source, scene_for
 from viz.maps import LearnerMaps
 from viz.scales import Scale, scale_for
 
@@ -87,6 +87,7 @@ class RerunDashboard(Observer):
         self._closed = False
         self._env = None
         self._renders = False
+        self._scene = None
         self._learner = None
         self._started = 0.0
         self._pending_time: tuple[int, int] | None = None
@@ -105,13 +106,16 @@ class RerunDashboard(Observer):
     def on_session_start(self, info: SessionInfo) -> None:
         """The static parts and the first maps."""
         self._env, self._learner = info.env, info.learner
-        self._renders = getattr(info.env, "render_mode", None) == "rgb_array"
+        self._scene = scene_for(info.env)
+        self._renders = self._scene is not None or getattr(info.env, "render_mode", None) == "rgb_array"
         self._frame = frame_source(info.env)
         k = info.learner.action_low.size
         self._started = time.perf_counter()
         self._feedback = [[] for _ in range(k)]
         self._maps = LearnerMaps(info.learner, self.spec, self.map_size)
         self.log_static(info)
+        if self._scene is not None:
+            self._scene.log_static(self.rec)
         self._set_time(step=0, episode=0)
         self.log_maps()
 
@@ -199,6 +203,7 @@ class RerunDashboard(Observer):
         self.log_query_probability()
         self.log_feedback()
         self.log_episodes()
+        self.log_scene()
         if self._maps is not None and self._learner is not None:
             self._stamp()
             self.log_maps()  # the final state
@@ -321,14 +326,25 @@ class RerunDashboard(Observer):
             self.rec.log("env/cue", rr.Clear(recursive=False))
 
     def log_frame(self, event: StepEvent) -> None:
-        """The env's rendered frame, JPEG-compressed, every ``frame_every`` steps of the session."""
+        """The env's picture every ``frame_every`` steps: vector shapes where we draw it, else its JPEG frame."""
         if self._env is None or not self._renders or event.step % self.frame_every:
+            return
+        if self._scene is not None:
+            self._scene.add(event.step, event.episode, time.perf_counter() - self._started, event.next_state,
+                            event.action.action)
+            if len(self._scene) >= 256:
+                self.log_scene()
             return
         frame = self._frame()
         if frame is not None:
             self._stamp()
             self.rec.log("env/frame", rr.EncodedImage(contents=encode_jpeg(frame, self.jpeg_quality),
                                                       media_type="image/jpeg"))
+
+    def log_scene(self) -> None:
+        """Send the queued vector frames."""
+        if self._scene is not None:
+            self._scene.flush(self.rec, _time_columns)
 
     def log_correction(self, event: StepEvent) -> None:
         """Queue the correction's text line, its mark on the maps and its learning rate.
@@ -409,6 +425,7 @@ class RerunDashboard(Observer):
         self.log_feedback()
         self.log_query_probability()
         self.log_episodes()
+        self.log_scene()
         self._since_map = 0
         self._maps_dirty = False
         self.map_states += 1

@@ -196,8 +196,10 @@ def _std_where_data_is(gp: object, Z: np.ndarray) -> np.ndarray:
     prior = gp.kernel.prior_std
     if len(gp) == 0:
         return np.full(Z.shape[0], prior)
-    k = gp.kernel(Z, gp.inputs.reshape(len(gp), -1))
-    near = k.max(axis=1) > _FAR * gp.kernel.variance
+    # The kernels decrease with the scaled distance: the nearest input decides, and only M covariances are
+    # evaluated instead of M·N.
+    r = gp.kernel.scaled_distance(Z, gp.inputs.reshape(len(gp), -1)).min(axis=1)
+    near = gp.kernel.of_distance(r) > _FAR * gp.kernel.variance
     std = np.full(Z.shape[0], prior)
     if near.any():
         std[near] = gp.predict(Z[near])[1]

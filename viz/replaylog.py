@@ -41,12 +41,17 @@ class ReplayLog(Observer):
         rec: the stream (the dashboard's).
         spec: the environment's ``EnvSpec``.
         batch: the most steps held before they are sent.
+        corrections: the most corrections held before they are sent. Each message has a fixed cost that
+            would be a large share of a fast session's logging; what is held is sent at every episode's end
+            and when the session ends, however it ends (the worker closes the recording when the loop dies).
     """
 
-    def __init__(self, rec: Any, spec: Any, batch: int = 64) -> None:
+    def __init__(self, rec: Any, spec: Any, batch: int = 256, corrections: int = 5) -> None:
         self.rec = rec
         self.spec = spec
         self.batch = int(batch)
+        self.corrections = int(corrections)
+        self._held_corrections = 0
         self._rows: list[np.ndarray] = []
         self._steps: list[int] = []
 
@@ -70,14 +75,15 @@ class ReplayLog(Observer):
         self.rec.send_property(PROPERTY, rr.AnyValues(header=json.dumps(header), initial_policy=blob))
 
     def on_step(self, event: StepEvent) -> None:
-        """Queue the step's row; send after a correction or a full batch."""
+        """Queue the step's row; send when enough corrections or steps are held."""
         corrected = event.update is not None
         row = np.concatenate([[event.episode, float(corrected)], np.asarray(event.state, dtype=np.float64).ravel(),
                               np.asarray(event.action.action, dtype=np.float64).ravel(),
                               np.asarray(event.h, dtype=np.float64).ravel()])
         self._rows.append(row)
         self._steps.append(int(event.step))
-        if corrected or len(self._rows) >= self.batch:
+        self._held_corrections += corrected
+        if self._held_corrections >= self.corrections or len(self._rows) >= self.batch:
             self.flush()
 
     def on_episode_end(self, record: EpisodeRecord) -> None:
@@ -99,6 +105,7 @@ class ReplayLog(Observer):
                    for c in rr.AnyValues.columns(row=np.concatenate(self._rows))]
         self.rec.send_columns(STEPS_ENTITY, indexes=[rr.TimeColumn("step", sequence=self._steps)], columns=columns)
         self._rows, self._steps = [], []
+        self._held_corrections = 0
 
 
 @dataclasses.dataclass

@@ -182,11 +182,14 @@ def _tab_pages(client: object):
             if "ContainerBlueprint" in entry and entry["ContainerBlueprint"].get("container_kind") == "Tabs"]
     # The dashboard's tab per action dimension ("maps"), else the layout's largest tabs (a study per tab).
     tabs.sort(key=lambda item: (item[1].get("display_name") != "maps", -len(item[1].get("contents", []))))
-    if not tabs:
+    # Pages are paths of views or containers; a single page (an explanation alone) is nothing to switch.
+    pages = [] if not tabs else [page for page in tabs[0][1].get("contents", [])
+                                 if isinstance(page, str) and page.startswith(("/view/", "/container/"))]
+    if len(pages) < 2:
         yield ""
         return
     path, tab = tabs[0]
-    for page in tab.get("contents", []):
+    for page in pages:
         changed = {**blueprint, path: {"ContainerBlueprint": {**tab, "active_tab": page}}}
         client.set_blueprint(changed, store_id=getattr(info, "store_id", None))
         name = blueprint.get(page, {}).get("ContainerBlueprint", {}).get("display_name", page)

@@ -1,8 +1,10 @@
 """The dashboard off the loop: a worker process that keeps a replica of the learner and logs everything.
 
 The loop's process only queues the steps it already has (a few hundred bytes each); the worker, on the other
-core, applies the same corrections in the same order to its own copy of the learner (the updates are
-deterministic, so the copy equals the learner), steps its own copy of the environment with the same seeds and
+core, makes the same changes in the same order to its own copy of the learner, so the copy equals the learner.
+A learner that can feed its changes (GPC: ``open_feed``) sends what each correction computed, the new rows of
+its factors (O(N) numbers), and the copy applies them without a solve; any other learner's corrections are
+repeated (its updates are deterministic). The worker steps its own copy of the environment with the same seeds and
 actions to render frames, and runs ``RerunDashboard`` on them. The loop never waits for it: in a session paced
 in real time a worker that falls behind skips intermediate map states (never steps or corrections) and
 catches up; in an unpaced session it keeps every map state, and the session waits for it at the end.
@@ -29,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from gpc.loop import EpisodeRecord, History, Observer, SessionInfo, StepEvent, episode_seed
+from gpc.protocols import Action
 
 __all__ = ["BackgroundDashboard", "DashboardOptions"]
 
@@ -94,7 +97,9 @@ class BackgroundDashboard(Observer):
         self._queue: Any = None
         self._process: Any = None
         self._buffer: list[StepEvent] = []
-        self._times: list[float] = []  # when each buffered step happened (for the maps' latency)
+        self._times: list[float] = []
+        self._feeds: list[Any] = []  # each buffered step's learner changes (mirroring learners), or None
+        self._learner: Any = None  # when each buffered step happened (for the maps' latency)
         self._last_flush = 0.0
         self._closed = False
         self.worker_exitcode: int | None = None
@@ -108,6 +113,10 @@ class BackgroundDashboard(Observer):
             args=(self._queue, self.spec, info.learner, info.episodes, info.seed, self.options, os.getpid()),
         )
         self._process.start()
+        # After the fork: the worker's copy must not record its own changes.
+        if hasattr(info.learner, "open_feed"):
+            self._learner = info.learner
+            self._learner.open_feed()
         self._last_flush = time.perf_counter()
 
     def on_episode_start(self, episode: int, state: np.ndarray) -> None:
@@ -120,6 +129,8 @@ class BackgroundDashboard(Observer):
         now = time.perf_counter()
         self._buffer.append(event)
         self._times.append(now)
+        self._feeds.append(self._learner.read_feed() if self._learner is not None and event.update is not None
+                           else None)
         if event.update is not None or now - self._last_flush >= self.flush_seconds or len(self._buffer) >= 512:
             self._flush(now)
 
@@ -138,6 +149,8 @@ class BackgroundDashboard(Observer):
             return
         self._closed = True
         self._flush()
+        if self._learner is not None:
+            self._learner.close_feed()
         self._queue.put(("end",))
         self._queue.close()
         self._process.join(self.close_timeout)
@@ -148,9 +161,35 @@ class BackgroundDashboard(Observer):
 
     def _flush(self, now: float | None = None) -> None:
         if self._buffer:
-            self._queue.put(("steps", self._buffer, self._times))
-            self._buffer, self._times = [], []
+            self._queue.put(("steps", _pack(self._buffer), self._times, self._feeds))
+            self._buffer, self._times, self._feeds = [], [], []
         self._last_flush = time.perf_counter() if now is None else now
+
+
+def _pack(events: list[StepEvent]) -> tuple:
+    """Steps as a few arrays: pickling them costs a sixth of pickling the events' many small arrays."""
+    ints = np.array([(e.episode, e.step, e.t, e.done) for e in events], dtype=np.int64)
+    rewards = np.array([e.reward for e in events], dtype=np.float64)
+    states = np.array([e.state for e in events], dtype=np.float64)
+    next_states = np.array([e.next_state for e in events], dtype=np.float64)
+    acts = np.array([(e.action.action, e.action.policy_std, e.action.human_std, e.action.query_probability, e.h)
+                     for e in events], dtype=np.float64)
+    rare = {i: (e.update, e.sources) for i, e in enumerate(events) if e.update is not None or e.sources}
+    return ints, rewards, states, next_states, acts, rare
+
+
+def _unpack(packed: tuple) -> list[StepEvent]:
+    """The events ``_pack`` packed (h as integers, as teachers give it)."""
+    ints, rewards, states, next_states, acts, rare = packed
+    events = []
+    for i in range(ints.shape[0]):
+        episode, step, t, done = (int(v) for v in ints[i])
+        a = acts[i]
+        update, sources = rare.get(i, (None, ()))
+        events.append(StepEvent(episode, step, t, states[i], Action(a[0], a[1], a[2], a[3]),
+                                a[4].astype(np.int64), update, float(rewards[i]), next_states[i], bool(done),
+                                sources))
+    return events
 
 
 def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options: DashboardOptions,
@@ -168,11 +207,16 @@ def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options
     from gpc.envs import make_env
     from viz.blueprint import make_blueprint
     from viz.dashboard import RerunDashboard
+    from viz.frames import scene_for
     from viz.stream import Sinks, open_stream
 
     env = make_env(spec, render_mode="rgb_array")
+    scene = scene_for(env)
+    # A drawing made from the observations needs no copy of the env in step with the session.
+    steps_env = scene is None
     blueprint = make_blueprint(spec, learner.action_low.size, is_gp=learner.has_gp_maps,
-                               with_keys=bool(options.keys_text), map_size=options.map_size)
+                               with_keys=bool(options.keys_text), map_size=options.map_size,
+                               scene_size=None if scene is None else scene.size)
     rec = open_stream(Sinks(options.save, options.viewer, options.grpc_url), blueprint)
     dashboard = RerunDashboard(spec, rec, map_size=options.map_size, map_every=options.map_every,
                                frame_every=options.frame_every, teacher_label=options.teacher_label,
@@ -188,8 +232,10 @@ def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options
 
     log = ReplayLog(rec, spec)
     log.on_session_start(info)  # before the replica learns: its config and starting policy
-    # A learner whose corrections depend on what it acted on (credit assignment) must see every act.
-    replays_acts = learner.remembers_acts
+    # A learner that feeds its changes is mirrored from them; another is replayed, and if its corrections
+    # depend on what it acted on (credit assignment) it must see every act.
+    mirrors = hasattr(learner, "apply_feed")
+    replays_acts = learner.remembers_acts and not mirrors
     history = History()
     pending: list[float] = []  # when the corrections not yet on a logged map happened
     latencies: list[float] = []
@@ -208,19 +254,24 @@ def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options
                 break
             if kind == "episode":
                 _, episode, state = message
-                env.reset(seed=episode_seed(seed, episode, 0))
+                if steps_env:
+                    env.reset(seed=episode_seed(seed, episode, 0))
                 learner.new_episode()
                 dashboard.on_episode_start(episode, state)
             elif kind == "steps":
                 if options.live:
                     dashboard.skip_maps = not inbox.empty()  # behind: draw only once caught up
-                for event, at in zip(message[1], message[2], strict=True):
+                for event, at, feed in zip(_unpack(message[1]), message[2], message[3], strict=True):
                     if replays_acts:
                         learner.act(event.state)
                     if event.update is not None:
-                        learner.correct(event.state, event.action.action, event.h)
+                        if not mirrors:
+                            learner.correct(event.state, event.action.action, event.h)
+                        elif feed is not None:
+                            learner.apply_feed(feed)
                         pending.append(at)
-                    env.step(event.action.action.astype(env.action_space.dtype))
+                    if steps_env:
+                        env.step(event.action.action.astype(env.action_space.dtype))
                     drawn = dashboard.map_states
                     dashboard.on_step(event)
                     log.on_step(event)
