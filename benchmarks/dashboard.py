@@ -100,17 +100,63 @@ def lunar_paced(points: int, human_points: int, steps: int, dashboard: bool, tmp
     stats = tmp / "stats.json"
     observers = [BackgroundDashboard(ENVS["lunarlander"], DashboardOptions(
         save=tmp / "lunar.rrd", frame_every=1, map_every=1, live=True, stats_out=stats))] if dashboard else []
+    sampler = _PssSampler(observers[0] if observers else None)
+    sampler.start()
     history = gpc.teach(env, learner, teacher, 50, seed=0, observers=observers, stop=_after(steps), fps=50)
+    sampler.stop()
     env.close()
     ms = np.asarray(history.step_intervals) * 1e3
     out = {"p50_ms": round(float(np.percentile(ms, 50)), 1), "p99_ms": round(float(np.percentile(ms, 99)), 1),
            "max_ms": round(float(ms.max()), 1), "over_30ms": int(np.sum(ms > 30)), "intervals": int(ms.size),
            "peak_rss_mb": round((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-                                 + resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) / 1024, 0)}
+                                 + resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) / 1024, 0),
+           "peak_pss_mb": round(sampler.peak_mb, 0)}
     if dashboard:
         latency = np.asarray(json.loads(stats.read_text())["map_latency_s"]) * 1e3
         out["map_latency_ms_median"] = round(float(np.median(latency)), 1) if latency.size else None
     return out
+
+
+class _PssSampler:
+    """The peak of the session's proportional set size (this process's and the worker's), sampled every 0.2 s.
+
+    Resident sizes count the pages a forked worker shares with the loop's process twice; the proportional
+    size counts each physical page once, which is what the machine has to hold.
+    """
+
+    def __init__(self, observer: object | None) -> None:
+        import threading
+
+        self.observer = observer
+        self.peak_mb = 0.0
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._sample()
+        self._done.set()
+        self._thread.join()
+
+    def _run(self) -> None:
+        while not self._done.wait(0.2):
+            self._sample()
+
+    def _sample(self) -> None:
+        pids = ["self"]
+        process = getattr(self.observer, "_process", None)
+        if process is not None and process.pid is not None:
+            pids.append(str(process.pid))
+        total = 0.0
+        for pid in pids:
+            try:
+                text = Path(f"/proc/{pid}/smaps_rollup").read_text()
+            except OSError:
+                continue
+            total += next(int(line.split()[1]) for line in text.splitlines() if line.startswith("Pss:")) / 1024
+        self.peak_mb = max(self.peak_mb, total)
 
 
 def _after(steps: int):
@@ -219,6 +265,9 @@ def main() -> None:
         print(f"| … maps' latency after a correction (median) | {r['map_latency_ms_median']} ms | ≤ 250 ms |")
         print(f"| … peak resident memory, recorded / not | {r['peak_rss_mb'] / p['peak_rss_mb']:.2f}× "
               f"({r['peak_rss_mb']:.0f} / {p['peak_rss_mb']:.0f} MB) | ≤ 1.3× |")
+        print(f"| … peak proportional memory (each shared page once), recorded / not | "
+              f"{r['peak_pss_mb'] / p['peak_pss_mb']:.2f}× ({r['peak_pss_mb']:.0f} / {p['peak_pss_mb']:.0f} MB) "
+              f"| ≤ 1.3× |")
     print(f"| map refresh after a correction, one action, N = 1000 (tracked) | {refresh_ms:.2f} ms "
           f"(from scratch: {scratch_ms:.0f} ms) | ≤ 5 ms |")
     print(f"| σ_h(s, P(s)) map recomputed (every other point, time-budgeted), N = 1000 | {human_ms:.1f} ms | — |")

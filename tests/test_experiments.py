@@ -114,3 +114,53 @@ def test_a_failing_run_is_reported_and_the_others_are_kept(tmp_path):
         ex.run_sweep([good, bad], tmp_path, jobs=1)
     assert (tmp_path / "runs" / f"{good.key}.json").is_file()
     assert not (tmp_path / "runs" / f"{bad.key}.json").exists()
+
+
+def test_the_teachers_study_plans_every_model_with_credit_where_there_is_a_delay():
+    import dataclasses
+    import hashlib
+
+    import gpc
+
+    runs = ex.plan("teachers", seeds=2)
+    per_env = {env: {(r.learner, r.case) for r in runs if r.env == env} for env in ex.ENVS}
+    models = set(ex.TEACHER_CASES)
+    for env, cells in per_env.items():
+        names = models - ({"onedim"} if env != "lunarlander" else set())  # one action dimension: nothing to choose
+        assert {(g, m) for g in ex.LEARNERS for m in names} <= cells
+        assert {c for g, c in cells if c.endswith(ex.CREDIT)} == {"delay+credit", "jitter+credit", "human+credit"}
+        assert len(cells) == 3 * len(names) + 3
+    for env in ex.ENVS:  # a delay in seconds becomes steps at the task's own frame rate
+        made = gpc.make_env(env)
+        assert ex.TEACHER_FPS[env] == made.metadata["render_fps"]
+        made.close()
+        credit = next(r for r in runs if r.env == env and r.case == "delay+credit")
+        assert dict(credit.overrides) == {"credit_delay": round(0.3 * ex.TEACHER_FPS[env])}
+        assert credit.teacher_model == "delay=0.3" and credit.feedback_rate == ex.TEACHER_GAMMA[env]
+    assert ex.teacher_delay("human") == 0.4 and ex.teacher_delay("lapse=0.3") == 0.0
+    # runs of the other studies keep the names they had before the teacher_model field existed
+    old = ex.plan("robustness", seeds=1)[0]
+    fields = dataclasses.asdict(old)
+    del fields["teacher_model"]
+    digest = hashlib.sha1(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:10]
+    assert old.key.endswith(digest)
+
+
+def test_reproduce_teachers_end_to_end_judges_its_hypotheses(tmp_path):
+    out = tmp_path / "t"
+    run = reproduce("teachers", "--seeds", "3", "--episodes", "1", "--envs", "cartpole", "--teacher-models",
+                    "oracle,delay", "--jobs", "2", "--out", str(out), cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert len(list((out / "runs").glob("*.json"))) == 3 * (2 * 3 + 1)
+    summary = (out / "summary.md").read_text()
+    assert "## teachers" in summary and "cartpole, gpc (delay+credit)" in summary
+    assert "## The teachers study's hypotheses" in summary and "## The paper's claims" not in summary
+    found = {c["id"]: c for c in json.loads((out / "summary.json").read_text())["teacher_hypotheses"]}
+    for name in ("delay-hurts", "credit-repairs", "credit-recovers"):
+        assert found[f"{name}-cartpole"]["status"] in ("held", "not held"), found[f"{name}-cartpole"]
+        assert found[f"{name}-pendulum"]["status"] == "not evaluated"
+    assert found["lapses-cheap-cartpole"]["status"] == "not evaluated"
+    bad = reproduce("teachers", "--teacher-models", "oracle,tired", "--out", str(tmp_path / "x"), cwd=tmp_path)
+    assert bad.returncode == 2 and "--teacher-models takes" in bad.stderr and "tired" in bad.stderr
+    wrong = reproduce("robustness", "--teacher-models", "oracle", "--out", str(tmp_path / "y"), cwd=tmp_path)
+    assert wrong.returncode == 2 and "option of the teachers study" in wrong.stderr

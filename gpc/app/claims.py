@@ -33,7 +33,8 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-__all__ = ["ALPHA", "CLAIMS", "MIN_SEEDS", "Claim", "Comparison", "Verdict", "judge", "judge_all"]
+__all__ = ["ALPHA", "CLAIMS", "MIN_SEEDS", "TEACHER_CLAIMS", "TEACHER_GAMMA", "Claim", "Comparison", "Verdict",
+           "judge", "judge_all"]
 
 ALPHA = 0.05
 MIN_SEEDS = 3
@@ -55,6 +56,16 @@ def robust(env: str, learner: str, error: float) -> CellKey:
 def rate_cell(learner: str, error: float) -> CellKey:
     """The learning-rate study's cell (Pendulum, γ = 5 %)."""
     return ("learning-rate", "pendulum", learner, "", error, 0.05)
+
+
+# The teachers study's feedback rate per task (the prototype's: Cart-Pole learns from few corrections).
+TEACHER_GAMMA = {"pendulum": 0.2, "cartpole": 0.05, "lunarlander": 0.2}
+TASKS = ("pendulum", "cartpole", "lunarlander")
+
+
+def taught(env: str, learner: str, model: str) -> CellKey:
+    """The teachers study's cell: ``learner`` on ``env`` under teacher model ``model`` (a case name)."""
+    return ("teachers", env, learner, model, 0.0, TEACHER_GAMMA[env])
 
 
 def case(name: str) -> CellKey:
@@ -280,6 +291,37 @@ CLAIMS: tuple[Claim, ...] = (
 )
 
 
+# The teachers study's hypotheses (ours, not the paper's): what a teacher that errs like a person does to GPC,
+# and what credit assignment gives back; (id, statement, kind, (learner, model) a, (learner, model) b), each
+# judged on every task separately, exactly as the paper's claims are.
+_HYPOTHESES = (
+    ("delay-hurts", "A reaction delay of 0.3 s hurts GPC when each correction is applied to the state the agent "
+     "is in when it arrives.", "superiority", ("gpc", "oracle"), ("gpc", "delay")),
+    ("credit-repairs", "Credit assignment (the correction applied to the state the teacher reacted to) repairs "
+     "it: credit-assigned GPC beats naive GPC under that delay.", "superiority", ("gpc", "delay+credit"),
+     ("gpc", "delay")),
+    ("credit-recovers", "With credit assignment, a 0.3 s delay costs GPC little: its final return is similar to "
+     "that under the undelayed oracle.", "similarity", ("gpc", "delay+credit"), ("gpc", "oracle")),
+    ("credit-jitter", "Credit assignment at the mean delay also helps when the delay varies (0.4 ± 0.15 s).",
+     "superiority", ("gpc", "jitter+credit"), ("gpc", "jitter")),
+    ("credit-human", "Under the human-like teacher (every model at once), credit-assigned GPC beats naive GPC.",
+     "superiority", ("gpc", "human+credit"), ("gpc", "human")),
+    ("human-gpc-over-coach", "Under the human-like teacher, credit-assigned GPC beats COACH.", "superiority",
+     ("gpc", "human+credit"), ("coach", "human")),
+    ("lapses-cheap", "Missing 30 % of the moments to correct costs GPC little (similar final return).",
+     "similarity", ("gpc", "lapse"), ("gpc", "oracle")),
+    ("bias-hurts", "A teacher whose reference is off by a tenth of the action's range teaches a worse policy.",
+     "superiority", ("gpc", "oracle"), ("gpc", "bias")),
+)
+
+TEACHER_CLAIMS: tuple[Claim, ...] = tuple(
+    Claim(f"{name}-{env}", statement, f"teachers, {env}", kind,
+          (Comparison(kind, taught(env, *a), taught(env, *b), final_return, label="final return",
+                      margin=MARGINS[env] if kind == "similarity" else 0.0),))
+    for name, statement, kind, a, b in _HYPOTHESES for env in TASKS
+)
+
+
 # ------------------------------------------------------------------------------------------ verdicts
 @dataclass
 class Verdict:
@@ -426,6 +468,8 @@ def judge_all(results: Results, claims: Sequence[Claim] = CLAIMS) -> list[Verdic
 
 def _name(cell: CellKey) -> str:
     study, env, learner, label, error, rate = cell
+    if study == "teachers":
+        return f"{env} {learner} ({label})"
     name = f"{env} {learner}" + (f" ({label})" if label else "") + f" e={error:g}"
     return name + (f" γ={rate:g}" if study == "robustness" else "") + ("" if study == "robustness" else f" [{study}]")
 

@@ -25,15 +25,19 @@ def add_reproduce(sub: Any) -> None:
     """The ``reproduce`` subcommand's arguments."""
     parser = sub.add_parser("reproduce", help="run the paper's studies",
                          description="Run the paper's studies with simulated teachers and summarise them.")
-    parser.add_argument("study", choices=("robustness", "learning-rate", "active-learning", "all"),
+    parser.add_argument("study", choices=("robustness", "learning-rate", "active-learning", "all", "teachers"),
                      help="robustness (GPC, GPC-NS, COACH × error rates), learning-rate, active-learning (Table I), "
-                          "or all")
+                          "all (the paper's three), or teachers (ours: GPC with and without credit assignment, "
+                          "GPC-NS and COACH under teachers that err like people, see docs/teachers.md)")
     parser.add_argument("--seeds", type=count, default=10,
                         help="training seeds per cell (default 10; the claim tests need at least 3)")
     parser.add_argument("--episodes", type=count, default=None,
                      help="episodes per run (default: pendulum 30, cartpole 20, lunarlander 50)")
     parser.add_argument("--envs", default="pendulum,cartpole,lunarlander",
-                     help="comma-separated environments for the robustness study (default: all three)")
+                     help="comma-separated environments for the robustness and teachers studies (default: all three)")
+    parser.add_argument("--teacher-models", dest="teacher_models", default=None, metavar="NAMES",
+                        help="with teachers: the teacher models to run, comma-separated, of "
+                             f"{', '.join(ex.TEACHER_CASES)} (default: all)")
     parser.add_argument("--jobs", type=count, default=None, help="parallel processes (default: the cores there are)")
     parser.add_argument("--backend", choices=BACKENDS, default="local",
                         help="local: a process pool on this machine (the default); ray: Ray tasks, on a local Ray or "
@@ -57,6 +61,15 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     if args.seeds < 1 or (args.episodes is not None and args.episodes < 1):
         raise CLIError("--seeds and --episodes must be at least 1")
     studies = ex.STUDIES if args.study == "all" else (args.study,)
+    chosen = None
+    if args.teacher_models is not None:
+        if args.study != "teachers":
+            raise CLIError("--teacher-models is an option of the teachers study (gpc reproduce teachers)")
+        chosen = [m.strip() for m in args.teacher_models.split(",") if m.strip()]
+        unknown = [m for m in chosen if m not in ex.TEACHER_CASES]
+        if unknown or not chosen:
+            raise CLIError(f"--teacher-models takes a comma-separated list of {', '.join(ex.TEACHER_CASES)}; got "
+                           f"{args.teacher_models!r}")
     jobs = args.jobs or os.cpu_count() or 1
     backend = make_backend(args.backend, jobs, args.address)  # before any output: a missing Ray is exit 2
     presets = None
@@ -68,6 +81,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     out = args.out or Path("recordings") / f"reproduce-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
     runs = [run for study in studies for run in ex.plan(study, args.seeds, args.episodes, envs)]
+    if chosen is not None:
+        runs = [r for r in runs if r.case.removesuffix(ex.CREDIT) in chosen]
     if presets is not None:
         runs = ex.with_preset(runs, presets)
     started = time.perf_counter()

@@ -7,6 +7,9 @@
 - ``active-learning``: the four cases of Table I on Cart-Pole with 10 % error, γ_c = 0.01, c_r = 0.01:
   (i) AL + ALR, (ii) AL with a constant rate r_c = 0.4, (iii) ALR and (iv) the constant rate, each without AL
   and with as many corrections per episode as the same seed of (i), resp. (ii), received (see ``follow_up``).
+- ``teachers`` (ours, not the paper's): GPC, GPC with credit assignment, GPC-NS and COACH taught by an oracle
+  that errs like a person (``teachers.models``), one model at a time and all together ("human"), on the three
+  tasks (``TEACHER_CASES``); its hypotheses are judged like the paper's claims (``claims.TEACHER_CLAIMS``).
 
 Every run is one seeded teaching session followed by a no-feedback evaluation of the final policy; each is
 stored as JSON under ``OUT/runs/`` as soon as it finishes, so an interrupted sweep resumes where it stopped.
@@ -40,7 +43,8 @@ from gpc.registry import make_learner
 from teachers import FeedbackSchedule, OracleTeacher
 from viz.curves import walking_mean
 
-__all__ = ["REQUIRED", "STUDIES", "Run", "SessionResult", "SweepError", "load_result", "load_results", "oracle_session",
+__all__ = ["ALL_STUDIES", "REQUIRED", "STUDIES", "TEACHER_CASES", "Run", "SessionResult", "SweepError",
+           "load_result", "load_results", "oracle_session",
            "plan", "run_sweep", "summarize_runs", "verdicts", "with_preset",
            "write_outputs"]
 
@@ -90,11 +94,15 @@ class Run:
     feedback_rates: tuple[float, ...] = ()
     preset: str = "tuned"
     correction_budget: tuple[int, ...] = ()
+    teacher_model: str = ""
 
     @property
     def key(self) -> str:
         """A stable file name for this run's results."""
-        text = json.dumps(asdict(self), sort_keys=True)
+        fields = asdict(self)
+        if not fields["teacher_model"]:  # the field came later: runs without it keep their names
+            del fields["teacher_model"]
+        text = json.dumps(fields, sort_keys=True)
         digest = hashlib.sha1(text.encode()).hexdigest()[:10]
         label = f"{self.study}-{self.env}-{self.learner}-{self.case or 'x'}-e{self.error_rate:g}"
         return f"{label}-g{self.feedback_rate:.4g}-s{self.seed}-{digest}"
@@ -105,7 +113,61 @@ class Run:
         return (self.study, self.env, self.learner, self.case, self.error_rate, self.feedback_rate)
 
 
-STUDIES = ("robustness", "learning-rate", "active-learning")
+STUDIES = ("robustness", "learning-rate", "active-learning")  # the paper's ("all")
+ALL_STUDIES = (*STUDIES, "teachers")
+
+# The teachers study: each teacher model alone and the human-like combination (``--teacher-model`` specs,
+# teachers.models), and the plain oracle. Delays follow TAMER's 0.2–0.6 s window (Knox & Stone 2009).
+TEACHER_CASES = {
+    "oracle": "",
+    "delay": "delay=0.3",
+    "jitter": "delay=0.4,jitter=0.15",
+    "lapse": "lapse=0.3",
+    "fatigue": "fatigue=100",
+    "threshold": "threshold=0.1",
+    "bias": "bias=0.1",
+    "onedim": "onedim=1",
+    "repeat": "repeat=0.3",
+    "human": "human",
+}
+TEACHER_GAMMA = claim_table.TEACHER_GAMMA
+# The tasks' frame rates (their ``render_fps``): the pacing at which a delay in seconds becomes steps.
+TEACHER_FPS = {"pendulum": 30.0, "cartpole": 50.0, "lunarlander": 50.0}
+CREDIT = "+credit"  # the case suffix of credit-assigned GPC runs
+
+
+def teacher_delay(spec: str) -> float:
+    """The mean reaction delay (s) of a ``--teacher-model`` spec, 0 without one."""
+    from gpc.app.teacher_options import parse_teacher_model
+    from teachers.models import Delay
+
+    models = parse_teacher_model(spec) if spec else []
+    return next((m.mean for m in models if isinstance(m, Delay)), 0.0)
+
+
+def _teacher_runs(env: str, seeds: int, episodes: int | None) -> list[Run]:
+    """The teachers study's runs on one task.
+
+    Every model × {gpc, gpc-ns, coach}, and credit-assigned GPC (``credit_delay`` = the model's mean delay in
+    steps at the env's frame rate) under every model with a delay; ``onedim`` only where there is more than one
+    action dimension.
+    """
+    n = episodes or EPISODES[env]
+    gamma = TEACHER_GAMMA[env]
+    fps = TEACHER_FPS[env]
+    runs = []
+    for name, spec in TEACHER_CASES.items():
+        if name == "onedim" and env != "lunarlander":
+            continue
+        for learner in LEARNERS:
+            runs += [Run("teachers", env, learner, 0.0, gamma, s, n, case=name, teacher_model=spec)
+                     for s in range(seeds)]
+        delay = teacher_delay(spec)
+        if delay > 0:
+            credit = (("credit_delay", int(round(delay * fps))),)
+            runs += [Run("teachers", env, "gpc", 0.0, gamma, s, n, case=name + CREDIT, teacher_model=spec,
+                         overrides=credit) for s in range(seeds)]
+    return runs
 
 # Table I's settings: γ_c = 0.01, c_r = 0.01, r_c = 0.4, 10 % erroneous feedback, on Cart-Pole.
 _AL_GAIN = 1.0
@@ -138,8 +200,11 @@ def plan(study: str, seeds: int, episodes: int | None = None, envs: Iterable[str
                      overrides=tuple(sorted({**_AL_SETTINGS, "adaptive_rate": False, "fixed_rate": 0.4}.items())),
                      preset="paper")
                  for s in range(seeds)]
+    elif study == "teachers":
+        for env in envs:
+            runs += _teacher_runs(env, seeds, episodes)
     else:
-        raise ValueError(f"unknown study {study!r}: use one of {', '.join(STUDIES)} or all")
+        raise ValueError(f"unknown study {study!r}: use one of {', '.join(ALL_STUDIES)} or all")
     return runs
 
 
@@ -214,6 +279,7 @@ def oracle_session(
     feedback_rates: tuple[float, ...] = (),
     observers: Callable[[Teacher], list[Observer]] | None = None,
     correction_budget: tuple[int, ...] = (),
+    teacher_model: str = "",
 ) -> SessionResult:
     """Teach one seeded session with the oracle, then evaluate the final policy without feedback.
 
@@ -233,6 +299,8 @@ def oracle_session(
         observers: given the oracle, the observers to attach.
         correction_budget: corrections to give per episode, cumulatively (the ablation's iii and iv); the
             first episode starts at ``feedback_rates[0]``.
+        teacher_model: teacher models on top of the oracle (a ``--teacher-model`` spec), at the env's frame
+            rate, seeded with ``seed``.
     """
     env = make_env(env_name)
     try:
@@ -244,6 +312,12 @@ def oracle_session(
             teacher = _MatchedFeedback(oracle, correction_budget, feedback_rates[0] if feedback_rates else 0.05)
         elif feedback_rates:
             teacher = _PerEpisodeRate(oracle, feedback_rates)
+        if teacher_model:
+            from gpc.app.teacher_options import parse_teacher_model
+            from teachers.models import ModelledTeacher
+
+            fps = float(env.metadata.get("render_fps") or 30)
+            teacher = ModelledTeacher(teacher, parse_teacher_model(teacher_model), fps=fps, seed=seed)
         started = time.perf_counter()
         history = teach(env, learner, teacher, episodes, seed=seed,
                         observers=observers(oracle) if observers else ())
@@ -320,7 +394,7 @@ def execute(run: Run) -> dict:
         run.env, run.learner, feedback_rate=run.feedback_rate, error_rate=run.error_rate, seed=run.seed,
         episodes=run.episodes, eval_episodes=EVAL_EPISODES, eval_seed=100_000 + run.seed, variant=run.preset,
         overrides=dict(run.overrides), active_learning=run.active_learning, feedback_rates=run.feedback_rates,
-        observers=observers, correction_budget=run.correction_budget,
+        observers=observers, correction_budget=run.correction_budget, teacher_model=run.teacher_model,
     )
     r_max = result.learner.learning_rate_range()[1]
     per_episode, gamma = rates[0].per_episode, rates[0].gamma
@@ -569,7 +643,7 @@ def summarize_runs(results: Iterable[dict]) -> list[Cell]:
         cells[key].results.append(result)
     for cell in cells.values():  # by seed, whatever order the runs finished in: the bootstrap then repeats exactly
         cell.results.sort(key=lambda r: r["run"]["seed"])
-    order = {name: i for i, name in enumerate(STUDIES)}
+    order = {name: i for i, name in enumerate(ALL_STUDIES)}
     env_order = {name: i for i, name in enumerate(ENVS)}
     learner_order = {name: i for i, name in enumerate(LEARNERS)}
     return sorted(cells.values(), key=lambda c: (order.get(c.study, 9), env_order.get(c.env, 9), c.case,
@@ -625,9 +699,9 @@ def _p(value: float | None) -> str:
     return "< 0.001" if value < 0.001 else f"{value:.3f}"
 
 
-def verdicts(cells: list[Cell]) -> list[claim_table.Verdict]:
-    """The verdict on each of the paper's claims (``gpc.app.claims.CLAIMS``) from these cells."""
-    return claim_table.judge_all({cell.key(): cell.results for cell in cells})
+def verdicts(cells: list[Cell], claims: tuple = claim_table.CLAIMS) -> list[claim_table.Verdict]:
+    """The verdict on each claim (the paper's, ``gpc.app.claims.CLAIMS``, by default) from these cells."""
+    return claim_table.judge_all({cell.key(): cell.results for cell in cells}, claims)
 
 
 def _evidence(test: dict) -> str:
@@ -678,7 +752,7 @@ def write_summary(path: Path, cells: list[Cell], seconds: float | None = None) -
                      f"{EVAL_EPISODES} episodes, mean ± sample sd over seeds." + (f" Wall time: {seconds / 60:.1f} min."
                                                                                   if seconds else ""))
         lines.append("")
-    for study in STUDIES:
+    for study in ALL_STUDIES:
         rows = [c for c in cells if c.study == study]
         if not rows:
             continue
@@ -696,15 +770,21 @@ def write_summary(path: Path, cells: list[Cell], seconds: float | None = None) -
         lines.append("")
         if study == "active-learning":
             lines += _ablation_lines(rows)
-    found = verdicts(cells)
-    held = sum(v.status == "held" for v in found)
-    failed = sum(v.status == "not held" for v in found)
-    lines += ["## The paper's claims", "",
-              f"{held} held, {failed} not held, {len(found) - held - failed} not evaluated. One-sided tests at "
-              f"α = {claim_table.ALPHA}; a claim holds when every comparison under it does (✓); a tie is not a win; "
-              f"cells need at least {claim_table.MIN_SEEDS} seeds.", ""]
-    lines += claim_lines(found)
-    lines.append("")
+    paper = any(c.study in STUDIES for c in cells) or not cells
+    ours = any(c.study == "teachers" for c in cells)
+    for title, claims, shown in (("The paper's claims", claim_table.CLAIMS, paper),
+                                 ("The teachers study's hypotheses", claim_table.TEACHER_CLAIMS, ours)):
+        if not shown:
+            continue
+        found = verdicts(cells, claims)
+        held = sum(v.status == "held" for v in found)
+        failed = sum(v.status == "not held" for v in found)
+        lines += [f"## {title}", "",
+                  f"{held} held, {failed} not held, {len(found) - held - failed} not evaluated. One-sided tests at "
+                  f"α = {claim_table.ALPHA}; a claim holds when every comparison under it does (✓); a tie is not a "
+                  f"win; cells need at least {claim_table.MIN_SEEDS} seeds.", ""]
+        lines += claim_lines(found)
+        lines.append("")
     text = "\n".join(lines)
     path.write_text(text)
     return text
@@ -736,8 +816,10 @@ def _ablation_lines(rows: list[Cell]) -> list[str]:
 def write_json(path: Path, cells: list[Cell]) -> list[dict]:
     """``summary.json``: the same verdicts as ``summary.md``, for machines."""
     data = [v.as_json() for v in verdicts(cells)]
-    path.write_text(json.dumps({"alpha": claim_table.ALPHA, "min_seeds": claim_table.MIN_SEEDS,
-                                "claims": data}, indent=1, ensure_ascii=False))
+    out: dict[str, Any] = {"alpha": claim_table.ALPHA, "min_seeds": claim_table.MIN_SEEDS, "claims": data}
+    if any(c.study == "teachers" for c in cells):
+        out["teacher_hypotheses"] = [v.as_json() for v in verdicts(cells, claim_table.TEACHER_CLAIMS)]
+    path.write_text(json.dumps(out, indent=1, ensure_ascii=False))
     return data
 
 
