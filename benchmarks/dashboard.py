@@ -8,7 +8,7 @@
 3. Refreshing the maps of one action dimension after a correction at N = 1000: the tracked grids' update
    plus reading the maps, against predicting the same maps from scratch.
 
-    python benchmarks/dashboard.py [--json] [--lunar-points 300,3000] [--lunar-steps 1500]
+    python benchmarks/dashboard.py [--json] [--lunar-points 300/300,1000/1000,3000/5000] [--lunar-steps 1500]
 """
 
 from __future__ import annotations
@@ -215,8 +215,9 @@ def _in_fresh_process(points: int, human: int, steps: int, recorded: bool) -> di
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true")
-    parser.add_argument("--lunar-points", type=_pairs, default=[(300, 300), (3000, 5000)],
-                        help="policy/human-model dictionary sizes, e.g. 300/300,3000/5000")
+    parser.add_argument("--lunar-points", type=_pairs, default=[(300, 300), (1000, 1000), (3000, 5000)],
+                        help="policy/human-model dictionary sizes, e.g. 300/300,1000/1000,3000/5000 (the maps' "
+                             "latency target is at 1000)")
     parser.add_argument("--lunar-steps", type=int, default=1500)
     parser.add_argument("--one", default=None, help=argparse.SUPPRESS)  # one paced session, in a fresh process
     args = parser.parse_args()

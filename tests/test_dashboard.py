@@ -412,3 +412,13 @@ def test_the_active_learning_cue_shows_when_the_learner_asks(tmp_path):
     dashboard.close()
     env.close()
     assert summarize(path)["entities"]["/env/cue"]["rows"] == 3
+
+
+@pytest.mark.parametrize("budget, recentred", [(None, 2), (1e-9, 1)])
+def test_live_sessions_recentre_the_slice_within_a_time_budget(tmp_path, budget, recentred):
+    """Without a budget the slice follows every episode; with one, a re-centring waits until it fits."""
+    path, history, _ = record(tmp_path, "lunarlander", episodes=3, rate=0.5, max_steps=40, map_size=8,
+                              recentre_budget=budget)
+    assert all(e.corrections.sum() > 0 for e in history.episodes[:2])
+    rows = summarize(path)["entities"]["/maps/slice"]["rows"]
+    assert rows == 1 + recentred  # the first slice, and one per re-centring

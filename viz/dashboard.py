@@ -50,6 +50,9 @@ class RerunDashboard(Observer):
         blind: say nothing that names the learner or its algorithm (a study's participant).
         cue_threshold: with active learning and a person, show "feedback wanted" over the environment's frame
             while the learner's largest query probability (eq. 9) is at least this (None: no cue).
+        recentre_budget: in a session paced in real time, the largest fraction of the wall time that re-centring
+            the slice may take (None: re-centre at every episode's start, so that the recording follows the
+            session's clock alone). Re-centring costs O(N²·M): at 3000-point dictionaries about ten seconds.
     """
 
     def __init__(
@@ -64,6 +67,7 @@ class RerunDashboard(Observer):
         keys_text: str = "",
         blind: bool = False,
         cue_threshold: float | None = None,
+        recentre_budget: float | None = None,
     ) -> None:
         if map_size < 4 or frame_every < 1 or map_every < 1:
             raise ValueError("map_size must be ≥ 4, frame_every ≥ 1 and map_every ≥ 1")
@@ -77,6 +81,8 @@ class RerunDashboard(Observer):
         self.teacher_label = teacher_label
         self.blind = bool(blind)
         self.cue_threshold = cue_threshold
+        self.recentre_budget = recentre_budget
+        self._recentre_due = 0.0
         self._cue_on = False
         # Set by a live worker that has fallen behind the loop: due map states are skipped (the next one drawn
         # shows every correction so far), never steps or corrections.
@@ -124,13 +130,19 @@ class RerunDashboard(Observer):
 
         Where the state has more coordinates than the slice shows, the slice follows the teaching: the other
         coordinates are re-centred on the mean of the previous episode's corrected states (the grids are then
-        built anew, an O(N²·M) cost once per episode, off the loop in the dashboard worker).
+        built anew, an O(N²·M) cost once per episode, off the loop in the dashboard worker; in a paced session
+        no more often than ``recentre_budget`` allows).
         """
         self.log_marks()
-        if self._corrected and self._maps is not None and self._maps.view_dim > 2:
+        due = self.recentre_budget is None or time.perf_counter() >= self._recentre_due
+        if self._corrected and self._maps is not None and self._maps.view_dim > 2 and due:
             base = np.asarray(self.spec.to_view(np.array(self._corrected)), dtype=np.float64).mean(axis=0)
+            started = time.perf_counter()
             self._maps.close()
             self._maps = LearnerMaps(self._learner, self.spec, self.map_size, base=base)
+            if self.recentre_budget is not None:
+                took = time.perf_counter() - started
+                self._recentre_due = time.perf_counter() + took / max(self.recentre_budget, 1e-6)
             self._set_time(step=None, episode=episode)
             self.log_slice()
             self._maps_dirty = True
@@ -313,7 +325,10 @@ class RerunDashboard(Observer):
         labels = self.spec.view_labels or tuple(f"x{i}" for i in range(self._maps.view_dim))
         held = [f"{labels[i]} = {grid.base[i]:.2f}" for i in range(self._maps.view_dim) if i not in grid.dims]
         self.rec.log("maps/slice", rr.TextDocument("The maps hold " + ", ".join(held)
-                                                   + " (re-centred on the last episode's corrections)."))
+                                                   + " (re-centred at an episode's start on the last episode's "
+                                                   + "corrections" + (f"; live, when re-centring takes at most "
+                                                                      f"{self.recentre_budget:.0%} of the time"
+                                                                      if self.recentre_budget else "") + ")."))
 
     def log_cue(self, on: bool) -> None:
         """The active-learning cue over the frame: the learner asks for feedback here (logged when it changes)."""

@@ -221,7 +221,7 @@ def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options
     dashboard = RerunDashboard(spec, rec, map_size=options.map_size, map_every=options.map_every,
                                frame_every=options.frame_every, teacher_label=options.teacher_label,
                                keys_text=options.keys_text, blind=options.blind,
-                               cue_threshold=options.cue_threshold)
+                               cue_threshold=options.cue_threshold, recentre_budget=0.1 if options.live else None)
 
     class _Teacher:  # what the explanation panel reads of the session's teacher
         control = None
