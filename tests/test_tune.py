@@ -175,3 +175,20 @@ def test_the_ray_search_runs_through_ray_tune(tmp_path: Path) -> None:
     # A trial's result does not depend on the backend.
     assert first["per_seed"] == pytest.approx(local["per_seed"][:len(first["per_seed"])])
     assert load_preset_file(out / "best.toml").base == "paper"
+
+
+def test_the_worst_seed_objective_scores_a_trial_by_its_lowest_return(tmp_path: Path, capsys) -> None:
+    """For a target every seed must meet: a trial scores its worst seed, and a folder keeps its objective."""
+    task = tune.Task("cartpole", "gpc", 0.05, 0.0, 2, 2, 1, "paper", objective="worst")
+    assert task.score([150.0, 30.0, 200.0]) == 30.0 and tune.Task(**{**task.as_json(), "objective": "mean"}).score(
+        [150.0, 30.0]) == 90.0
+    out = tmp_path / "worst"
+    assert main(["tune", "cartpole", "--from", "paper", "--trials", "2", *TINY, "--objective", "worst",
+                 "--out", str(out)]) == 0
+    records = tune.read_trials(out)
+    assert all(r["objective"] == min(r["per_seed"]) for r in records if r["state"] == "complete")
+    capsys.readouterr()
+    assert main(["tune", "cartpole", "--from", "paper", "--trials", "3", *TINY, "--out", str(out)]) == 2
+    assert "holds a search of another task" in capsys.readouterr().err
+    old = tune.Task.from_json({k: v for k, v in task.as_json().items() if k != "objective"})  # written before
+    assert old.objective == "mean"

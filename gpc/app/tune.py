@@ -3,8 +3,9 @@
 A trial is one set of settings. It teaches ``--seeds K`` seeded sessions with the oracle (training seeds
 0 … K−1, each ``--episodes`` long, at ``--feedback-rate`` γ and ``--error-rate`` e) and evaluates each final
 policy without feedback on held-out evaluation seeds (``EVAL_SEED + seed``, which no training session and
-no benchmark uses); the objective is the mean evaluation return over the K sessions. After each session the
-running mean is reported, and a trial that is doing worse than the others at the same point is stopped early.
+no benchmark uses); the objective is the mean evaluation return over the K sessions (``--objective mean``), or
+the worst of them (``--objective worst``, for a target every seed must meet). After each session the running
+objective is reported, and a trial that is doing worse than the others at the same point is stopped early.
 
 The search is model-based: Optuna's TPE sampler, started from the current preset (or ``--from paper``, or a
 preset file), with a median pruner on the local backend (in this process, one trial at a time; without
@@ -147,6 +148,7 @@ class Task:
         eval_episodes: no-feedback evaluation episodes per session.
         base: the variant the settings change ("tuned" or "paper").
         start: settings on top of the base where the search starts (from ``--from FILE``).
+        objective: "mean" (the mean evaluation return over the seeds) or "worst" (the lowest).
     """
 
     env: str
@@ -158,6 +160,11 @@ class Task:
     eval_episodes: int = 5
     base: str = "tuned"
     start: dict[str, Any] = field(default_factory=dict)
+    objective: str = "mean"
+
+    def score(self, per_seed: list[float]) -> float:
+        """The objective of the seeds' evaluation returns so far."""
+        return float(np.min(per_seed) if self.objective == "worst" else np.mean(per_seed))
 
     @classmethod
     def from_json(cls, data: dict) -> Task:
@@ -171,8 +178,9 @@ class Task:
     def same_search(self, other: Task) -> bool:
         """Whether ``other`` asks for the same objective (the one thing a resumed folder must keep)."""
         a, b = self.as_json(), other.as_json()
-        return all(a[k] == b[k] for k in ("env", "learner", "feedback_rate", "error_rate", "episodes", "seeds",
-                                           "eval_episodes"))
+        return all(a.get(k, "mean") == b.get(k, "mean")
+                   for k in ("env", "learner", "feedback_rate", "error_rate", "episodes", "seeds", "eval_episodes",
+                             "objective"))
 
     @cached_property
     def start_config(self) -> Any:
@@ -264,7 +272,7 @@ def run_trial(task: Task, params: dict[str, float], report: Callable[[list[float
         report: called after each seed with the returns so far (one per seed); True stops the trial (pruned).
 
     Returns:
-        ``{"per_seed": [...], "objective": mean, "pruned": bool}``.
+        ``{"per_seed": [...], "objective": the task's score of them, "pruned": bool}``.
     """
     from gpc.app.studies import oracle_session
 
@@ -277,8 +285,8 @@ def run_trial(task: Task, params: dict[str, float], report: Callable[[list[float
                                 overrides=settings)
         per_seed.append(float(np.mean(result.eval_returns)))
         if report is not None and report(list(per_seed)) and len(per_seed) < task.seeds:
-            return {"per_seed": per_seed, "objective": float(np.mean(per_seed)), "pruned": True}
-    return {"per_seed": per_seed, "objective": float(np.mean(per_seed)), "pruned": False}
+            return {"per_seed": per_seed, "objective": task.score(per_seed), "pruned": True}
+    return {"per_seed": per_seed, "objective": task.score(per_seed), "pruned": False}
 
 
 # ------------------------------------------------------------------------------------------ searchers
@@ -304,7 +312,7 @@ class _OptunaSearcher:
     """TPE with a median pruner, in this process (ask/tell)."""
 
     def __init__(self, dims: list[Dimension], start: dict[str, float], prior: list[dict], seed: int,
-                 seeds: int) -> None:
+                 seeds: int, score: Callable[[list[float]], float] = lambda v: float(np.mean(v))) -> None:
         import optuna
 
         optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -319,7 +327,7 @@ class _OptunaSearcher:
             if set(params) != set(self.dists):
                 continue
             steps = record["per_seed"]
-            running = {i: float(np.mean(steps[:i + 1])) for i in range(len(steps))}
+            running = {i: score(steps[:i + 1]) for i in range(len(steps))}
             state = optuna.trial.TrialState.PRUNED if record["state"] == "pruned" else \
                 optuna.trial.TrialState.COMPLETE
             self.study.add_trial(optuna.trial.create_trial(
@@ -348,18 +356,19 @@ class _OptunaSearcher:
 class _RandomSearcher:
     """Without Optuna: seeded random points (log-uniform where the dimension is), the median stopping rule.
 
-    A trial is stopped after a seed when its running mean is below the median of the finished trials'
-    running means after the same seed (once five trials have finished), as Optuna's median pruner does.
+    A trial is stopped after a seed when its running objective is below the median of the finished trials'
+    running objectives after the same seed (once five trials have finished), as Optuna's median pruner does.
     """
 
     def __init__(self, dims: list[Dimension], start: dict[str, float], prior: list[dict], seed: int,
-                 seeds: int) -> None:
+                 seeds: int, score: Callable[[list[float]], float] = lambda v: float(np.mean(v))) -> None:
         self.dims = dims
         self.start = start
         self.seed = seed
         self.seeds = seeds
         self.count = len(prior)
-        self.curves = [[float(np.mean(r["per_seed"][:i + 1])) for i in range(len(r["per_seed"]))]
+        self.score = score
+        self.curves = [[score(r["per_seed"][:i + 1]) for i in range(len(r["per_seed"]))]
                        for r in prior if r["state"] == "complete"]
 
     def ask(self) -> tuple[Any, dict[str, float]]:
@@ -385,15 +394,16 @@ class _RandomSearcher:
     def tell(self, trial: Any, outcome: dict | None) -> None:
         if outcome is not None and not outcome["pruned"]:
             per_seed = outcome["per_seed"]
-            self.curves.append([float(np.mean(per_seed[:i + 1])) for i in range(len(per_seed))])
+            self.curves.append([self.score(per_seed[:i + 1]) for i in range(len(per_seed))])
 
 
-def _searcher(dims: list[Dimension], start: dict[str, float], prior: list[dict], seed: int, seeds: int) -> Any:
+def _searcher(dims: list[Dimension], start: dict[str, float], prior: list[dict], seed: int, seeds: int,
+              score: Callable[[list[float]], float]) -> Any:
     try:
         import optuna  # noqa: F401
     except ImportError:
-        return _RandomSearcher(dims, start, prior, seed, seeds)
-    return _OptunaSearcher(dims, start, prior, seed, seeds)
+        return _RandomSearcher(dims, start, prior, seed, seeds, score)
+    return _OptunaSearcher(dims, start, prior, seed, seeds, score)
 
 
 # ------------------------------------------------------------------------------------------ the searches
@@ -404,14 +414,14 @@ def search_local(task: Task, dims: list[Dimension], start: dict[str, float], pri
     Returns:
         the searcher's name ("optuna-tpe" or "random").
     """
-    searcher = _searcher(dims, start, prior, seed, task.seeds)
+    searcher = _searcher(dims, start, prior, seed, task.seeds, task.score)
     done = len(prior)
     while done < trials and time.monotonic() < deadline and not stop():
         handle, params = searcher.ask()
         started = time.perf_counter()
 
         def report(per_seed: list[float], handle: Any = handle) -> bool:
-            return stop() or searcher.report(handle, len(per_seed), float(np.mean(per_seed)))
+            return stop() or searcher.report(handle, len(per_seed), task.score(per_seed))
 
         try:
             outcome = run_trial(task, params, report)
@@ -430,14 +440,16 @@ def search_local(task: Task, dims: list[Dimension], start: dict[str, float], pri
 
 
 def _ray_trainable(config: dict, task_json: dict) -> None:
-    """A Ray Tune trial: ``run_trial`` reporting the running mean after each seed (ASHA may stop it there)."""
+    """A Ray Tune trial: ``run_trial`` reporting the running objective after each seed (ASHA may stop it there)."""
     from ray import tune
 
+    task = Task.from_json(task_json)
+
     def report(per_seed: list[float]) -> bool:
-        tune.report({"objective": float(np.mean(per_seed)), "seeds_done": len(per_seed), "per_seed": per_seed})
+        tune.report({"objective": task.score(per_seed), "seeds_done": len(per_seed), "per_seed": per_seed})
         return False  # ASHA stops the trial itself
 
-    run_trial(Task.from_json(task_json), config, report)
+    run_trial(task, config, report)
 
 
 _DRIVER: dict[str, dict] = {}
@@ -640,6 +652,9 @@ def add_tune(sub: Any) -> None:
     p.add_argument("--episodes", type=count, default=None,
                    help="episodes per session (default: pendulum 30, cartpole 10, lunarlander 50, else 30)")
     p.add_argument("--seeds", type=count, default=3, help="training sessions per trial, seeds 0…K−1 (default 3)")
+    p.add_argument("--objective", choices=("mean", "worst"), default="mean",
+                   help="what a trial scores: the mean evaluation return over the seeds (default), or the worst "
+                        "seed's (for a target every seed must meet)")
     p.add_argument("--eval-episodes", type=count, default=5,
                    help="no-feedback evaluation episodes per session, on held-out seeds (default 5)")
     p.add_argument("--trials", type=count, default=60, help="trials in all, counting those already in --out "
@@ -685,7 +700,7 @@ def _task(args: argparse.Namespace) -> Task:
             raise CLIError(f"--from takes paper, tuned or a preset file: {exc}") from None
         base, start = presets.base, presets.overrides(env, args.learner)
     task = Task(env, args.learner, args.feedback_rate, args.error_rate, args.episodes or EPISODES.get(env, 30),
-                args.seeds, args.eval_episodes, base, start)
+                args.seeds, args.eval_episodes, base, start, args.objective)
     try:
         task.start_config  # noqa: B018 - builds the learner once: a setting it refuses is exit 2 here
     except ValueError as exc:
