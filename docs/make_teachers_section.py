@@ -20,8 +20,8 @@ import numpy as np
 from gpc.app.studies import TEACHER_CASES
 
 TASKS = ("pendulum", "cartpole", "lunarlander")
-COLUMNS = (("gpc", ""), ("gpc", "+credit"), ("gpc-ns", ""), ("coach", ""))
-HEADS = ("GPC", "GPC, credit", "GPC-NS", "COACH")
+COLUMNS = (("gpc", ""), ("gpc", "+credit"), ("gpc-ns", ""), ("coach", ""), ("coach", "+credit"))
+HEADS = ("GPC", "GPC with credit assignment", "GPC-NS", "COACH", "COACH with credit assignment")
 
 
 def returns_table(folder: Path) -> list[str]:

@@ -128,14 +128,17 @@ def test_the_teachers_study_plans_every_model_with_credit_where_there_is_a_delay
     for env, cells in per_env.items():
         names = models - ({"onedim"} if env != "lunarlander" else set())  # one action dimension: nothing to choose
         assert {(g, m) for g in ex.LEARNERS for m in names} <= cells
-        assert {c for g, c in cells if c.endswith(ex.CREDIT)} == {"delay+credit", "jitter+credit", "human+credit"}
-        assert len(cells) == 3 * len(names) + 3
+        credited = {(g, c) for g, c in cells if c.endswith(ex.CREDIT)}
+        assert credited == {(g, m + ex.CREDIT) for g in ("gpc", "coach") for m in ("delay", "jitter", "human")}
+        assert len(cells) == 3 * len(names) + 6
     for env in ex.ENVS:  # a delay in seconds becomes steps at the task's own frame rate
         made = gpc.make_env(env)
         assert ex.TEACHER_FPS[env] == made.metadata["render_fps"]
         made.close()
-        credit = next(r for r in runs if r.env == env and r.case == "delay+credit")
+        credit = next(r for r in runs if r.env == env and r.case == "delay+credit" and r.learner == "gpc")
         assert dict(credit.overrides) == {"credit_delay": round(0.3 * ex.TEACHER_FPS[env])}
+        coach = next(r for r in runs if r.env == env and r.case == "delay+credit" and r.learner == "coach")
+        assert dict(coach.overrides) == {"credit_delay": round(0.3 * ex.TEACHER_FPS[env]), "credit_assignment": 1}
         assert credit.teacher_model == "delay=0.3" and credit.feedback_rate == ex.TEACHER_GAMMA[env]
     assert ex.teacher_delay("human") == 0.4 and ex.teacher_delay("lapse=0.3") == 0.0
     # runs of the other studies keep the names they had before the teacher_model field existed
@@ -151,7 +154,7 @@ def test_reproduce_teachers_end_to_end_judges_its_hypotheses(tmp_path):
     run = reproduce("teachers", "--seeds", "3", "--episodes", "1", "--envs", "cartpole", "--teacher-models",
                     "oracle,delay", "--jobs", "2", "--out", str(out), cwd=tmp_path)
     assert run.returncode == 0, run.stderr
-    assert len(list((out / "runs").glob("*.json"))) == 3 * (2 * 3 + 1)
+    assert len(list((out / "runs").glob("*.json"))) == 3 * (2 * 3 + 2)
     summary = (out / "summary.md").read_text()
     assert "## teachers" in summary and "cartpole, gpc (delay+credit)" in summary
     assert "## The teachers study's hypotheses" in summary and "## The paper's claims" not in summary

@@ -306,8 +306,8 @@ _HYPOTHESES = (
      "superiority", ("gpc", "jitter+credit"), ("gpc", "jitter")),
     ("credit-human", "Under the human-like teacher (every model at once), credit-assigned GPC beats naive GPC.",
      "superiority", ("gpc", "human+credit"), ("gpc", "human")),
-    ("human-gpc-over-coach", "Under the human-like teacher, credit-assigned GPC beats COACH.", "superiority",
-     ("gpc", "human+credit"), ("coach", "human")),
+    ("human-gpc-over-coach", "Under the human-like teacher, credit-assigned GPC beats COACH with its own credit "
+     "assigner.", "superiority", ("gpc", "human+credit"), ("coach", "human+credit")),
     ("lapses-cheap", "Missing 30 % of the moments to correct costs GPC little (similar final return).",
      "similarity", ("gpc", "lapse"), ("gpc", "oracle")),
     ("bias-hurts", "A teacher whose reference is off by a tenth of the action's range teaches a worse policy.",

@@ -7,7 +7,7 @@
 - ``active-learning``: the four cases of Table I on Cart-Pole with 10 % error, γ_c = 0.01, c_r = 0.01:
   (i) AL + ALR, (ii) AL with a constant rate r_c = 0.4, (iii) ALR and (iv) the constant rate, each without AL
   and with as many corrections per episode as the same seed of (i), resp. (ii), received (see ``follow_up``).
-- ``teachers`` (ours, not the paper's): GPC, GPC with credit assignment, GPC-NS and COACH taught by an oracle
+- ``teachers`` (ours, not the paper's): GPC and COACH with and without credit assignment and GPC-NS, taught by an oracle
   that errs like a person (``teachers.models``), one model at a time and all together ("human"), on the three
   tasks (``TEACHER_CASES``); its hypotheses are judged like the paper's claims (``claims.TEACHER_CLAIMS``).
 
@@ -148,9 +148,9 @@ def teacher_delay(spec: str) -> float:
 def _teacher_runs(env: str, seeds: int, episodes: int | None) -> list[Run]:
     """The teachers study's runs on one task.
 
-    Every model × {gpc, gpc-ns, coach}, and credit-assigned GPC (``credit_delay`` = the model's mean delay in
-    steps at the env's frame rate) under every model with a delay; ``onedim`` only where there is more than one
-    action dimension.
+    Every model × {gpc, gpc-ns, coach}, and credit-assigned GPC and COACH (``credit_delay`` = the model's mean
+    delay in steps at the env's frame rate) under every model with a delay; ``onedim`` only where there is more
+    than one action dimension.
     """
     n = episodes or EPISODES[env]
     gamma = TEACHER_GAMMA[env]
@@ -164,9 +164,13 @@ def _teacher_runs(env: str, seeds: int, episodes: int | None) -> list[Run]:
                      for s in range(seeds)]
         delay = teacher_delay(spec)
         if delay > 0:
-            credit = (("credit_delay", int(round(delay * fps))),)
-            runs += [Run("teachers", env, "gpc", 0.0, gamma, s, n, case=name + CREDIT, teacher_model=spec,
-                         overrides=credit) for s in range(seeds)]
+            steps = int(round(delay * fps))
+            # COACH's own credit assigner (Celemin & Ruiz-del-Solar 2019), as --credit sets it: a window of one
+            # step at the same delay.
+            for learner, credit in (("gpc", (("credit_delay", steps),)),
+                                    ("coach", (("credit_assignment", 1), ("credit_delay", steps)))):
+                runs += [Run("teachers", env, learner, 0.0, gamma, s, n, case=name + CREDIT, teacher_model=spec,
+                             overrides=credit) for s in range(seeds)]
     return runs
 
 # Table I's settings: γ_c = 0.01, c_r = 0.01, r_c = 0.4, 10 % erroneous feedback, on Cart-Pole.
