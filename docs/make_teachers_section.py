@@ -2,8 +2,8 @@
 
     python docs/make_teachers_section.py recordings/reproduce-teachers
 
-1. The final return (no-feedback evaluation, mean ± sd over seeds) of each learner under each teacher model,
-   per task, from ``episodes.csv``.
+1. The final return (no-feedback evaluation, mean ± sd over seeds) of each learner under each teacher model on
+   each task, from ``episodes.csv``.
 2. The study's hypotheses with their verdict on each task, from ``summary.json``.
 """
 
@@ -21,7 +21,7 @@ from gpc.app.studies import TEACHER_CASES
 
 TASKS = ("pendulum", "cartpole", "lunarlander")
 COLUMNS = (("gpc", ""), ("gpc", "+credit"), ("gpc-ns", ""), ("coach", ""), ("coach", "+credit"))
-HEADS = ("GPC", "GPC with credit assignment", "GPC-NS", "COACH", "COACH with credit assignment")
+HEADS = ("GPC", "GPC, credit assigned", "GPC-NS", "COACH", "COACH, credit assigned")
 
 
 def returns_table(folder: Path) -> list[str]:
@@ -35,18 +35,17 @@ def returns_table(folder: Path) -> list[str]:
     models = [m for m in TEACHER_CASES if m in present]
     tasks = [t for t in TASKS if any(k[0] == t for k in finals)]
     seeds = max((len(v) for v in finals.values()), default=0)
-    out = [f"Final return (mean ± sd over {seeds} seeds): " + " · ".join(HEADS), "",
-           "| teacher model | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]
-    for model in models:
-        cells = []
-        for task in tasks:
-            parts = []
+    out = [f"Final return, no-feedback evaluation of the final policy, mean ± sd over {seeds} training seeds:", "",
+           "| task | teacher model | " + " | ".join(HEADS) + " |", "|---|---|" + "---|" * len(HEADS)]
+    for task in tasks:
+        for model in models:
+            cells = []
             for learner, suffix in COLUMNS:
                 values = finals.get((task, learner, model + suffix))
-                parts.append("–" if not values else f"{np.mean(values):.0f} ± {np.std(values, ddof=1):.0f}"
+                cells.append("" if not values else f"{np.mean(values):.0f} ± {np.std(values, ddof=1):.0f}"
                              if len(values) > 1 else f"{values[0]:.0f}")
-            cells.append(" · ".join(parts))
-        out.append(f"| {model} | " + " | ".join(cells) + " |")
+            if any(cells):
+                out.append(f"| {task} | {model} | " + " | ".join(cells) + " |")
     return out
 
 
