@@ -19,7 +19,8 @@ RERUN = str(Path(sys.executable).with_name("rerun"))
 def recording_to(path, learner, env_name="pendulum", **kwargs):
     """The dashboard as `gpc teach` builds it, recording to ``path``."""
     blueprint = make_blueprint(ENVS[env_name], learner.action_low.size, is_gp=learner.has_gp_maps,
-                               map_size=kwargs.get("map_size", 64), scene_size=(250.0, 250.0))
+                               map_size=kwargs.get("map_size", 64),
+                               scene_size={"pendulum": (250.0, 250.0), "cartpole": (300.0, 200.0)}.get(env_name))
     return RerunDashboard(ENVS[env_name], open_stream(Sinks(save=path), blueprint), **kwargs)
 
 

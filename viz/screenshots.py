@@ -142,7 +142,7 @@ def capture(
         titles = {str(v.view_id): str(v.name) for v in client.get_state().views}
         wanted = dict(views or {})
         found = {name: False for name in wanted}
-        for tab_index, tab_name in enumerate(_tab_pages(client)):
+        for tab_index, (tab_name, hidden) in enumerate(_tab_pages(client)):
             _wait_stable(client)
             shot = "dashboard" if tab_index == 0 else f"dashboard-{view_file_name(tab_name)}"
             saved[shot] = out_dir / f"{shot}.png"
@@ -150,8 +150,8 @@ def capture(
             client.save_screenshot(str(saved[shot].resolve()))
             for view_id, title in titles.items():
                 path = out_dir / f"{view_file_name(title)}.png"
-                if path.name in {p.name for p in saved.values()}:
-                    continue
+                if path.name in {p.name for p in saved.values()} or _plain_id(view_id) in hidden:
+                    continue  # asking for a view of another tab leaves an error notice over later pictures
                 try:
                     client.save_screenshot(str(path.resolve()), view_id=view_id)
                 except ConnectionError:  # in a tab that is not shown now: captured when its tab is
@@ -174,8 +174,28 @@ def capture(
         runtime.cleanup()
 
 
+def _plain_id(view_id: object) -> str:
+    """A view's id as lowercase hex without dashes, however the viewer or the blueprint spells it."""
+    return str(view_id).rsplit("/", 1)[-1].replace("-", "").lower()
+
+
+def _views_under(blueprint: dict, path: str) -> set[str]:
+    """The ids of every view inside the container or view at ``path`` of a blueprint's entries."""
+    entry = blueprint.get(path, {})
+    if "ContainerBlueprint" not in entry:
+        return {_plain_id(path)} if path.startswith("/view/") else set()
+    found: set[str] = set()
+    for child in entry["ContainerBlueprint"].get("contents", []):
+        if isinstance(child, str):
+            found |= _views_under(blueprint, child)
+    return found
+
+
 def _tab_pages(client: object):
-    """Show each page of the main tabs in turn (yielding its name); a layout without tabs is one page."""
+    """Show each page of the main tabs in turn, yielding its name and the ids of the views it hides.
+
+    A layout without tabs is one page that hides nothing.
+    """
     info = client.get_blueprint()
     blueprint = info.blueprint if hasattr(info, "blueprint") else {}
     tabs = [(path, entry["ContainerBlueprint"]) for path, entry in blueprint.items()
@@ -186,14 +206,15 @@ def _tab_pages(client: object):
     pages = [] if not tabs else [page for page in tabs[0][1].get("contents", [])
                                  if isinstance(page, str) and page.startswith(("/view/", "/container/"))]
     if len(pages) < 2:
-        yield ""
+        yield "", set()
         return
     path, tab = tabs[0]
+    on_page = {page: _views_under(blueprint, page) for page in pages}
     for page in pages:
         changed = {**blueprint, path: {"ContainerBlueprint": {**tab, "active_tab": page}}}
         client.set_blueprint(changed, store_id=getattr(info, "store_id", None))
         name = blueprint.get(page, {}).get("ContainerBlueprint", {}).get("display_name", page)
-        yield str(name)
+        yield str(name), set().union(*(views for other, views in on_page.items() if other != page))
 
 
 def _stop(proc: subprocess.Popen) -> None:
