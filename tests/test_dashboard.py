@@ -1,3 +1,5 @@
+import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -151,25 +153,29 @@ def _longest_run(flags):
     return best
 
 
-def test_the_headless_viewer_shows_every_map_with_its_colour_scale(tmp_path):
-    import os
-    import shutil
-
-    from PIL import Image
-
-    from viz.screenshots import ScreenshotError, capture, image_stats
+def screenshots_of(path, out, views=None):
+    """The headless viewer's pictures of a recording; skipped without a Vulkan driver, except in CI."""
+    from viz.screenshots import ScreenshotError, capture
 
     if not Path("/usr/share/vulkan/icd.d").exists() and not shutil.which("vulkaninfo"):
         if os.environ.get("CI"):
             pytest.fail("CI must run the screenshot test: install mesa-vulkan-drivers (.ci/run does)")
         pytest.skip("no Vulkan driver (mesa-vulkan-drivers) for the headless viewer")
-    path, _, _ = record(tmp_path, "lunarlander", episodes=2, rate=0.3, max_steps=80, map_size=32)
     try:
-        shots = capture(path, tmp_path / "shots")
+        return capture(path, out, views)
     except ScreenshotError as exc:
         if os.environ.get("CI"):
             raise
         pytest.skip(str(exc))
+
+
+def test_the_headless_viewer_shows_every_map_with_its_colour_scale(tmp_path):
+    from PIL import Image
+
+    from viz.screenshots import image_stats
+
+    path, _, _ = record(tmp_path, "lunarlander", episodes=2, rate=0.3, max_steps=80, map_size=32)
+    shots = screenshots_of(path, tmp_path / "shots")
     assert not (tmp_path / "shots" / ".xdg").exists()
     full = image_stats(shots["dashboard"])
     assert (full["width"], full["height"]) == (1600, 1000)
@@ -423,3 +429,15 @@ def test_live_sessions_recentre_the_slice_within_a_time_budget(tmp_path, budget,
     assert all(e.corrections.sum() > 0 for e in history.episodes[:2])
     rows = summarize(path)["entities"]["/maps/slice"]["rows"]
     assert rows == 1 + recentred  # the first slice, and one per re-centring
+
+
+def test_the_viewer_draws_the_pendulum_from_its_observations(tmp_path):
+    """The vector drawing (viz.frames.Scene) as the viewer shows it: the red rod on white, the pivot in black."""
+    from PIL import Image
+
+    path, _, _ = record(tmp_path, "pendulum", episodes=1, rate=0.3, max_steps=40, map_size=16)
+    shots = screenshots_of(path, tmp_path / "shots", {"environment": "environment"})
+    pixels = np.asarray(Image.open(shots["environment"]).convert("RGB"), dtype=np.float64)
+    share = {name: float(np.mean(np.linalg.norm(pixels - np.array(colour), axis=2) < 40))
+             for name, colour in (("white", (255, 255, 255)), ("rod", (204, 77, 77)), ("pivot", (0, 0, 0)))}
+    assert share["white"] > 0.5 and share["rod"] > 0.01 and share["pivot"] > 0.0005, share

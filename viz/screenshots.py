@@ -161,7 +161,8 @@ def capture(
                     if piece in title and not found[name]:
                         found[name] = True
                         alias = out_dir / f"{name}.png"
-                        shutil.copyfile(path, alias)
+                        if alias != path:  # a name that is the view's own file name needs no copy
+                            shutil.copyfile(path, alias)
                         saved[name] = alias
         missing = [name for name, ok in found.items() if not ok]
         if missing and not optional:
