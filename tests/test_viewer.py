@@ -33,8 +33,9 @@ def gpc(*args, **kwargs):
 @pytest.mark.skipif(subprocess.run(["which", "ss"], capture_output=True).returncode != 0, reason="needs ss")
 def test_serve_binds_localhost_and_keeps_serving_until_ctrl_c(tmp_path):
     port, web = free_port(), free_port()
+    # PYTHONFAULTHANDLER: should gpc not stop, SIGABRT makes it print every thread's stack for the failure.
     proc = gpc("teach", "pendulum", "--episodes", "1", "--viewer", "serve", "--port", str(port), "--web-port",
-               str(web), "--quiet", "--no-record", cwd=tmp_path)
+               str(web), "--quiet", "--no-record", cwd=tmp_path, env={**os.environ, "PYTHONFAULTHANDLER": "1"})
     deadline = time.monotonic() + 90
     lines = []
     while time.monotonic() < deadline:
@@ -48,7 +49,13 @@ def test_serve_binds_localhost_and_keeps_serving_until_ctrl_c(tmp_path):
     assert listeners(port) == [f"127.0.0.1:{port}"] and listeners(web) == [f"127.0.0.1:{web}"]
     assert urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=5).status == 200
     proc.send_signal(signal.SIGINT)
-    assert proc.wait(timeout=30) == 0
+    try:
+        _, err = proc.communicate(timeout=60)  # reading both pipes: a full one must not be what holds gpc
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGABRT)
+        _, err = proc.communicate(timeout=30)
+        pytest.fail("gpc did not stop within 60 s of Ctrl-C; its threads:\n" + err[-8000:])
+    assert proc.returncode == 0, err
     time.sleep(0.5)
     assert listeners(port) == [] and listeners(web) == []
 
@@ -105,3 +112,29 @@ def test_a_spawned_viewer_does_not_hold_gpcs_output(tmp_path):
         subprocess.run(["pkill", "-f", f"rerun --port {port}"], check=False)
         xvfb.terminate()
         xvfb.wait(10)
+
+
+def test_ctrl_c_that_reaches_another_thread_still_ends_the_wait_for_the_viewer():
+    """Rerun's runtime threads can receive the signal; a wait in the main thread must still see it."""
+    code = """
+import signal, subprocess, threading, time
+from gpc.app.sinks import ViewerProcess
+
+viewer = ViewerProcess("serve")
+viewer._process = subprocess.Popen(["sleep", "30"])
+
+def press():  # SIGINT delivered to this thread, not to the main one
+    time.sleep(0.5)
+    signal.pthread_kill(threading.get_ident(), signal.SIGINT)
+
+threading.Thread(target=press).start()
+try:
+    viewer.wait()
+except KeyboardInterrupt:
+    print("interrupted")
+viewer._process.kill()
+"""
+    started = time.monotonic()
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=20)
+    assert run.stdout.strip() == "interrupted", run.stderr
+    assert time.monotonic() - started < 10

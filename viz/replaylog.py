@@ -80,10 +80,19 @@ class ReplayLog(Observer):
         row = np.concatenate([[event.episode, float(corrected)], np.asarray(event.state, dtype=np.float64).ravel(),
                               np.asarray(event.action.action, dtype=np.float64).ravel(),
                               np.asarray(event.h, dtype=np.float64).ravel()])
-        self._rows.append(row)
-        self._steps.append(int(event.step))
-        self._held_corrections += corrected
-        if self._held_corrections >= self.corrections or len(self._rows) >= self.batch:
+        self.on_rows(np.array([event.step]), row[None, :])
+
+    def on_rows(self, steps: np.ndarray, rows: np.ndarray) -> None:
+        """Queue many steps at once, sent when enough corrections or steps are held.
+
+        Args:
+            steps: their global step indices ``(B,)``.
+            rows: ``(B, 2 + d + 2k)``: episode, corrected (0/1), state, action, h, as ``on_step`` makes them.
+        """
+        self._rows.append(np.asarray(rows, dtype=np.float64))
+        self._steps.extend(int(s) for s in steps)
+        self._held_corrections += int(np.count_nonzero(rows[:, 1]))
+        if self._held_corrections >= self.corrections or len(self._steps) >= self.batch:
             self.flush()
 
     def on_episode_end(self, record: EpisodeRecord) -> None:
@@ -100,9 +109,8 @@ class ReplayLog(Observer):
             return
         import rerun as rr
 
-        width = self._rows[0].size
-        columns = [c.partition([width] * len(self._rows))
-                   for c in rr.AnyValues.columns(row=np.concatenate(self._rows))]
+        block = np.concatenate(self._rows, axis=0)
+        columns = [c.partition([block.shape[1]] * block.shape[0]) for c in rr.AnyValues.columns(row=block.ravel())]
         self.rec.send_columns(STEPS_ENTITY, indexes=[rr.TimeColumn("step", sequence=self._steps)], columns=columns)
         self._rows, self._steps = [], []
         self._held_corrections = 0

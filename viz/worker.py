@@ -153,7 +153,10 @@ class BackgroundDashboard(Observer):
             self._learner.close_feed()
         self._queue.put(("end",))
         self._queue.close()
-        self._process.join(self.close_timeout)
+        # In short joins, so that a signal that reached another thread is still handled (see ViewerProcess.wait).
+        deadline = time.monotonic() + self.close_timeout
+        while self._process.is_alive() and time.monotonic() < deadline:
+            self._process.join(0.25)
         if self._process.is_alive():
             self._process.terminate()
             self._process.join(5)
@@ -176,6 +179,15 @@ def _pack(events: list[StepEvent]) -> tuple:
                      for e in events], dtype=np.float64)
     rare = {i: (e.update, e.sources) for i, e in enumerate(events) if e.update is not None or e.sources}
     return ints, rewards, states, next_states, acts, rare
+
+
+def _log_rows(packed: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """The session log's rows of packed steps (``ReplayLog.on_rows``), in a few array operations."""
+    ints, _, states, _, acts, rare = packed
+    corrected = np.zeros(ints.shape[0])
+    corrected[[i for i, (update, _) in rare.items() if update is not None]] = 1.0
+    rows = np.column_stack([ints[:, 0].astype(np.float64), corrected, states, acts[:, 0], acts[:, 4]])
+    return ints[:, 1], rows
 
 
 def _unpack(packed: tuple) -> list[StepEvent]:
@@ -261,6 +273,7 @@ def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options
             elif kind == "steps":
                 if options.live:
                     dashboard.skip_maps = not inbox.empty()  # behind: draw only once caught up
+                log.on_rows(*_log_rows(message[1]))
                 for event, at, feed in zip(_unpack(message[1]), message[2], message[3], strict=True):
                     if replays_acts:
                         learner.act(event.state)
@@ -274,7 +287,6 @@ def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options
                         env.step(event.action.action.astype(env.action_space.dtype))
                     drawn = dashboard.map_states
                     dashboard.on_step(event)
-                    log.on_step(event)
                     if dashboard.map_states != drawn and pending:
                         now = time.perf_counter()
                         latencies.extend(now - t for t in pending)

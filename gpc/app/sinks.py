@@ -121,9 +121,18 @@ class ViewerProcess:
         return self._process is not None and self._process.poll() is None
 
     def wait(self) -> None:
-        """Block until the viewer exits (or KeyboardInterrupt)."""
-        if self._process is not None:
-            self._process.wait()
+        """Block until the viewer exits (or KeyboardInterrupt).
+
+        In short waits: a signal may be delivered to any thread of the process (Rerun's runtime has its own), and
+        then it does not interrupt a blocking wait in the main thread, which runs Python's handler only when it
+        returns. An unbounded wait could miss Ctrl-C for good.
+        """
+        while self._process is not None:
+            try:
+                self._process.wait(0.25)
+                return
+            except subprocess.TimeoutExpired:
+                continue
 
     def stop(self) -> None:
         """Stop the viewer (terminate, then kill after 5 s)."""

@@ -594,14 +594,15 @@ def _evaluate_watched(args: argparse.Namespace, spec: Any, env: Any, learner: An
 
 def _serve_until_interrupted(viewer: Any) -> None:
     """Keep the web viewer serving the finished session until Ctrl-C (or SIGTERM)."""
-    print(f"the session is over; the web viewer goes on serving it at {viewer.url} — press Ctrl-C to stop",
-          file=sys.stderr)
 
     def interrupt(signum: int, frame: Any) -> None:
         raise KeyboardInterrupt
 
     previous = signal.signal(signal.SIGTERM, interrupt)
     try:
+        # Said once the signals are in place: a Ctrl-C right after the message lands in this try.
+        print(f"the session is over; the web viewer goes on serving it at {viewer.url} — press Ctrl-C to stop",
+              file=sys.stderr, flush=True)
         viewer.wait()
     except KeyboardInterrupt:
         pass
