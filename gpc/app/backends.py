@@ -145,7 +145,8 @@ class RayBackend(Backend):
             pending = list(refs)
             try:
                 while pending:
-                    ready, pending = ray.wait(pending, num_returns=1)
+                    # In short waits: a Ctrl-C that one of Ray's threads received is handled between them.
+                    ready, pending = ray.wait(pending, num_returns=1, timeout=0.5)
                     for ref in ready:
                         try:
                             yield refs[ref], ray.get(ref), None
