@@ -31,11 +31,14 @@ def gpc(*args, **kwargs):
 
 
 @pytest.mark.skipif(subprocess.run(["which", "ss"], capture_output=True).returncode != 0, reason="needs ss")
-def test_serve_binds_localhost_and_keeps_serving_until_ctrl_c(tmp_path):
+@pytest.mark.parametrize("inherited", [signal.SIG_DFL, signal.SIG_IGN], ids=["sigint-default", "sigint-ignored"])
+def test_serve_binds_localhost_and_keeps_serving_until_ctrl_c(tmp_path, inherited):
+    """Also when gpc starts with SIGINT ignored, as a script's background job does."""
     port, web = free_port(), free_port()
     # PYTHONFAULTHANDLER: should gpc not stop, SIGABRT makes it print every thread's stack for the failure.
     proc = gpc("teach", "pendulum", "--episodes", "1", "--viewer", "serve", "--port", str(port), "--web-port",
-               str(web), "--quiet", "--no-record", cwd=tmp_path, env={**os.environ, "PYTHONFAULTHANDLER": "1"})
+               str(web), "--quiet", "--no-record", cwd=tmp_path, env={**os.environ, "PYTHONFAULTHANDLER": "1"},
+               preexec_fn=lambda: signal.signal(signal.SIGINT, inherited))
     deadline = time.monotonic() + 90
     lines = []
     while time.monotonic() < deadline:
@@ -119,6 +122,8 @@ def test_ctrl_c_that_reaches_another_thread_still_ends_the_wait_for_the_viewer()
     code = """
 import signal, subprocess, threading, time
 from gpc.app.sinks import ViewerProcess
+
+signal.signal(signal.SIGINT, signal.default_int_handler)  # even if this test runs with SIGINT ignored
 
 viewer = ViewerProcess("serve")
 viewer._process = subprocess.Popen(["sleep", "30"])

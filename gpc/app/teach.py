@@ -598,7 +598,9 @@ def _serve_until_interrupted(viewer: Any) -> None:
     def interrupt(signum: int, frame: Any) -> None:
         raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGTERM, interrupt)
+    # Both installed here: a gpc started in the background of a script inherits SIGINT ignored, and the session's
+    # handlers, restored by now, would give it back.
+    previous = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         # Said once the signals are in place: a Ctrl-C right after the message lands in this try.
         print(f"the session is over; the web viewer goes on serving it at {viewer.url} — press Ctrl-C to stop",
@@ -607,7 +609,8 @@ def _serve_until_interrupted(viewer: Any) -> None:
     except KeyboardInterrupt:
         pass
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def _session_json(history: Any, eval_returns: Any, late: int, fps: float | None, recording: Path | None,
