@@ -107,10 +107,13 @@ class ReplayLog(Observer):
         """Send the queued rows as one chunk on the ``step`` timeline."""
         if not self._rows:
             return
+        import pyarrow as pa  # comes with rerun-sdk
         import rerun as rr
 
         block = np.concatenate(self._rows, axis=0)
-        columns = [c.partition([block.shape[1]] * block.shape[0]) for c in rr.AnyValues.columns(row=block.ravel())]
+        # An Arrow array goes in as it is; a numpy one is first turned into a Python list of one-element lists.
+        flat = pa.array(block.ravel())
+        columns = [c.partition([block.shape[1]] * block.shape[0]) for c in rr.AnyValues.columns(row=flat)]
         self.rec.send_columns(STEPS_ENTITY, indexes=[rr.TimeColumn("step", sequence=self._steps)], columns=columns)
         self._rows, self._steps = [], []
         self._held_corrections = 0
