@@ -441,3 +441,34 @@ def test_the_viewer_draws_the_pendulum_from_its_observations(tmp_path):
     share = {name: float(np.mean(np.linalg.norm(pixels - np.array(colour), axis=2) < 40))
              for name, colour in (("white", (255, 255, 255)), ("rod", (204, 77, 77)), ("pivot", (0, 0, 0)))}
     assert share["white"] > 0.5 and share["rod"] > 0.01 and share["pivot"] > 0.0005, share
+
+
+@pytest.mark.parametrize("env_name, overrides", [("pendulum", {}), ("pendulum", {"max_human_points": 25}),
+                                                 ("lunarlander", {})])
+def test_the_human_map_recomputed_where_it_changed_equals_a_full_recomputation(env_name, overrides):
+    """σ_h(s, P(s)) is refreshed only near the human model's changes and where P(s) moved; it must still be the
+    map a full recomputation gives, to well within a colour step (appends, and with a small budget replacements,
+    on one or two actions)."""
+    from viz.maps import _std_where_data_is
+
+    env = gpc.make_env(env_name)
+    learner = gpc.make_learner("gpc", env, **overrides)
+    maps = LearnerMaps(learner, ENVS[env_name], size=16)
+
+    class Refresh(gpc.Observer):
+        def on_step(self, event):
+            if event.update is not None:
+                maps.frames(force_human=True)
+
+    gpc.teach(env, learner, OracleTeacher.for_env(env_name, env, feedback_rate=0.4, seed=3), 3, seed=3,
+              observers=[Refresh()], max_steps=120)
+    env.close()
+    assert maps._human_refreshes > 30 and maps.human_points_solved < 0.6 * maps._human_refreshes * 64 * maps.k
+    coarse = maps.grid.states[maps._coarse]
+    for j, gp in enumerate(learner.human_models):
+        z = np.column_stack([coarse, maps._human_actions[j]])
+        exact = _std_where_data_is(gp, z)
+        print(env_name, overrides, "largest difference / prior σ:",
+              float(np.abs(maps._human_coarse[j] - exact).max() / gp.kernel.prior_std))
+        # within a quarter of the map's colour step (1/256 of [0, prior σ])
+        np.testing.assert_allclose(maps._human_coarse[j], exact, atol=gp.kernel.prior_std / 1024)

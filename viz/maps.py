@@ -100,6 +100,13 @@ class LearnerMaps:
         self._human_cache: list[np.ndarray | None] = [None] * self.k
         self._human_due = 0.0
         self.human_seconds = 0.0
+        # σ_h(s, P(s)) on the coarse grid as last computed, the actions it was computed at, and what changed in
+        # each human model since (``OnlineGP.feed``): a refresh recomputes only the points that can have moved.
+        self._human_coarse: list[np.ndarray | None] = [None] * self.k
+        self._human_actions: list[np.ndarray | None] = [None] * self.k
+        self._human_feeds = [h.feed() for h in learner.human_models] if self.is_gp else []
+        self._human_refreshes = 0
+        self.human_points_solved = 0
         # The state-action slice: the first slice coordinate against the action, others at the base.
         line_view = np.tile(self.grid.base, (size, 1))
         line_view[:, self.grid.dims[0]] = self.grid.axis_u
@@ -125,6 +132,9 @@ class LearnerMaps:
 
     def close(self) -> None:
         """Stop the GPs from maintaining this object's grids."""
+        for feed in self._human_feeds:
+            feed.close()
+        self._human_feeds = []
         if self.is_gp:
             for j, (fine, line, sa) in enumerate(self._tracked):
                 self.learner.policies[j].untrack(fine)
@@ -169,16 +179,43 @@ class LearnerMaps:
         return out
 
     def _refresh_human(self) -> None:
+        """σ_h(s, P(s)) on every other grid point, recomputed where it can have changed since the last time.
+
+        That is where the policy's action moved by more than ``_MOVED`` of its range (z = (s, P(s)) moved), and
+        where a point the human model gained or lost is near (its covariance with z above ``_FAR`` of the prior
+        variance, the test ``_std_where_data_is`` uses); elsewhere σ_h differs from the stored value only through
+        chains of covariances below that, far under a colour step. Every ``_FULL_EVERY``-th refresh, and after a
+        kernel change, recomputes every point.
+        """
         started = time.perf_counter()
         size = self.grid.size
         coarse_states = self.grid.states[self._coarse]
         half = (size + 1) // 2
+        self._human_refreshes += 1
+        full_due = self._human_refreshes % _FULL_EVERY == 1
         for j, (fine, _, _) in enumerate(self._tracked):
+            gp = self.learner.human_models[j]
             low, high = self.learner.action_low[j], self.learner.action_high[j]
             actions = np.clip(fine.mean[self._coarse], low, high)
             z = np.column_stack([coarse_states, actions])
-            std = _std_where_data_is(self.learner.human_models[j], z).reshape(half, half)
-            self._human_cache[j] = np.repeat(np.repeat(std, 2, axis=0), 2, axis=1)[:size, :size]
+            changes = self._human_feeds[j].drain()
+            previous = self._human_coarse[j]
+            if previous is None or full_due or any(c[0] == "kernel" for c in changes):
+                std = _std_where_data_is(gp, z)
+                self.human_points_solved += z.shape[0]
+            else:
+                redo = np.abs(actions - self._human_actions[j]) > _MOVED * (high - low)
+                touched = [c[1] if c[0] == "add" else c[2] for c in changes]
+                if touched:
+                    r = gp.kernel.scaled_distance(z, np.array(touched)).min(axis=1)
+                    redo |= gp.kernel.of_distance(r) > _FAR * gp.kernel.variance
+                std = previous.copy()
+                if redo.any():
+                    std[redo] = _std_where_data_is(gp, z[redo])
+                self.human_points_solved += int(redo.sum())
+            self._human_coarse[j], self._human_actions[j] = std, actions
+            square = std.reshape(half, half)
+            self._human_cache[j] = np.repeat(np.repeat(square, 2, axis=0), 2, axis=1)[:size, :size]
         self.human_seconds = time.perf_counter() - started
 
 
@@ -186,6 +223,10 @@ class LearnerMaps:
 # σ² within N·(1e-6)²·σ⁴/σ_n² of the prior (for N ≤ 10⁴ and the human model's σ_n, far below a pixel's
 # colour step): it is set to the prior without a solve.
 _FAR = 1e-6
+# σ_h(s, P(s)) is recomputed where P(s) moved by more than this fraction of the action's range (a colour step of
+# the policy map is about 1/256), and everywhere on every _FULL_EVERY-th refresh.
+_MOVED = 1e-3
+_FULL_EVERY = 25
 
 
 def _std_where_data_is(gp: object, Z: np.ndarray) -> np.ndarray:
