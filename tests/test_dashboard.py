@@ -472,3 +472,28 @@ def test_the_human_map_recomputed_where_it_changed_equals_a_full_recomputation(e
               float(np.abs(maps._human_coarse[j] - exact).max() / gp.kernel.prior_std))
         # within a quarter of the map's colour step (1/256 of [0, prior σ])
         np.testing.assert_allclose(maps._human_coarse[j], exact, atol=gp.kernel.prior_std / 1024)
+
+
+def test_the_worker_logs_what_the_dashboard_logs_in_process(tmp_path):
+    """Quiet steps reach the worker's dashboard as arrays; the recording has the rows of the per-step path."""
+    from viz.worker import BackgroundDashboard, DashboardOptions
+
+    counts = []
+    for name in ("worker", "inline"):
+        env = gpc.make_env("pendulum")
+        learner = gpc.make_learner("gpc", env)
+        teacher = OracleTeacher.for_env("pendulum", env, feedback_rate=0.2, seed=5)
+        path = tmp_path / f"{name}.rrd"
+        observer = (BackgroundDashboard(ENVS["pendulum"], DashboardOptions(save=path, frame_every=6, map_size=16))
+                    if name == "worker" else recording_to(path, learner, frame_every=6, map_size=16))
+        observers = [observer]
+        if name == "inline":
+            from viz.replaylog import ReplayLog
+
+            observers.append(ReplayLog(observer.rec, ENVS["pendulum"]))
+        gpc.teach(env, learner, teacher, 3, seed=5, observers=observers)
+        env.close()
+        counts.append({e: i["rows"] for e, i in summarize(path)["entities"].items()})
+    worker, inline = counts
+    assert worker == inline
+    assert worker["/env/scene/rod"] == 600 // 6 + 1 and worker["/curves/query_probability"] == 600 + 1

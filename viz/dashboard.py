@@ -182,6 +182,30 @@ class RerunDashboard(Observer):
         if len(self._corrections) >= 512:
             self.log_feedback()
 
+    def on_quiet_steps(self, steps: np.ndarray, episodes: np.ndarray, next_states: np.ndarray,
+                       actions: np.ndarray, query: np.ndarray) -> None:
+        """What ``on_step`` does for each of these steps, for steps without a correction, in a few array operations.
+
+        For a worker whose env is drawn from its observations (``viz.frames.Scene``) and that shows no active
+        learning cue; the arrays are the steps' global indices and episodes ``(B,)``, the states after them
+        ``(B, d)``, their actions and query probabilities ``(B, k)``.
+        """
+        if not len(steps):
+            return
+        self._pending_time = (int(steps[-1]), int(episodes[-1]))
+        self._last_step = int(steps[-1])
+        self._trajectory.extend(np.array(next_states, dtype=np.float64))
+        wall = time.perf_counter() - self._started
+        if self._renders and self._scene is not None:
+            for i in np.flatnonzero(steps % self.frame_every == 0):
+                self._scene.add(int(steps[i]), int(episodes[i]), wall, next_states[i], actions[i])
+            if len(self._scene) >= 256:
+                self.log_scene()
+        finite = np.isfinite(query.sum(axis=1))
+        self._query.extend((int(steps[i]), int(episodes[i]), wall, query[i]) for i in np.flatnonzero(finite))
+        if len(self._query) >= 2048:
+            self.log_query_probability()
+
     def on_episode_end(self, record: EpisodeRecord) -> None:
         """Per-episode curves, queued like the per-step columns and sent with them."""
         self._episodes.append((self._last_step, record.episode, time.perf_counter() - self._started, record.ret,

@@ -190,18 +190,14 @@ def _log_rows(packed: tuple) -> tuple[np.ndarray, np.ndarray]:
     return ints[:, 1], rows
 
 
-def _unpack(packed: tuple) -> list[StepEvent]:
-    """The events ``_pack`` packed (h as integers, as teachers give it)."""
+def _event(packed: tuple, i: int) -> StepEvent:
+    """Step ``i`` of what ``_pack`` packed, as the loop's event (h as integers, as teachers give it)."""
     ints, rewards, states, next_states, acts, rare = packed
-    events = []
-    for i in range(ints.shape[0]):
-        episode, step, t, done = (int(v) for v in ints[i])
-        a = acts[i]
-        update, sources = rare.get(i, (None, ()))
-        events.append(StepEvent(episode, step, t, states[i], Action(a[0], a[1], a[2], a[3]),
-                                a[4].astype(np.int64), update, float(rewards[i]), next_states[i], bool(done),
-                                sources))
-    return events
+    episode, step, t, done = (int(v) for v in ints[i])
+    a = acts[i]
+    update, sources = rare.get(i, (None, ()))
+    return StepEvent(episode, step, t, states[i], Action(a[0], a[1], a[2], a[3]), a[4].astype(np.int64), update,
+                     float(rewards[i]), next_states[i], bool(done), sources)
 
 
 def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options: DashboardOptions,
@@ -273,8 +269,24 @@ def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options
             elif kind == "steps":
                 if options.live:
                     dashboard.skip_maps = not inbox.empty()  # behind: draw only once caught up
-                log.on_rows(*_log_rows(message[1]))
-                for event, at, feed in zip(_unpack(message[1]), message[2], message[3], strict=True):
+                packed, times, feeds = message[1], message[2], message[3]
+                log.on_rows(*_log_rows(packed))
+                ints, _, _, next_states, acts, rare = packed
+                # Steps without a correction go to the dashboard in runs, as arrays, where nothing needs them
+                # one by one (an env to step for its frames, a replayed act, the AL cue).
+                bulk = not steps_env and not replays_acts and dashboard.cue_threshold is None
+                i, count = 0, ints.shape[0]
+                while i < count:
+                    if bulk and i not in rare:
+                        j = i
+                        while j < count and j not in rare:
+                            j += 1
+                        dashboard.on_quiet_steps(ints[i:j, 1], ints[i:j, 0], next_states[i:j], acts[i:j, 0],
+                                                 acts[i:j, 3])
+                        i = j
+                        continue
+                    event, at, feed = _event(packed, i), times[i], feeds[i]
+                    i += 1
                     if replays_acts:
                         learner.act(event.state)
                     if event.update is not None:
