@@ -137,16 +137,21 @@ class OnlineGP:
         l_vec, ll, lb = self._solve_cached(x)
         # The Schur complement of K + σ_n²I is at least σ_n² in exact arithmetic; clamp rounding below it.
         d = math.sqrt(max(self.kernel.variance + self._noise_var - ll, self._noise_var))
+        self._store(x, y, l_vec, d, (y - lb) / d)
+        return n
+
+    def _store(self, x: np.ndarray, y: float, l_vec: np.ndarray, d: float, beta: float) -> None:
+        """Append a point whose new row of L (l, d) and entry of β are known; capacity must be there."""
+        n = self._n
         self._L[n, :n] = l_vec
         self._L[n, n] = d
-        self._beta[n] = (y - lb) / d
+        self._beta[n] = beta
         self._X[n] = x
         self._y[n] = y
         for grid in self._grids:
             grid._append(x, l_vec, d, n)
         self._n = n + 1
         self._changed()
-        return n
 
     def remove(self, index: int) -> None:
         """Delete observation ``index``; O(N²). Later points move down by one."""
@@ -324,15 +329,7 @@ class OnlineGP:
                 if l_vec.shape != (n,):
                     raise ValueError(f"a recorded append for a GP of {l_vec.size} points, applied to one of {n}")
                 self._ensure_capacity(n + 1)
-                self._L[n, :n] = l_vec
-                self._L[n, n] = d
-                self._beta[n] = beta
-                self._X[n] = x
-                self._y[n] = y
-                for grid in self._grids:
-                    grid._append(x, l_vec, d, n)
-                self._n = n + 1
-                self._changed()
+                self._store(x, y, l_vec, d, beta)
             elif kind == "del":
                 self.remove(change[1])
             elif kind == "kernel":
