@@ -97,9 +97,9 @@ class BackgroundDashboard(Observer):
         self._queue: Any = None
         self._process: Any = None
         self._buffer: list[StepEvent] = []
-        self._times: list[float] = []
+        self._times: list[float] = []  # when each buffered step happened (for the maps' latency)
         self._feeds: list[Any] = []  # each buffered step's learner changes (mirroring learners), or None
-        self._learner: Any = None  # when each buffered step happened (for the maps' latency)
+        self._learner: Any = None  # the learner whose changes are fed to the worker (GPC), or None
         self._last_flush = 0.0
         self._closed = False
         self.worker_exitcode: int | None = None

@@ -138,11 +138,9 @@ CREDIT = "+credit"  # the case suffix of credit-assigned GPC runs
 
 def teacher_delay(spec: str) -> float:
     """The mean reaction delay (s) of a ``--teacher-model`` spec, 0 without one."""
-    from gpc.app.teacher_options import parse_teacher_model
-    from teachers.models import Delay
+    from gpc.app.teacher_options import mean_delay, parse_teacher_model
 
-    models = parse_teacher_model(spec) if spec else []
-    return next((m.mean for m in models if isinstance(m, Delay)), 0.0)
+    return (mean_delay(parse_teacher_model(spec)) if spec else None) or 0.0
 
 
 def _teacher_runs(env: str, seeds: int, episodes: int | None) -> list[Run]:

@@ -17,6 +17,7 @@ __all__ = [
     "PERSON_CREDIT_DELAY",
     "add_teacher_options",
     "credit_overrides",
+    "mean_delay",
     "pacing",
     "parse_teacher_model",
     "wrap_teacher",
@@ -137,6 +138,13 @@ def _models(args: argparse.Namespace) -> list[Any]:
     return list(getattr(args, "teacher_model", None) or [])
 
 
+def mean_delay(models: list[Any]) -> float | None:
+    """The mean reaction delay in seconds of teacher models (their ``Delay``'s), None without one."""
+    from teachers.models import Delay
+
+    return next((m.mean for m in models if isinstance(m, Delay)), None)
+
+
 def credit_on(args: argparse.Namespace) -> bool:
     """Whether credit assignment is on: ``--credit``, else on with ``--credit-delay`` or a person teaching."""
     credit = getattr(args, "credit", None)
@@ -155,14 +163,14 @@ def credit_overrides(args: argparse.Namespace, env: Any, config_type: type) -> d
     """
     import dataclasses
 
-    from teachers.models import Delay
 
     if not credit_on(args):
         return {}
     seconds = getattr(args, "credit_delay", None)
     if seconds is None:
-        delay = next((m for m in _models(args) if isinstance(m, Delay)), None)
-        seconds = delay.mean if delay is not None else PERSON_CREDIT_DELAY
+        seconds = mean_delay(_models(args))
+    if seconds is None:
+        seconds = PERSON_CREDIT_DELAY
     steps = int(round(seconds * pacing(args, env)))
     names = {f.name for f in dataclasses.fields(config_type)}
     if "credit_delay" not in names:

@@ -312,7 +312,7 @@ class _OptunaSearcher:
     """TPE with a median pruner, in this process (ask/tell)."""
 
     def __init__(self, dims: list[Dimension], start: dict[str, float], prior: list[dict], seed: int,
-                 seeds: int, score: Callable[[list[float]], float] = lambda v: float(np.mean(v))) -> None:
+                 seeds: int, score: Callable[[list[float]], float]) -> None:
         import optuna
 
         optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -361,7 +361,7 @@ class _RandomSearcher:
     """
 
     def __init__(self, dims: list[Dimension], start: dict[str, float], prior: list[dict], seed: int,
-                 seeds: int, score: Callable[[list[float]], float] = lambda v: float(np.mean(v))) -> None:
+                 seeds: int, score: Callable[[list[float]], float]) -> None:
         self.dims = dims
         self.start = start
         self.seed = seed
