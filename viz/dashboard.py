@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 
 import numpy as np
 import rerun as rr
 
 from gpc.loop import EpisodeRecord, History, Observer, SessionInfo, StepEvent
-from viz.frames import encode_jpeg, frame_source, scene_for
+from viz.frames import encode_jpeg, scene_for
 from viz.maps import LearnerMaps
 from viz.scales import Scale, scale_for
 
@@ -114,7 +115,6 @@ class RerunDashboard(Observer):
         self._env, self._learner = info.env, info.learner
         self._scene = scene_for(info.env)
         self._renders = self._scene is not None or getattr(info.env, "render_mode", None) == "rgb_array"
-        self._frame = frame_source(info.env)
         k = info.learner.action_low.size
         self._started = time.perf_counter()
         self._feedback = [[] for _ in range(k)]
@@ -197,10 +197,8 @@ class RerunDashboard(Observer):
         self._trajectory.extend(np.array(next_states, dtype=np.float64))
         wall = time.perf_counter() - self._started
         if self._renders and self._scene is not None:
-            for i in np.flatnonzero(steps % self.frame_every == 0):
-                self._scene.add(int(steps[i]), int(episodes[i]), wall, next_states[i], actions[i])
-            if len(self._scene) >= 256:
-                self.log_scene()
+            due = np.flatnonzero(steps % self.frame_every == 0)
+            self._queue_scene(steps[due], episodes[due], wall, next_states[due], actions[due])
         finite = np.isfinite(query.sum(axis=1))
         self._query.extend((int(steps[i]), int(episodes[i]), wall, query[i]) for i in np.flatnonzero(finite))
         if len(self._query) >= 2048:
@@ -369,16 +367,22 @@ class RerunDashboard(Observer):
         if self._env is None or not self._renders or event.step % self.frame_every:
             return
         if self._scene is not None:
-            self._scene.add(event.step, event.episode, time.perf_counter() - self._started, event.next_state,
-                            event.action.action)
-            if len(self._scene) >= 256:
-                self.log_scene()
+            self._queue_scene([event.step], [event.episode], time.perf_counter() - self._started,
+                              [event.next_state], [event.action.action])
             return
-        frame = self._frame()
+        frame = self._env.render()
         if frame is not None:
             self._stamp()
             self.rec.log("env/frame", rr.EncodedImage(contents=encode_jpeg(frame, self.jpeg_quality),
                                                       media_type="image/jpeg"))
+
+    def _queue_scene(self, steps: Sequence, episodes: Sequence, wall: float, observations: Sequence,
+                     actions: Sequence) -> None:
+        """Queue vector frames (one per step given); send them once there are enough for one message."""
+        for step, episode, observation, action in zip(steps, episodes, observations, actions, strict=True):
+            self._scene.add(int(step), int(episode), wall, observation, action)
+        if len(self._scene) >= 256:
+            self.log_scene()
 
     def log_scene(self) -> None:
         """Send the queued vector frames."""
