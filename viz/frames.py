@@ -33,7 +33,7 @@ class Scene:
     """An env drawn as shapes from its observations, queued and sent as columns (one row per frame).
 
     Args:
-        size: the picture's (width, height) in its own units (pixels of the Pillow drawing, y down).
+        size: the picture's (width, height) in its own units (pixels of gymnasium's picture at half size, y down).
         static: entity → archetype, logged once (the track, the pivot, the shapes' widths and colours).
         draw: observation, action → entity → a list of line strips (each ``(P, 2)``) for this frame.
     """
@@ -101,7 +101,7 @@ def _pendulum_scene(max_torque: float, size: float = 250.0) -> Scene:
         if abs(u) <= 1e-3:
             return {"env/scene/rod": [rod], "env/scene/torque": []}
         # The torque as an arc around the pivot, longer for more torque; positive torque turns θ up
-        # (counter-clockwise on screen), as in the Pillow drawing.
+        # (counter-clockwise on screen), as gymnasium draws it.
         extent = math.radians(150.0 * min(abs(u) / max_torque, 1.0))
         start = math.radians(-90.0) - theta
         angles = start - extent * arc if u > 0 else start + extent * arc
