@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from gpc.agent import GPCConfig
@@ -192,3 +193,43 @@ def test_the_worst_seed_objective_scores_a_trial_by_its_lowest_return(tmp_path: 
     assert "holds a search of another task" in capsys.readouterr().err
     old = tune.Task.from_json({k: v for k, v in task.as_json().items() if k != "objective"})  # written before
     assert old.objective == "mean"
+
+
+def test_several_teachers_are_scored_by_the_smallest_margin_over_their_targets(tmp_path: Path, capsys) -> None:
+    """``--condition`` tunes for several teachers at once: every seed teaches each, and the objective is the
+    smallest (mean return − target) over them, so that ≥ 0 meets every target."""
+    task = tune.Task("pendulum", "gpc", 0.2, 0.0, 1, 2, 1, "paper",
+                     conditions=[[0.2, 0.0, 1, -150.0], [0.05, 0.2, 2, -300.0]])
+    assert task.teachers == [(0.2, 0.0, 1), (0.05, 0.2, 2)]
+    # means: −160 and −250; margins −10 and +50
+    assert task.score([[-170.0, -200.0], [-150.0, -300.0]]) == pytest.approx(-10.0)
+    worst = tune.Task(**{**task.as_json(), "objective": "worst"})
+    assert worst.score([[-170.0, -200.0], [-150.0, -300.0]]) == pytest.approx(-20.0)
+    out = tmp_path / "both"
+    args = ["tune", "pendulum", "--from", "paper", "--trials", "2", "--seeds", "2", "--eval-episodes", "1",
+            "--condition", "0.2,0,1,-150", "--condition", "0.05,0.2,1,-300", "--out", str(out)]
+    assert main(args) == 0
+    records = tune.read_trials(out)
+    assert len(records) == 2
+    for r in records:
+        assert all(len(row) == 2 for row in r["per_seed"])
+        if r["state"] == "complete":
+            means = np.mean(r["per_seed"], axis=0)
+            assert r["objective"] == pytest.approx(min(means[0] + 150.0, means[1] + 300.0))
+    # one condition's session equals the single-teacher search's session on the same seed and settings
+    single = tune.run_trial(tune.Task("pendulum", "gpc", 0.05, 0.2, 1, 1, 1, "paper"), records[0]["params"])
+    assert single["per_seed"][0] == pytest.approx(records[0]["per_seed"][0][1])
+    text = (out / "best.toml").read_text()
+    assert "target -300" in text and "smallest margin" in text
+    assert "/" in (out / "trials.csv").read_text().splitlines()[1]
+    capsys.readouterr()
+    assert main(["tune", "pendulum", "--from", "paper", "--trials", "3", "--seeds", "2", "--eval-episodes", "1",
+                 "--condition", "0.2,0,1,-150", "--out", str(out)]) == 2  # another task in this folder
+    assert "holds a search of another task" in capsys.readouterr().err
+    assert main(["tune", "pendulum", "--episodes", "3", "--condition", "0.2,0,1,-150", "--out",
+                 str(tmp_path / "x")]) == 2
+    assert "leave out --feedback-rate" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["tune", "pendulum", "--condition", "0.2,0,1"])
+    assert exc.value.code == 2
+    assert "expected RATE,ERROR,EPISODES,TARGET" in capsys.readouterr().err

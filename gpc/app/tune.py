@@ -50,6 +50,23 @@ from gpc import presets as preset_table
 from gpc.app.backends import BACKENDS, RayBackend, require_ray
 from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, count, probability
 
+
+def condition(text: str) -> tuple[float, float, int, float]:
+    """``--condition RATE,ERROR,EPISODES,TARGET``: one teacher and the return it should reach."""
+    parts = text.split(",")
+    try:
+        if len(parts) != 4:
+            raise ValueError
+        rate, error, episodes, target = float(parts[0]), float(parts[1]), int(parts[2]), float(parts[3])
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected RATE,ERROR,EPISODES,TARGET (e.g. 0.05,0.2,30,-300), got {text!r}") from None
+    if not (0 <= rate <= 1 and 0 <= error <= 1) or episodes < 1 or not math.isfinite(target):
+        raise argparse.ArgumentTypeError(
+            f"expected rates in [0, 1], at least 1 episode and a finite target, got {text!r}")
+    return rate, error, episodes, target
+
+
 __all__ = ["EVAL_SEED", "RANGES", "TUNED", "Dimension", "Task", "add_tune", "cmd_tune", "read_trials",
            "run_trial", "search_space"]
 
@@ -149,6 +166,10 @@ class Task:
         base: the variant the settings change ("tuned" or "paper").
         start: settings on top of the base where the search starts (from ``--from FILE``).
         objective: "mean" (the mean evaluation return over the seeds) or "worst" (the lowest).
+        conditions: several teachers at once, each ``[γ, e, episodes, target]`` (``--condition``): every
+            trial teaches each of them on every seed, and scores the smallest margin over its target
+            (its mean or worst return minus the target), so that an objective ≥ 0 meets every target. Empty:
+            the one teacher of ``feedback_rate``, ``error_rate`` and ``episodes``, scored by its return.
     """
 
     env: str
@@ -161,10 +182,30 @@ class Task:
     base: str = "tuned"
     start: dict[str, Any] = field(default_factory=dict)
     objective: str = "mean"
+    conditions: list[list[float]] = field(default_factory=list)
 
-    def score(self, per_seed: list[float]) -> float:
-        """The objective of the seeds' evaluation returns so far."""
-        return float(np.min(per_seed) if self.objective == "worst" else np.mean(per_seed))
+    @property
+    def teachers(self) -> list[tuple[float, float, int]]:
+        """Every teacher a trial teaches with: (γ, e, episodes)."""
+        if self.conditions:
+            return [(float(c[0]), float(c[1]), int(c[2])) for c in self.conditions]
+        return [(self.feedback_rate, self.error_rate, self.episodes)]
+
+    def score(self, per_seed: list) -> float:
+        """The objective of the seeds' evaluation returns so far (per seed, one per condition if several)."""
+        def aggregate(values: list[float]) -> float:
+            return float(np.min(values) if self.objective == "worst" else np.mean(values))
+
+        if not self.conditions:
+            return aggregate(per_seed)
+        return min(aggregate([row[i] for row in per_seed]) - float(c[3]) for i, c in enumerate(self.conditions))
+
+    def describe(self) -> str:
+        """The teachers in words, for the progress line and the preset file's comment."""
+        if not self.conditions:
+            return f"γ = {self.feedback_rate:g}, e = {self.error_rate:g}, {self.episodes} episodes"
+        return "; ".join(f"γ = {c[0]:g}, e = {c[1]:g}, {int(c[2])} episodes, target {c[3]:g}"
+                         for c in self.conditions)
 
     @classmethod
     def from_json(cls, data: dict) -> Task:
@@ -180,7 +221,7 @@ class Task:
         a, b = self.as_json(), other.as_json()
         return all(a.get(k, "mean") == b.get(k, "mean")
                    for k in ("env", "learner", "feedback_rate", "error_rate", "episodes", "seeds", "eval_episodes",
-                             "objective"))
+                             "objective")) and a.get("conditions", []) == b.get("conditions", [])
 
     @cached_property
     def start_config(self) -> Any:
@@ -277,13 +318,16 @@ def run_trial(task: Task, params: dict[str, float], report: Callable[[list[float
     from gpc.app.studies import oracle_session
 
     settings = task.settings(params)
-    per_seed: list[float] = []
+    per_seed: list = []
     for seed in range(task.seeds):
-        result = oracle_session(task.env, task.learner, feedback_rate=task.feedback_rate,
-                                error_rate=task.error_rate, seed=seed, episodes=task.episodes,
-                                eval_episodes=task.eval_episodes, eval_seed=EVAL_SEED + seed, variant=task.base,
-                                overrides=settings)
-        per_seed.append(float(np.mean(result.eval_returns)))
+        # Seed by seed, every condition: a trial poor under any teacher can be stopped after the first seeds.
+        row = []
+        for rate, error, episodes in task.teachers:
+            result = oracle_session(task.env, task.learner, feedback_rate=rate, error_rate=error, seed=seed,
+                                    episodes=episodes, eval_episodes=task.eval_episodes,
+                                    eval_seed=EVAL_SEED + seed, variant=task.base, overrides=settings)
+            row.append(float(np.mean(result.eval_returns)))
+        per_seed.append(row if task.conditions else row[0])
         if report is not None and report(list(per_seed)) and len(per_seed) < task.seeds:
             return {"per_seed": per_seed, "objective": task.score(per_seed), "pruned": True}
     return {"per_seed": per_seed, "objective": task.score(per_seed), "pruned": False}
@@ -484,7 +528,7 @@ def _record_callback(base: type, token: str) -> Any:
             began = hooks["started"].get(trial.trial_id, time.perf_counter())
             hooks["on_trial"]({"params": {k: float(v) for k, v in trial.config.items() if k in hooks["space"]},
                                "state": "pruned" if pruned else "complete", "objective": float(result["objective"]),
-                               "per_seed": [float(x) for x in result.get("per_seed", [])],
+                               "per_seed": _floats(result.get("per_seed", [])),
                                "seconds": time.perf_counter() - began})
 
     return Record(token)
@@ -591,6 +635,17 @@ def best_trial(records: list[dict]) -> dict | None:
     return max(complete, key=lambda r: r["objective"]) if complete else None
 
 
+def _floats(per_seed: list) -> list:
+    """Per-seed returns as plain floats (a seed's row of conditions as a list)."""
+    return [[float(v) for v in x] if isinstance(x, list | tuple) else float(x) for x in per_seed]
+
+
+def format_seeds(per_seed: list, sep: str = " ") -> str:
+    """Per-seed returns in a line; a seed's returns under several conditions joined by "/"."""
+    return sep.join("/".join(f"{v:.1f}" for v in x) if isinstance(x, list | tuple) else f"{x:.1f}"
+                    for x in per_seed)
+
+
 def write_table(path: Path, records: list[dict], dims: list[Dimension]) -> None:
     """``trials.csv``: one row per trial, its state, objective, per-seed returns and every searched value."""
     with path.open("w", newline="") as fh:
@@ -598,7 +653,7 @@ def write_table(path: Path, records: list[dict], dims: list[Dimension]) -> None:
         writer.writerow(["trial", "state", "objective", "per_seed", "seconds", *[d.name for d in dims]])
         for r in records:
             writer.writerow([r["number"], r["state"], f"{r['objective']:.2f}",
-                             " ".join(f"{x:.1f}" for x in r["per_seed"]), f"{r.get('seconds', 0.0):.1f}",
+                             format_seeds(r["per_seed"]), f"{r.get('seconds', 0.0):.1f}",
                              *[f"{r['params'].get(d.name, float('nan')):.6g}" for d in dims]])
 
 
@@ -629,10 +684,11 @@ def write_recording(path: Path, records: list[dict], dims: list[Dimension]) -> N
 def write_best(path: Path, task: Task, best: dict, searcher: str, total: int) -> Path:
     """``best.toml``: the best trial's settings as a preset file on top of the task's base variant."""
     settings = {k: (list(v) if isinstance(v, tuple) else v) for k, v in task.settings(best["params"]).items()}
-    per_seed = ", ".join(f"{x:.1f}" for x in best["per_seed"])
-    comments = [f"gpc tune {task.env} --learner {task.learner}: γ = {task.feedback_rate:g}, e = {task.error_rate:g}, "
-                f"{task.episodes} episodes, training seeds 0–{task.seeds - 1}",
-                f"best of {total} trials ({searcher}): trial {best['number']}, mean no-feedback return "
+    per_seed = format_seeds(best["per_seed"], ", ")
+    what = ("smallest margin over the targets" if task.conditions else
+            "lowest no-feedback return" if task.objective == "worst" else "mean no-feedback return")
+    comments = [f"gpc tune {task.env} --learner {task.learner}: {task.describe()}, training seeds 0–{task.seeds - 1}",
+                f"best of {total} trials ({searcher}): trial {best['number']}, {what} "
                 f"{best['objective']:.1f} (per seed: {per_seed})"]
     return preset_table.write_preset_file(
         path, preset_table.PresetFile(task.base, {(task.env, task.learner): settings}), comments)
@@ -647,8 +703,14 @@ def add_tune(sub: Any) -> None:
                                    "are written as a preset file.")
     p.add_argument("env", help="the environment (one with a reference controller: see gpc envs)")
     p.add_argument("--learner", default="gpc", choices=tuple(TUNED), help="which learner (default gpc)")
-    p.add_argument("--feedback-rate", type=probability, default=0.05, help="γ of the oracle (default 0.05)")
-    p.add_argument("--error-rate", type=probability, default=0.0, help="e, erroneous feedback (default 0)")
+    p.add_argument("--feedback-rate", type=probability, default=None, help="γ of the oracle (default 0.05)")
+    p.add_argument("--error-rate", type=probability, default=None, help="e, erroneous feedback (default 0)")
+    p.add_argument("--condition", dest="conditions", type=condition, action="append", default=None,
+                   metavar="RATE,ERROR,EPISODES,TARGET",
+                   help="tune for several teachers at once (repeat it; instead of --feedback-rate, --error-rate "
+                        "and --episodes): a trial teaches each on every seed and scores the smallest margin of "
+                        "its return over the target, so that ≥ 0 meets them all; e.g. --condition 0.2,0,20,-150 "
+                        "--condition 0.05,0.2,30,-300")
     p.add_argument("--episodes", type=count, default=None,
                    help="episodes per session (default: pendulum 30, cartpole 10, lunarlander 50, else 30)")
     p.add_argument("--seeds", type=count, default=3, help="training sessions per trial, seeds 0…K−1 (default 3)")
@@ -690,6 +752,16 @@ def _task(args: argparse.Namespace) -> Task:
         raise CLIError(f"--time-budget must be a positive number of seconds, got {args.time_budget}")
     if args.address and args.backend != "ray":
         raise CLIError("--address needs --backend ray")
+    conditions = [list(c) for c in args.conditions or []]
+    if conditions and (args.feedback_rate is not None or args.error_rate is not None or args.episodes is not None):
+        raise CLIError("--condition gives each teacher's rate, error rate and episodes: leave out --feedback-rate, "
+                       "--error-rate and --episodes")
+    if conditions:
+        rate, error, episodes = conditions[0][0], conditions[0][1], int(conditions[0][2])
+    else:
+        rate = 0.05 if args.feedback_rate is None else args.feedback_rate
+        error = 0.0 if args.error_rate is None else args.error_rate
+        episodes = args.episodes or EPISODES.get(env, 30)
     base, start = "tuned", {}
     if args.start in preset_table.VARIANTS:
         base = args.start
@@ -699,8 +771,8 @@ def _task(args: argparse.Namespace) -> Task:
         except preset_table.PresetFileError as exc:
             raise CLIError(f"--from takes paper, tuned or a preset file: {exc}") from None
         base, start = presets.base, presets.overrides(env, args.learner)
-    task = Task(env, args.learner, args.feedback_rate, args.error_rate, args.episodes or EPISODES.get(env, 30),
-                args.seeds, args.eval_episodes, base, start, args.objective)
+    task = Task(env, args.learner, rate, error, episodes, args.seeds, args.eval_episodes, base, start, args.objective,
+                conditions)
     try:
         task.start_config  # noqa: B018 - builds the learner once: a setting it refuses is exit 2 here
     except ValueError as exc:
@@ -724,8 +796,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
                 raise CLIError(f"{stored} is not a task this command wrote ({exc}); use another --out") from None
             if not previous.same_search(task):
                 raise CLIError(f"{out} holds a search of another task ({previous.env} {previous.learner}, "
-                               f"γ={previous.feedback_rate:g}, e={previous.error_rate:g}, {previous.episodes} "
-                               f"episodes, {previous.seeds} seeds); use another --out")
+                               f"{previous.describe()}, {previous.seeds} seeds, objective {previous.objective}); "
+                               f"use another --out")
             task = Task(**{**task.as_json(), "base": previous.base, "start": previous.start})
         else:
             stored.write_text(json.dumps(task.as_json(), indent=1))
@@ -738,8 +810,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
     best = best_trial(records)
     began = time.perf_counter()
     jobs = args.jobs or os.cpu_count() or 1
-    print(f"gpc tune: {task.env} {task.learner}, γ={task.feedback_rate:g} e={task.error_rate:g}, {task.episodes} "
-          f"episodes × {task.seeds} seeds per trial, {len(dims)} settings, from {args.start}; {len(prior)} of "
+    print(f"gpc tune: {task.env} {task.learner}, {task.describe()}; {task.seeds} seeds per trial,"
+          f" {len(dims)} settings, from {args.start}; {len(prior)} of "
           f"{args.trials} trials already in {out}", file=sys.stderr)
 
     def on_trial(record: dict) -> None:
@@ -784,7 +856,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     if best is not None:
         outputs.insert(0, write_best(out / "best.toml", task, best, searcher, len(records)))
         print(f"best: trial {best['number']}, objective {best['objective']:.1f} "
-              f"(per seed {', '.join(f'{x:.1f}' for x in best['per_seed'])})")
+              f"(per seed {format_seeds(best['per_seed'], ', ')})")
         for name, value in sorted(task.settings(best["params"]).items()):
             print(f"  {name} = {value}")
     else:
