@@ -236,6 +236,11 @@ class GPC(BoundedLearner):
         return np.column_stack([np.atleast_2d(states), np.asarray(action_values).reshape(-1)])
 
     # ------------------------------------------------------------------ mirroring
+    def unshare(self) -> None:
+        """Hold every GP's factor in arrays of this process's own (see ``OnlineGP.unshare``): after a fork."""
+        for gp in (*self.policies, *self.human_models):
+            gp.unshare()
+
     def open_feed(self) -> None:
         """Record every change of this learner from now on, for ``apply_feed`` on a copy of it as it is now.
 

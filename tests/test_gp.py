@@ -253,3 +253,22 @@ def test_from_data_keeps_its_capacity_within_the_budget():
     assert OnlineGP.from_data(Matern(1.0, 1.0), 0.1, X, X[:, 0])._L.shape == (100, 100)
     assert OnlineGP.from_data(Matern(1.0, 1.0), 0.1, X, X[:, 0], max_size=60)._L.shape == (60, 60)
     assert OnlineGP.from_data(Matern(1.0, 1.0), 0.1, X, X[:, 0], max_size=10)._L.shape == (50, 50)
+
+
+def test_unshare_moves_the_arrays_and_changes_nothing_else():
+    """After a fork the loop's GPs move to arrays of their own: the same values, and the same results after."""
+    rng = np.random.default_rng(5)
+    gp = OnlineGP(SquaredExponential(1.0, 0.6), 0.1, capacity=4, max_size=64)
+    twin = OnlineGP(SquaredExponential(1.0, 0.6), 0.1, capacity=4, max_size=64)
+    for x in rng.normal(size=(40, 2)):
+        gp.add(x, float(x.sum()))
+        twin.add(x, float(x.sum()))
+    before = gp._L
+    gp.unshare()
+    assert not np.shares_memory(before, gp._L) and gp._L.shape == before.shape and gp._L.flags.f_contiguous
+    np.testing.assert_array_equal(gp._L, before)
+    probe = rng.normal(size=(10, 2))
+    for g in (gp, twin):  # replacements after the move rotate the moved factor exactly as the original
+        random_session(g, np.random.default_rng(9), 60, 2)
+    np.testing.assert_array_equal(gp.factor, twin.factor)
+    np.testing.assert_array_equal(gp.predict(probe)[1], twin.predict(probe)[1])

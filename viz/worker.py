@@ -113,6 +113,10 @@ class BackgroundDashboard(Observer):
             args=(self._queue, self.spec, info.learner, info.episodes, info.seed, self.options, os.getpid()),
         )
         self._process.start()
+        # The loop's learner moves to pages of its own, so that its updates never wait for copies of pages it
+        # shares with the worker (at 3000/5000 points the first deletion after the fork stalled a step > 100 ms).
+        if hasattr(info.learner, "unshare"):
+            info.learner.unshare()
         # After the fork: the worker's copy must not record its own changes.
         if hasattr(info.learner, "open_feed"):
             self._learner = info.learner
