@@ -97,7 +97,10 @@ def capture(
     env = {**os.environ, "RERUN_APP_ONLY": "true", "XDG_RUNTIME_DIR": runtime.name}
     previous = signal.getsignal(signal.SIGTERM)
 
+    stopped: list[int] = []
+
     def stop(signum: int, frame: object) -> None:  # SIGTERM must not leave the viewer behind
+        stopped.append(signum)
         raise ScreenshotError("stopped by SIGTERM")
 
     signal.signal(signal.SIGTERM, stop)
@@ -120,6 +123,8 @@ def capture(
                 client = ViewerClient.connect(f"rerun+http://127.0.0.1:{port}/proxy")
                 client.get_state()
             except Exception:
+                if stopped:  # the signal's error, raised inside the client: not a viewer still starting
+                    raise ScreenshotError("stopped by SIGTERM") from None
                 client = None
                 if time.monotonic() > deadline:
                     raise ScreenshotError("the headless Rerun viewer did not answer within 30 s") from None
