@@ -32,6 +32,8 @@ ACTION_COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (
 MINUS = (231, 76, 60)  # -1: "less"
 TRAJECTORY = (255, 255, 255)
 DICTIONARY = (20, 20, 20)
+COLUMNS_EVERY = 0.25
+"""Seconds (wall clock) between two sends of the queued per-step rows: a live viewer's curves lag by at most this."""
 
 
 class RerunDashboard(Observer):
@@ -97,6 +99,7 @@ class RerunDashboard(Observer):
         self._scene = None
         self._learner = None
         self._started = 0.0
+        self._columns_sent = 0.0  # when the queued per-step columns were last sent (wall clock)
         self._pending_time: tuple[int, int] | None = None
         self._maps_dirty = True
         self._trajectory: list[np.ndarray] = []
@@ -234,10 +237,7 @@ class RerunDashboard(Observer):
         if self._closed:
             return
         self._closed = True
-        self.log_query_probability()
-        self.log_feedback()
-        self.log_episodes()
-        self.log_scene()
+        self.send_columns(force=True)
         if self._maps is not None and self._learner is not None:
             self._stamp()
             self.log_maps()  # the final state
@@ -384,6 +384,21 @@ class RerunDashboard(Observer):
         if len(self._scene) >= 256:
             self.log_scene()
 
+    def send_columns(self, force: bool = False) -> None:
+        """Send the queued per-step rows (frames, corrections, query probabilities, episodes) if it is time.
+
+        Their rows carry their own times, so when they are sent changes only how soon a live viewer shows them,
+        while every message has a fixed cost: with the maps, but at most every ``COLUMNS_EVERY`` seconds.
+        """
+        now = time.perf_counter()
+        if not force and now - self._columns_sent < COLUMNS_EVERY:
+            return
+        self._columns_sent = now
+        self.log_feedback()
+        self.log_query_probability()
+        self.log_episodes()
+        self.log_scene()
+
     def log_scene(self) -> None:
         """Send the queued vector frames."""
         if self._scene is not None:
@@ -465,10 +480,8 @@ class RerunDashboard(Observer):
         if self._maps is None:
             return
         self._stamp()
-        self.log_feedback()
-        self.log_query_probability()
-        self.log_episodes()
-        self.log_scene()
+        self.log_marks()
+        self.send_columns()
         self._since_map = 0
         self._maps_dirty = False
         self.map_states += 1

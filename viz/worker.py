@@ -129,13 +129,16 @@ class BackgroundDashboard(Observer):
         self._queue.put(("episode", episode, np.array(state)))
 
     def on_step(self, event: StepEvent) -> None:
-        """Buffer the step; send the buffer after a correction or every ``flush_seconds``."""
+        """Buffer the step; send the buffer every ``flush_seconds`` (and after a correction, when live)."""
         now = time.perf_counter()
         self._buffer.append(event)
         self._times.append(now)
         self._feeds.append(self._learner.read_feed() if self._learner is not None and event.update is not None
                            else None)
-        if event.update is not None or now - self._last_flush >= self.flush_seconds or len(self._buffer) >= 512:
+        # A live session's correction goes at once, to reach the maps soon; an unpaced one's wait for the batch
+        # (a message per correction cost the loop a tenth of a Pendulum session).
+        if ((event.update is not None and self.options.live) or now - self._last_flush >= self.flush_seconds
+                or len(self._buffer) >= 512):
             self._flush(now)
 
     def on_episode_end(self, record: EpisodeRecord) -> None:
