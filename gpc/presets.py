@@ -78,19 +78,27 @@ _LUNAR_WEIGHTS = (0.5, 1.0, 0.5, 0.5, 0.3, 0.3, 1.0, 1.0)
 # Cart-Pole: widths roughly matching how much each state must change to move the reference's action by one
 # unit; Table II's l_p = 0.2 on raw states is far narrower along x and ẋ than that.
 _CARTPOLE_WEIGHTS = (4.0, 4.0, 0.1, 0.5)
+_PENDULUM_WEIGHTS = (4.416328142447872, 2.6705629313354033, 15.30928510294426)
 
 # The tuned GPC-CS presets change Table II's rows as follows (the noise levels stay those of Table II's
 # variances, as ``table_ii`` sets them, also where a variance is changed):
-# - Pendulum: the reference is bang-bang (±2 while swinging up); c_h 1.5 and c_r 0.3 lift the learning rate so
-#   one or two corrections reach full torque; weight 2 on θ̇ widens the kernel along its ±8 range; threshold 0.3
-#   replaces less often, so a flipped correction overwrites fewer good entries.
+# - Pendulum: found by ``gpc tune pendulum --condition 0.2,0,20,-150 --condition 0.05,0.2,30,-300 --seeds 10``
+#   (both learning targets at once, training seeds 0–9; checked on seeds 100–109, see the README). The
+#   reference is bang-bang (±2 while swinging up), and c_r 0.93 makes one correction nearly a full-torque
+#   step; the policy is a rough (ν 0.5), short-ranged map (l_p / w: 0.16 and 0.26 on cos θ and sin θ, 0.045 on
+#   θ̇), and the low threshold 0.093 replaces only where the policy is already sure.
 # - Cart-Pole: the widths above, ν 0.5, l_p 0.8, c_h 0.2 and c_r 0.05 (a larger rate), threshold 0.25.
 # - Lunar Lander: the rate was barely above the oracle's 5 % dead-zone; c_r 0.1 and c_h 0.05 raise it, and
 #   l_p 0.8 lets each correction cover more of the state space.
 # GPC-NS needs no per-task weights; its tuned presets are Table II's rows.
 GPC_PRESETS: dict[tuple[str, str], GPCConfig] = {
     ("pendulum", "gpc"): PAPER_PRESETS[("pendulum", "gpc")].replace(
-        policy_weights=(1.0, 1.0, 2.0), human_variance=1.5, constant_rate=0.3, threshold=0.3),
+        # The search's values in full: rounded to three digits, one of seeds 100–109 of the γ 0.05, e 0.2 cell
+        # falls from −250 to −774 (the cell's mean to −318), so the cell is met, but not with room to spare.
+        policy_weights=_PENDULUM_WEIGHTS, human_weights=(*_PENDULUM_WEIGHTS, 1.0),
+        policy_lengthscale=0.6895777847253971, policy_nu=0.5, policy_variance=0.0011735667833698408,
+        policy_noise=0.0003425736101000544, human_variance=9.227496922887095, human_noise=0.2075130171984554,
+        human_lengthscale=0.2659155727670138, constant_rate=0.9251943895662738, threshold=0.0932834388935615),
     ("pendulum", "gpc-ns"): PAPER_PRESETS[("pendulum", "gpc-ns")],
     ("cartpole", "gpc"): PAPER_PRESETS[("cartpole", "gpc")].replace(
         policy_weights=_CARTPOLE_WEIGHTS, human_weights=(*_CARTPOLE_WEIGHTS, 1.0), policy_lengthscale=0.8,
