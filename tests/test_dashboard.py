@@ -311,7 +311,7 @@ def test_recordings_follow_the_sessions_own_clock(tmp_path):
 def test_sigma_h_skips_only_points_far_from_every_correction():
     from viz.maps import _std_where_data_is
 
-    learner = gpc.make_learner("gpc", "pendulum")
+    learner = gpc.make_learner("gpc", "pendulum", variant="paper")  # a short-ranged human model, l_h = 0.1
     rng = np.random.default_rng(1)
     for _ in range(60):
         s = np.array([np.cos(t := rng.uniform(-0.5, 0.5)), np.sin(t), rng.uniform(-1, 1)])
@@ -443,16 +443,18 @@ def test_the_viewer_draws_the_pendulum_from_its_observations(tmp_path):
     assert share["white"] > 0.5 and share["rod"] > 0.01 and share["pivot"] > 0.0005, share
 
 
-@pytest.mark.parametrize("env_name, overrides", [("pendulum", {}), ("pendulum", {"max_human_points": 25}),
-                                                 ("lunarlander", {})])
-def test_the_human_map_recomputed_where_it_changed_equals_a_full_recomputation(env_name, overrides):
+@pytest.mark.parametrize("env_name, variant, overrides", [
+    ("pendulum", "paper", {}), ("pendulum", "paper", {"max_human_points": 25}), ("pendulum", "tuned", {}),
+    ("lunarlander", "tuned", {})])
+def test_the_human_map_recomputed_where_it_changed_equals_a_full_recomputation(env_name, variant, overrides):
     """σ_h(s, P(s)) is refreshed only near the human model's changes and where P(s) moved; it must still be the
     map a full recomputation gives, to well within a colour step (appends, and with a small budget replacements,
-    on one or two actions)."""
+    on one or two actions). How much it saves depends on the human model's reach: Table II's Pendulum model
+    (l_h = 0.1) leaves most of the map untouched by each change, the tuned one (wide in the state) less."""
     from viz.maps import _std_where_data_is
 
     env = gpc.make_env(env_name)
-    learner = gpc.make_learner("gpc", env, **overrides)
+    learner = gpc.make_learner("gpc", env, variant=variant, **overrides)
     maps = LearnerMaps(learner, ENVS[env_name], size=16)
 
     class Refresh(gpc.Observer):
@@ -463,7 +465,8 @@ def test_the_human_map_recomputed_where_it_changed_equals_a_full_recomputation(e
     gpc.teach(env, learner, OracleTeacher.for_env(env_name, env, feedback_rate=0.4, seed=3), 3, seed=3,
               observers=[Refresh()], max_steps=120)
     env.close()
-    assert maps._human_refreshes > 30 and maps.human_points_solved < 0.6 * maps._human_refreshes * 64 * maps.k
+    share = maps.human_points_solved / (maps._human_refreshes * 64 * maps.k)
+    assert maps._human_refreshes > 30 and share < (0.6 if variant == "paper" or env_name != "pendulum" else 0.9)
     coarse = maps.grid.states[maps._coarse]
     for j, gp in enumerate(learner.human_models):
         z = np.column_stack([coarse, maps._human_actions[j]])

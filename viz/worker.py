@@ -18,12 +18,17 @@ recording stream and logs nothing. If the loop's process dies, the worker notice
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import multiprocessing
 import os
-import queue
+import pickle
+import select
 import signal
+import struct
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -94,7 +99,7 @@ class BackgroundDashboard(Observer):
         self.options = options
         self.flush_seconds = float(flush_seconds)
         self.close_timeout = float(close_timeout)
-        self._queue: Any = None
+        self._queue: _Outbox | None = None
         self._process: Any = None
         self._buffer: list[StepEvent] = []
         self._times: list[float] = []  # when each buffered step happened (for the maps' latency)
@@ -107,12 +112,14 @@ class BackgroundDashboard(Observer):
     def on_session_start(self, info: SessionInfo) -> None:
         """Fork the worker: it starts with an exact copy of the learner, as it is before the first step."""
         context = multiprocessing.get_context("fork")
-        self._queue = context.Queue()
+        reader, writer = context.Pipe(duplex=False)
         self._process = context.Process(
             target=_work, name="gpc-dashboard", daemon=True,
-            args=(self._queue, self.spec, info.learner, info.episodes, info.seed, self.options, os.getpid()),
+            args=((reader, writer), self.spec, info.learner, info.episodes, info.seed, self.options, os.getpid()),
         )
         self._process.start()
+        reader.close()
+        self._queue = _Outbox(writer)
         # The loop's learner moves to pages of its own, so that its updates never wait for copies of pages it
         # shares with the worker (at 3000/5000 points the first deletion after the fork stalled a step > 100 ms).
         if hasattr(info.learner, "unshare"):
@@ -159,9 +166,9 @@ class BackgroundDashboard(Observer):
         if self._learner is not None:
             self._learner.close_feed()
         self._queue.put(("end",))
-        self._queue.close()
-        # In short joins, so that a signal that reached another thread is still handled (see ViewerProcess.wait).
         deadline = time.monotonic() + self.close_timeout
+        self._queue.close(deadline, self._process.is_alive)
+        # In short joins, so that a signal that reached another thread is still handled (see ViewerProcess.wait).
         while self._process.is_alive() and time.monotonic() < deadline:
             self._process.join(0.25)
         if self._process.is_alive():
@@ -174,6 +181,73 @@ class BackgroundDashboard(Observer):
             self._queue.put(("steps", _pack(self._buffer), self._times, self._feeds))
             self._buffer, self._times, self._feeds = [], [], []
         self._last_flush = time.perf_counter() if now is None else now
+
+
+PIPE_BYTES = 1 << 20
+"""The pipe's capacity asked for (1 MiB, Linux's default limit for an unprivileged process)."""
+
+
+class _Outbox:
+    """The loop's end of the pipe to the worker: it never blocks and starts no thread.
+
+    A message is pickled here and written as far as the pipe takes it; the rest waits in order and goes with
+    the next message (or at ``close``). ``multiprocessing.Queue`` would pickle and write on a thread of its own,
+    which competes with the loop for the interpreter lock at every message (a tenth of an unpaced Pendulum
+    session's time, measured with a worker that only read), and a blocking write would make the loop wait for
+    a worker that is behind. The framing is ``multiprocessing.connection``'s (a 4-byte big-endian length), so
+    the worker reads with ``Connection.recv``.
+    """
+
+    def __init__(self, connection: Any) -> None:
+        self._connection = connection  # kept: it owns the descriptor
+        self._fd = connection.fileno()
+        os.set_blocking(self._fd, False)
+        # What is in the pipe outlives this process: a large pipe leaves less in ``_pending`` for a crash to lose
+        # while the worker is busy (Linux allows an unprivileged process up to /proc/sys/fs/pipe-max-size).
+        with contextlib.suppress(AttributeError, OSError):  # not Linux, or a lower limit: the default pipe
+            fcntl.fcntl(self._fd, fcntl.F_SETPIPE_SZ, PIPE_BYTES)
+        self._pending: deque[memoryview] = deque()
+        self.pending_bytes = 0
+        self.broken = False  # the worker is gone: messages are dropped (the session goes on without it)
+
+    def put(self, message: tuple) -> None:
+        """Queue a message and write what the pipe takes now."""
+        if self.broken:
+            return
+        data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+        self._pending.append(memoryview(struct.pack("!i", len(data)) + data))
+        self.pending_bytes += len(data) + 4
+        try:
+            self._write()
+        except OSError:  # EPIPE: the worker died; the loop must not
+            self.broken = True
+            self._pending.clear()
+
+    def _write(self) -> bool:
+        """Write queued bytes until the pipe is full; True when nothing is left. A reader gone is an OSError."""
+        while self._pending:
+            chunk = self._pending[0]
+            try:
+                written = os.write(self._fd, chunk)
+            except BlockingIOError:
+                return False
+            self.pending_bytes -= written
+            if written == len(chunk):
+                self._pending.popleft()
+            else:
+                self._pending[0] = chunk[written:]
+        return True
+
+    def close(self, deadline: float, alive: Any) -> None:
+        """Write the rest, waiting for the reader until ``deadline`` (or until ``alive()`` is false), and close."""
+        try:
+            while not self._write() and alive() and time.monotonic() < deadline:
+                select.select([], [self._fd], [], 0.25)  # short waits: a signal on another thread is handled
+        except OSError:  # the worker is gone: nothing can be delivered
+            pass
+        finally:
+            self._pending.clear()
+            self._connection.close()
 
 
 def _pack(events: list[StepEvent]) -> tuple:
@@ -207,7 +281,7 @@ def _event(packed: tuple, i: int) -> StepEvent:
                      float(rewards[i]), next_states[i], bool(done), sources)
 
 
-def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options: DashboardOptions,
+def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: int, options: DashboardOptions,
           parent: int) -> None:
     """The worker's main loop: replay every message into the replica, the env copy and the dashboard."""
     # Ctrl-C reaches the whole process group: the loop's process handles it and ends the session, and the
@@ -216,9 +290,10 @@ def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options
     # The loop comes first: where the two compete for a core (the worker's Rerun threads, a busy machine), the
     # scheduler gives the loop its time and the worker what is left.
     os.nice(10)
-    # The fork inherited the queue's writing end too; closed here, a parent that dies (even mid-message) leaves
+    # The fork inherited the pipe's writing end too; closed here, a parent that dies (even mid-message) leaves
     # the pipe with no writer, so reading it ends (EOFError) instead of waiting forever.
-    inbox._writer.close()
+    inbox, writer = pipe
+    writer.close()
     from gpc.envs import make_env
     from viz.blueprint import make_blueprint
     from viz.dashboard import RerunDashboard
@@ -257,12 +332,12 @@ def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options
     try:
         while True:
             try:
-                message = inbox.get(timeout=1.0)
-            except queue.Empty:
-                if os.getppid() != parent:  # the loop's process died: keep what came, close the file
-                    break
-                continue
-            except (EOFError, OSError):  # the loop's process died while sending: keep what came
+                if not inbox.poll(1.0):
+                    if os.getppid() != parent:  # the loop's process died: keep what came, close the file
+                        break
+                    continue
+                message = inbox.recv()
+            except (EOFError, OSError, pickle.UnpicklingError):  # the loop's process died while sending
                 break
             kind = message[0]
             if kind == "end":
@@ -275,7 +350,7 @@ def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options
                 dashboard.on_episode_start(episode, state)
             elif kind == "steps":
                 if options.live:
-                    dashboard.skip_maps = not inbox.empty()  # behind: draw only once caught up
+                    dashboard.skip_maps = inbox.poll(0)  # behind: draw only once caught up
                 packed, times, feeds = message[1], message[2], message[3]
                 log.on_rows(*_log_rows(packed))
                 ints, _, _, next_states, acts, rare = packed
@@ -310,7 +385,7 @@ def _work(inbox: Any, spec: Any, learner: Any, episodes: int, seed: int, options
                         now = time.perf_counter()
                         latencies.extend(now - t for t in pending)
                         pending.clear()
-                if dashboard.skip_maps and inbox.empty():
+                if dashboard.skip_maps and not inbox.poll(0):
                     dashboard.catch_up()
                     if pending:
                         now = time.perf_counter()

@@ -481,9 +481,7 @@ def cmd_teach(args: argparse.Namespace) -> int:
 
 def _abandon(dashboard: Any) -> None:
     """Stop the dashboard worker now instead of waiting for it to catch up (a signal while waiting)."""
-    process, inbox = getattr(dashboard, "_process", None), getattr(dashboard, "_queue", None)
-    if inbox is not None:
-        inbox.cancel_join_thread()  # do not wait at exit to hand it what it will never read
+    process = getattr(dashboard, "_process", None)
     if process is not None and process.is_alive():
         process.terminate()
         process.join(5)
