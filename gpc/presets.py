@@ -85,8 +85,9 @@ _PENDULUM_WEIGHTS = (4.416328142447872, 2.6705629313354033, 15.30928510294426)
 # - Pendulum: found by ``gpc tune pendulum --condition 0.2,0,20,-150 --condition 0.05,0.2,30,-300 --seeds 10``
 #   (both learning targets at once, training seeds 0–9; checked on seeds 100–109, see the README). The
 #   reference is bang-bang (±2 while swinging up), and c_r 0.93 makes one correction nearly a full-torque
-#   step; the policy is a rough (ν 0.5), short-ranged map (l_p / w: 0.16 and 0.26 on cos θ and sin θ, 0.045 on
-#   θ̇), and the low threshold 0.093 replaces only where the policy is already sure.
+#   step; the policy is rough (ν 0.5) and wide (length-scales l_p·w 3.0, 1.8 and 10.6 on cos θ, sin θ, θ̇)
+#   with a small c_p, the human model's σ_h is large (c_h 9.2), and the low threshold 0.093 replaces only
+#   where the policy is already sure.
 # - Cart-Pole: the widths above, ν 0.5, l_p 0.8, c_h 0.2 and c_r 0.05 (a larger rate), threshold 0.25.
 # - Lunar Lander: the rate was barely above the oracle's 5 % dead-zone; c_r 0.1 and c_h 0.05 raise it, and
 #   l_p 0.8 lets each correction cover more of the state space.
