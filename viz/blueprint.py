@@ -117,7 +117,7 @@ def explanation(spec: object, info: object, teacher_label: str = "", blind: bool
     gp = learner.has_gp_maps
     cfg = learner.config
     rate = (
-        f"r = σ_p + σ_h + c_r with c_r = {cfg.constant_rate:g}" if gp and cfg.adaptive_rate
+        f"r = σ_p + σ_h + c_r with c_r = {cfg.constant_rate:.3g}" if gp and cfg.adaptive_rate
         else f"a constant rate r_c = {cfg.fixed_rate:g}" if gp else "COACH's |H| + c_c"
     )
     held = ("the other state coordinates follow the teaching: at each episode's start they are re-centred on the "
