@@ -19,7 +19,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 demo: $(STAMP)
-	$(BIN)/gpc teach pendulum --episodes 20 --feedback-rate 0.2 --eval-episodes 5 --policy-out recordings/demo-pendulum.npz
+	$(BIN)/gpc teach pendulum --episodes 20 --feedback-rate 0.2 --eval-episodes 5 --policy-out recordings/demo-pendulum.npz --overwrite
 
 lint: $(STAMP)
 	$(BIN)/ruff check gpc viz teachers tests benchmarks docs
