@@ -22,7 +22,9 @@ def _states(n, seed=0):
 
 
 def _learner(env, **settings):
-    return gpc.make_learner("gpc", env, **settings)
+    # Table II's small learning rate: a correction's target stays inside the action's bounds, so the tests read
+    # the credit rules without the clipping at ±2 (the tuned Pendulum rate alone is 0.93).
+    return gpc.make_learner("gpc", env, variant="paper", **settings)
 
 
 def test_credit_is_off_by_default(env):
