@@ -528,6 +528,36 @@ class TrackedGrid:
             self._W[:n] = _flushed(_solve_lower(gp._L[:n, :n], Ks))
         self._recompute_moments(n)
 
+    def move(self, index: np.ndarray, X: np.ndarray) -> None:
+        """Track new inputs at the points ``index`` (the others keep theirs): O(N²) per point moved.
+
+        For inputs that drift (σ_h at the policy's action, whose points move where the policy changed): the
+        points that stay are kept current by the GP's changes as before, and only the moved ones are solved.
+        """
+        index = np.asarray(index, dtype=np.int64).reshape(-1)
+        if not index.size:
+            return
+        self._sync()
+        gp = self._gp
+        n = gp._n
+        X = np.atleast_2d(np.asarray(X, dtype=np.float64))
+        inputs = self.inputs.copy()
+        inputs[index] = X
+        inputs.flags.writeable = False
+        self.inputs = inputs
+        self._prior_var[index] = gp.kernel.diag(X)
+        self._mean = None
+        if not n:
+            return
+        Ks = gp.kernel(gp._X[:n], X)
+        if self.with_mean:
+            by_slot = np.zeros((len(self._slots) + len(self._free), X.shape[0]))
+            by_slot[self._slots] = Ks
+            self._K[: by_slot.shape[0], index] = by_slot
+        W = _flushed(_solve_lower(gp._L[:n, :n], Ks))
+        self._W[:n, index] = W
+        self._sumsq[index] = np.einsum("ij,ij->j", W, W, dtype=np.float64)
+
     def _recompute_moments(self, n: int) -> None:
         W = self._W[:n]
         self._mean = None

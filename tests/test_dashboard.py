@@ -308,23 +308,6 @@ def test_recordings_follow_the_sessions_own_clock(tmp_path):
     assert entities["/maps/policy/a0"]["rows"] >= result["corrections"] // 5 + 3
 
 
-def test_sigma_h_skips_only_points_far_from_every_correction():
-    from viz.maps import _std_where_data_is
-
-    learner = gpc.make_learner("gpc", "pendulum", variant="paper")  # a short-ranged human model, l_h = 0.1
-    rng = np.random.default_rng(1)
-    for _ in range(60):
-        s = np.array([np.cos(t := rng.uniform(-0.5, 0.5)), np.sin(t), rng.uniform(-1, 1)])
-        learner.correct(s, learner.act(s).action, np.array([1]))
-    human = learner.human_models[0]
-    grid = np.column_stack([np.cos(th := rng.uniform(-np.pi, np.pi, 500)), np.sin(th), rng.uniform(-8, 8, 500),
-                            rng.uniform(-2, 2, 500)])
-    exact = human.predict(grid)[1]
-    fast = _std_where_data_is(human, grid)
-    assert np.max(np.abs(fast - exact)) < 1e-9 * human.kernel.prior_std
-    assert np.sum(fast == human.kernel.prior_std) > 100  # most of the grid needed no solve
-
-
 @pytest.mark.parametrize("learner_name", ["coach", "gpc"])
 def test_a_blind_explanation_names_no_learner(learner_name):
     import types
@@ -447,12 +430,9 @@ def test_the_viewer_draws_the_pendulum_from_its_observations(tmp_path):
     ("pendulum", "paper", {}), ("pendulum", "paper", {"max_human_points": 25}), ("pendulum", "tuned", {}),
     ("lunarlander", "tuned", {})])
 def test_the_human_map_recomputed_where_it_changed_equals_a_full_recomputation(env_name, variant, overrides):
-    """σ_h(s, P(s)) is refreshed only near the human model's changes and where P(s) moved; it must still be the
-    map a full recomputation gives, to well within a colour step (appends, and with a small budget replacements,
-    on one or two actions). How much it saves depends on the human model's reach: Table II's Pendulum model
-    (l_h = 0.1) leaves most of the map untouched by each change, the tuned one (wide in the state) less."""
-    from viz.maps import _std_where_data_is
-
+    """σ_h(s, P(s)) is kept current by the human model's tracked grid and re-solved only where P(s) moved; it
+    must still be the map a full recomputation gives, to well within a colour step (appends, and with a small
+    budget replacements, on one or two actions), solving only a share of the points."""
     env = gpc.make_env(env_name)
     learner = gpc.make_learner("gpc", env, variant=variant, **overrides)
     maps = LearnerMaps(learner, ENVS[env_name], size=16)
@@ -466,11 +446,13 @@ def test_the_human_map_recomputed_where_it_changed_equals_a_full_recomputation(e
               observers=[Refresh()], max_steps=120)
     env.close()
     share = maps.human_points_solved / (maps._human_refreshes * 64 * maps.k)
-    assert maps._human_refreshes > 30 and share < (0.6 if variant == "paper" or env_name != "pendulum" else 0.9)
+    # Table II's Pendulum policy moves P(s) only near each correction; the tuned ones (wide kernels) move it over
+    # much of the map early in a session, and those points must be solved again.
+    assert maps._human_refreshes > 30 and share < (0.3 if variant == "paper" else 0.6), share
     coarse = maps.grid.states[maps._coarse]
     for j, gp in enumerate(learner.human_models):
         z = np.column_stack([coarse, maps._human_actions[j]])
-        exact = _std_where_data_is(gp, z)
+        exact = gp.predict(z)[1]
         print(env_name, overrides, "largest difference / prior σ:",
               float(np.abs(maps._human_coarse[j] - exact).max() / gp.kernel.prior_std))
         # within a quarter of the map's colour step (1/256 of [0, prior σ])

@@ -272,3 +272,28 @@ def test_unshare_moves_the_arrays_and_changes_nothing_else():
         random_session(g, np.random.default_rng(9), 60, 2)
     np.testing.assert_array_equal(gp.factor, twin.factor)
     np.testing.assert_array_equal(gp.predict(probe)[1], twin.predict(probe)[1])
+
+
+def test_a_tracked_grid_follows_the_gp_after_some_of_its_points_move():
+    """Points of a σ-only grid (σ_h at a moving action) move between changes; every point stays exact."""
+    rng = np.random.default_rng(11)
+    gp = OnlineGP(SquaredExponential(1.5, 0.4), 0.1, capacity=4, max_size=60)
+    probe = rng.normal(size=(40, 2))
+    grid = gp.track(probe, with_mean=False)
+    means = gp.track(probe)
+    for step in range(120):
+        x = rng.normal(size=2)
+        if len(gp) >= 60:
+            gp.replace(gp.nearest(x), x, float(x.sum()))
+        else:
+            gp.add(x, float(x.sum()))
+        if step % 7 == 0:
+            moved = rng.choice(40, size=5, replace=False)
+            probe[moved] += rng.normal(scale=0.3, size=(5, 2))
+            grid.move(moved, probe[moved])
+            means.move(moved, probe[moved])
+    mean, std = gp.predict(probe)
+    np.testing.assert_array_equal(grid.inputs, probe)
+    np.testing.assert_allclose(grid.std, std, atol=1e-5)
+    np.testing.assert_allclose(means.std, std, atol=1e-5)
+    np.testing.assert_allclose(means.mean, mean, atol=1e-9)

@@ -100,11 +100,12 @@ class LearnerMaps:
         self._human_cache: list[np.ndarray | None] = [None] * self.k
         self._human_due = 0.0
         self.human_seconds = 0.0
-        # σ_h(s, P(s)) on the coarse grid as last computed, the actions it was computed at, and what changed in
-        # each human model since (``OnlineGP.feed``): a refresh recomputes only the points that can have moved.
+        # σ_h(s, P(s)) on the coarse grid as last computed and the actions it was computed at; each human model
+        # keeps σ at those (s, a) current itself (a σ-only ``TrackedGrid``, O(N·M) per change), and a refresh
+        # solves only the points whose action P(s) moved.
         self._human_coarse: list[np.ndarray | None] = [None] * self.k
         self._human_actions: list[np.ndarray | None] = [None] * self.k
-        self._human_feeds = [h.feed() for h in learner.human_models] if self.is_gp else []
+        self._human_tracks: list = [None] * self.k
         self._human_refreshes = 0
         self.human_points_solved = 0
         # The state-action slice: the first slice coordinate against the action, others at the base.
@@ -132,9 +133,10 @@ class LearnerMaps:
 
     def close(self) -> None:
         """Stop the GPs from maintaining this object's grids."""
-        for feed in self._human_feeds:
-            feed.close()
-        self._human_feeds = []
+        for j, track in enumerate(self._human_tracks):
+            if track is not None:
+                self.learner.human_models[j].untrack(track)
+        self._human_tracks = [None] * self.k
         if self.is_gp:
             for j, (fine, line, sa) in enumerate(self._tracked):
                 self.learner.policies[j].untrack(fine)
@@ -179,13 +181,13 @@ class LearnerMaps:
         return out
 
     def _refresh_human(self) -> None:
-        """σ_h(s, P(s)) on every other grid point, recomputed where it can have changed since the last time.
+        """σ_h(s, P(s)) on every other grid point.
 
-        That is where the policy's action moved by more than ``_MOVED`` of its range (z = (s, P(s)) moved), and
-        where a point the human model gained or lost is near (its covariance with z above ``_FAR`` of the prior
-        variance, the test ``_std_where_data_is`` uses); elsewhere σ_h differs from the stored value only through
-        chains of covariances below that, far under a colour step. Every ``_FULL_EVERY``-th refresh, and after a
-        kernel change, recomputes every point.
+        Each human model keeps σ current at the (s, a) pairs it was last read at (a σ-only tracked grid: every
+        change of the model costs O(N·M), exact to float32); a refresh moves to the policy's current action
+        only the points where it moved by more than ``_MOVED`` of its range, and solves those (O(N²) each).
+        Every ``_FULL_EVERY``-th refresh moves every point whose action changed at all, so the small moves
+        below ``_MOVED`` never accumulate.
         """
         started = time.perf_counter()
         size = self.grid.size
@@ -197,52 +199,28 @@ class LearnerMaps:
             gp = self.learner.human_models[j]
             low, high = self.learner.action_low[j], self.learner.action_high[j]
             actions = np.clip(fine.mean[self._coarse], low, high)
-            z = np.column_stack([coarse_states, actions])
-            changes = self._human_feeds[j].drain()
-            previous = self._human_coarse[j]
-            if previous is None or full_due or any(c[0] == "kernel" for c in changes):
-                std = _std_where_data_is(gp, z)
-                self.human_points_solved += z.shape[0]
+            track = self._human_tracks[j]
+            if track is None:
+                track = self._human_tracks[j] = gp.track(np.column_stack([coarse_states, actions]),
+                                                         with_mean=False)
+                kept = actions
+                self.human_points_solved += actions.size
             else:
-                redo = np.abs(actions - self._human_actions[j]) > _MOVED * (high - low)
-                touched = [c[1] if c[0] == "add" else c[2] for c in changes]
-                if touched:
-                    r = gp.kernel.scaled_distance(z, np.array(touched)).min(axis=1)
-                    redo |= gp.kernel.of_distance(r) > _FAR * gp.kernel.variance
-                std = previous.copy()
-                if redo.any():
-                    std[redo] = _std_where_data_is(gp, z[redo])
-                self.human_points_solved += int(redo.sum())
-            self._human_coarse[j], self._human_actions[j] = std, actions
+                kept = self._human_actions[j]
+                moved = np.abs(actions - kept) > (0.0 if full_due else _MOVED * (high - low))
+                if moved.any():
+                    kept = kept.copy()
+                    kept[moved] = actions[moved]
+                    track.move(np.flatnonzero(moved), np.column_stack([coarse_states[moved], actions[moved]]))
+                    self.human_points_solved += int(moved.sum())
+            std = track.std
+            self._human_coarse[j], self._human_actions[j] = std, kept
             square = std.reshape(half, half)
             self._human_cache[j] = np.repeat(np.repeat(square, 2, axis=0), 2, axis=1)[:size, :size]
         self.human_seconds = time.perf_counter() - started
 
 
-# A grid point whose covariance with every training input is below this fraction of the prior variance has
-# σ² within N·(1e-6)²·σ⁴/σ_n² of the prior (for N ≤ 10⁴ and the human model's σ_n, far below a pixel's
-# colour step): it is set to the prior without a solve.
-_FAR = 1e-6
-# σ_h(s, P(s)) is recomputed where P(s) moved by more than this fraction of the action's range (a colour step of
-# the policy map is about 1/256), and everywhere on every _FULL_EVERY-th refresh.
+# σ_h(s, P(s)) is re-solved where P(s) moved by more than this fraction of the action's range (a colour step of
+# the policy map is about 1/256), and wherever it moved at all on every _FULL_EVERY-th refresh.
 _MOVED = 1e-3
 _FULL_EVERY = 25
-
-
-def _std_where_data_is(gp: object, Z: np.ndarray) -> np.ndarray:
-    """σ of ``gp`` at ``Z`` ``(M, d)``, solving only where some training input is near.
-
-    The SE kernel's short length-scale leaves most of a map at the prior, and the solve costs O(N²) per point.
-    """
-    prior = gp.kernel.prior_std
-    if len(gp) == 0:
-        return np.full(Z.shape[0], prior)
-    # The kernels decrease with the scaled distance: the nearest input decides, and only M covariances are
-    # evaluated instead of M·N.
-    r = gp.kernel.scaled_distance(Z, gp.inputs.reshape(len(gp), -1)).min(axis=1)
-    near = gp.kernel.of_distance(r) > _FAR * gp.kernel.variance
-    std = np.full(Z.shape[0], prior)
-    if near.any():
-        std[near] = gp.predict(Z[near])[1]
-    return std
-
