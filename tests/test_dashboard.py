@@ -482,3 +482,28 @@ def test_the_worker_logs_what_the_dashboard_logs_in_process(tmp_path):
     worker, inline = counts
     assert worker == inline
     assert worker["/env/scene/rod"] == 600 // 6 + 1 and worker["/curves/query_probability"] == 600 + 1
+
+
+def test_a_session_goes_on_when_the_dashboard_worker_dies(tmp_path):
+    """The loop never waits for the worker and never fails with it: a killed worker's pipe is dropped."""
+    import signal
+    import time
+
+    from viz.worker import BackgroundDashboard, DashboardOptions
+
+    env = gpc.make_env("pendulum")
+    learner = gpc.make_learner("gpc", env)
+    dashboard = BackgroundDashboard(ENVS["pendulum"], DashboardOptions(save=tmp_path / "d.rrd"))
+
+    class KillAfterFirstEpisode(gpc.Observer):
+        def on_episode_end(self, record):
+            if record.episode == 0:
+                os.kill(dashboard._process.pid, signal.SIGKILL)
+                dashboard._process.join(10)
+
+    started = time.monotonic()
+    history = gpc.teach(env, learner, OracleTeacher.for_env("pendulum", env, feedback_rate=0.2, seed=0), 4, seed=0,
+                        observers=[dashboard, KillAfterFirstEpisode()])
+    env.close()
+    assert len(history.episodes) == 4 and time.monotonic() - started < 60
+    assert dashboard._outbox.broken and dashboard.worker_exitcode == -signal.SIGKILL

@@ -99,7 +99,7 @@ class BackgroundDashboard(Observer):
         self.options = options
         self.flush_seconds = float(flush_seconds)
         self.close_timeout = float(close_timeout)
-        self._queue: _Outbox | None = None
+        self._outbox: _Outbox | None = None
         self._process: Any = None
         self._buffer: list[StepEvent] = []
         self._times: list[float] = []  # when each buffered step happened (for the maps' latency)
@@ -119,7 +119,7 @@ class BackgroundDashboard(Observer):
         )
         self._process.start()
         reader.close()
-        self._queue = _Outbox(writer)
+        self._outbox = _Outbox(writer)
         # The loop's learner moves to pages of its own, so that its updates never wait for copies of pages it
         # shares with the worker (at 3000/5000 points the first deletion after the fork stalled a step > 100 ms).
         if hasattr(info.learner, "unshare"):
@@ -133,7 +133,7 @@ class BackgroundDashboard(Observer):
     def on_episode_start(self, episode: int, state: np.ndarray) -> None:
         """Queued in order with the steps."""
         self._flush()
-        self._queue.put(("episode", episode, np.array(state)))
+        self._outbox.put(("episode", episode, np.array(state)))
 
     def on_step(self, event: StepEvent) -> None:
         """Buffer the step; send the buffer every ``flush_seconds`` (and after a correction, when live)."""
@@ -143,7 +143,7 @@ class BackgroundDashboard(Observer):
         self._feeds.append(self._learner.read_feed() if self._learner is not None and event.update is not None
                            else None)
         # A live session's correction goes at once, to reach the maps soon; an unpaced one's wait for the batch
-        # (a message per correction cost the loop a tenth of a Pendulum session).
+        # (every message has a fixed cost in both processes, and an unpaced session corrects every few ms).
         if ((event.update is not None and self.options.live) or now - self._last_flush >= self.flush_seconds
                 or len(self._buffer) >= 512):
             self._flush(now)
@@ -151,7 +151,7 @@ class BackgroundDashboard(Observer):
     def on_episode_end(self, record: EpisodeRecord) -> None:
         """Queued in order with the steps."""
         self._flush()
-        self._queue.put(("episode_end", record))
+        self._outbox.put(("episode_end", record))
 
     def on_session_end(self, history: History) -> None:
         """Tell the worker the session ended and wait (bounded) for it to write the rest."""
@@ -165,9 +165,9 @@ class BackgroundDashboard(Observer):
         self._flush()
         if self._learner is not None:
             self._learner.close_feed()
-        self._queue.put(("end",))
+        self._outbox.put(("end",))
         deadline = time.monotonic() + self.close_timeout
-        self._queue.close(deadline, self._process.is_alive)
+        self._outbox.close(deadline, self._process.is_alive)
         # In short joins, so that a signal that reached another thread is still handled (see ViewerProcess.wait).
         while self._process.is_alive() and time.monotonic() < deadline:
             self._process.join(0.25)
@@ -178,7 +178,7 @@ class BackgroundDashboard(Observer):
 
     def _flush(self, now: float | None = None) -> None:
         if self._buffer:
-            self._queue.put(("steps", _pack(self._buffer), self._times, self._feeds))
+            self._outbox.put(("steps", _pack(self._buffer), self._times, self._feeds))
             self._buffer, self._times, self._feeds = [], [], []
         self._last_flush = time.perf_counter() if now is None else now
 
@@ -192,9 +192,9 @@ class _Outbox:
 
     A message is pickled here and written as far as the pipe takes it; the rest waits in order and goes with
     the next message (or at ``close``). ``multiprocessing.Queue`` would pickle and write on a thread of its own,
-    which competes with the loop for the interpreter lock at every message (a tenth of an unpaced Pendulum
-    session's time, measured with a worker that only read), and a blocking write would make the loop wait for
-    a worker that is behind. The framing is ``multiprocessing.connection``'s (a 4-byte big-endian length), so
+    which competes with the loop for the interpreter lock at every message (0.13 s of a 0.48 s unpaced Pendulum
+    session, measured with a worker that only read), and a blocking write would make the loop wait for a
+    worker that is behind. The framing is ``multiprocessing.connection``'s (a 4-byte big-endian length), so
     the worker reads with ``Connection.recv``.
     """
 
