@@ -271,7 +271,7 @@ def main() -> None:
               f"| ≤ 1.3× |")
     print(f"| map refresh after a correction, one action, N = 1000 (tracked) | {refresh_ms:.2f} ms "
           f"(from scratch: {scratch_ms:.0f} ms) | ≤ 5 ms |")
-    print(f"| σ_h(s, P(s)) map recomputed (every other point, time-budgeted), N = 1000 | {human_ms:.1f} ms | — |")
+    print(f"| σ_h(s, P(s)) map refresh (the points whose P(s) moved solved again), N = 1000 | {human_ms:.1f} ms | — |")
 
 
 if __name__ == "__main__":
