@@ -679,9 +679,7 @@ class ChangeFeed:
         self._changes.append(("add", x.copy(), float(gp._y[n]), np.array(l_vec[:n]), float(d), float(gp._beta[n])))
 
     def _delete(self, n: int, i: int, cc: np.ndarray, ss: np.ndarray) -> None:
-        # The deleted input too (still in place while the GP notifies), for readers that want to know where
-        # the posterior changed; ``apply`` needs only the index.
-        self._changes.append(("del", i, self._gp._X[i].copy()))
+        self._changes.append(("del", i))
 
     def refresh(self) -> None:
         """The GP's kernel changed (and it refactorised)."""

@@ -207,7 +207,6 @@ class _Outbox:
         with contextlib.suppress(AttributeError, OSError):  # not Linux, or a lower limit: the default pipe
             fcntl.fcntl(self._fd, fcntl.F_SETPIPE_SZ, PIPE_BYTES)
         self._pending: deque[memoryview] = deque()
-        self.pending_bytes = 0
         self.broken = False  # the worker is gone: messages are dropped (the session goes on without it)
 
     def put(self, message: tuple) -> None:
@@ -216,7 +215,6 @@ class _Outbox:
             return
         data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
         self._pending.append(memoryview(struct.pack("!i", len(data)) + data))
-        self.pending_bytes += len(data) + 4
         try:
             self._write()
         except OSError:  # EPIPE: the worker died; the loop must not
@@ -231,7 +229,6 @@ class _Outbox:
                 written = os.write(self._fd, chunk)
             except BlockingIOError:
                 return False
-            self.pending_bytes -= written
             if written == len(chunk):
                 self._pending.popleft()
             else:
