@@ -81,7 +81,8 @@ _CARTPOLE_WEIGHTS = (4.0, 4.0, 0.1, 0.5)
 _PENDULUM_WEIGHTS = (4.416328142447872, 2.6705629313354033, 15.30928510294426)
 
 # The tuned GPC-CS presets change Table II's rows as follows (the noise levels stay those of Table II's
-# variances, as ``table_ii`` sets them, also where a variance is changed):
+# variances, as ``table_ii`` sets them, also where a variance is changed; Pendulum's, found by a search, scale
+# with its variances instead, as ``gpc tune`` ties them):
 # - Pendulum: found by ``gpc tune pendulum --condition 0.2,0,20,-150 --condition 0.05,0.2,30,-300 --seeds 10``
 #   (both learning targets at once, training seeds 0–9; checked on seeds 100–109, see the README). The
 #   reference is bang-bang (±2 while swinging up), and c_r 0.93 makes one correction nearly a full-torque

@@ -50,23 +50,6 @@ from gpc import presets as preset_table
 from gpc.app.backends import BACKENDS, RayBackend, require_ray
 from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, count, probability
 
-
-def condition(text: str) -> tuple[float, float, int, float]:
-    """``--condition RATE,ERROR,EPISODES,TARGET``: one teacher and the return it should reach."""
-    parts = text.split(",")
-    try:
-        if len(parts) != 4:
-            raise ValueError
-        rate, error, episodes, target = float(parts[0]), float(parts[1]), int(parts[2]), float(parts[3])
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected RATE,ERROR,EPISODES,TARGET (e.g. 0.05,0.2,30,-300), got {text!r}") from None
-    if not (0 <= rate <= 1 and 0 <= error <= 1) or episodes < 1 or not math.isfinite(target):
-        raise argparse.ArgumentTypeError(
-            f"expected rates in [0, 1], at least 1 episode and a finite target, got {text!r}")
-    return rate, error, episodes, target
-
-
 __all__ = ["EVAL_SEED", "RANGES", "TUNED", "Dimension", "Task", "add_tune", "cmd_tune", "read_trials",
            "run_trial", "search_space"]
 
@@ -695,6 +678,22 @@ def write_best(path: Path, task: Task, best: dict, searcher: str, total: int) ->
 
 
 # ------------------------------------------------------------------------------------------ the command
+def condition(text: str) -> tuple[float, float, int, float]:
+    """``--condition RATE,ERROR,EPISODES,TARGET``: one teacher and the return it should reach."""
+    parts = text.split(",")
+    try:
+        if len(parts) != 4:
+            raise ValueError
+        rate, error, episodes, target = float(parts[0]), float(parts[1]), int(parts[2]), float(parts[3])
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected RATE,ERROR,EPISODES,TARGET (e.g. 0.05,0.2,30,-300), got {text!r}") from None
+    if not (0 <= rate <= 1 and 0 <= error <= 1) or episodes < 1 or not math.isfinite(target):
+        raise argparse.ArgumentTypeError(
+            f"expected rates in [0, 1], at least 1 episode and a finite target, got {text!r}")
+    return rate, error, episodes, target
+
+
 def add_tune(sub: Any) -> None:
     """The ``tune`` subcommand's arguments."""
     p = sub.add_parser("tune", help="search a learner's settings for a task with a simulated teacher",
