@@ -96,7 +96,7 @@ _PENDULUM_WEIGHTS = (4.416328142447872, 2.6705629313354033, 15.30928510294426)
 GPC_PRESETS: dict[tuple[str, str], GPCConfig] = {
     ("pendulum", "gpc"): PAPER_PRESETS[("pendulum", "gpc")].replace(
         # The search's values in full: rounded to three digits, one of seeds 100–109 of the γ 0.05, e 0.2 cell
-        # falls from −250 to −774 (the cell's mean to −318), so the cell is met, but not with room to spare.
+        # falls from −264 to −774 (the cell's mean to −318), so the cell is met, but not with room to spare.
         policy_weights=_PENDULUM_WEIGHTS, human_weights=(*_PENDULUM_WEIGHTS, 1.0),
         policy_lengthscale=0.6895777847253971, policy_nu=0.5, policy_variance=0.0011735667833698408,
         policy_noise=0.0003425736101000544, human_variance=9.227496922887095, human_noise=0.2075130171984554,
