@@ -37,7 +37,7 @@ from gpc._linalg import (
 )
 from gpc.kernels import UNDERFLOW, Kernel
 
-__all__ = ["ChangeFeed", "OnlineGP", "TrackedGrid"]
+__all__ = ["ChangeFeed", "OnlineGP", "TrackedGrid", "load_compiled"]
 
 # The smallest noise variance, relative to the signal variance: it bounds the condition number of
 # K + σ_n²I by about N·1e10, which keeps near-duplicate inputs (frequent in corrective feedback) finite.
@@ -54,6 +54,8 @@ _FLUSH32 = 1e-15
 # Appends between two reads of a grid are replayed one by one while the extra passes over W that this costs,
 # (b − 1)·N·M entries, cost less than the batched product's numpy calls; beyond it as one matrix product.
 _ONE_BY_ONE = 1 << 21
+# The largest N × block float64 array that computing a block of a grid's columns from scratch allocates.
+_BLOCK_BYTES = 8 << 20
 
 
 class OnlineGP:
@@ -522,10 +524,7 @@ class TrackedGrid:
         self._W[:] = 0.0
         self._slots, self._free = list(range(n)), []
         if n:
-            Ks = gp.kernel(gp._X[:n], self.inputs)
-            if self.with_mean:
-                self._K[:n] = Ks
-            self._W[:n] = _flushed(_solve_lower(gp._L[:n, :n], Ks))
+            self._solve_columns(np.arange(self.inputs.shape[0]), self.inputs)
         self._recompute_moments(n)
 
     def move(self, index: np.ndarray, X: np.ndarray) -> None:
@@ -549,14 +548,34 @@ class TrackedGrid:
         self._mean = None
         if not n:
             return
-        Ks = gp.kernel(gp._X[:n], X)
-        if self.with_mean:
-            by_slot = np.zeros((len(self._slots) + len(self._free), X.shape[0]))
-            by_slot[self._slots] = Ks
-            self._K[: by_slot.shape[0], index] = by_slot
-        W = _flushed(_solve_lower(gp._L[:n, :n], Ks))
-        self._W[:n, index] = W
-        self._sumsq[index] = np.einsum("ij,ij->j", W, W, dtype=np.float64)
+        self._solve_columns(index, X)
+
+    def _solve_columns(self, index: np.ndarray, X: np.ndarray) -> None:
+        """Solve the columns ``index`` of W (and set their kernel rows) for the inputs X, a block at a time.
+
+        The kernel's temporaries and the solve are N × block in float64: blocks of at most ``_BLOCK_BYTES``
+        keep them small beside the grid (at N = 5000, the 1024 columns of the σ_h map at once took ~200 MB),
+        and each still reads L once for hundreds of columns.
+        """
+        gp = self._gp
+        n = gp._n
+        L = gp._L[:n, :n]
+        block = max(1, _BLOCK_BYTES // (8 * n))
+        for start in range(0, index.size, block):
+            cols, Xb = index[start : start + block], X[start : start + block]
+            Ks = gp.kernel(gp._X[:n], Xb)
+            if self.with_mean:
+                used = len(self._slots) + len(self._free)  # by slot: a refresh's slots are the GP's order
+                if used == n and self._slots == list(range(n)):
+                    self._K[:n, cols] = Ks
+                else:
+                    by_slot = np.zeros((used, cols.size))
+                    by_slot[self._slots] = Ks
+                    self._K[:used, cols] = by_slot
+            W = _flushed(_solve_lower(L, Ks))
+            del Ks
+            self._W[:n, cols] = W
+            self._sumsq[cols] = np.einsum("ij,ij->j", W, W, dtype=np.float64)
 
     def _recompute_moments(self, n: int) -> None:
         W = self._W[:n]
@@ -694,3 +713,30 @@ def _flushed(W: np.ndarray) -> np.ndarray:
     W = W.astype(np.float32)
     W[np.abs(W) < _FLUSH32] = 0.0
     return W
+
+
+def load_compiled() -> None:
+    """Load every compiled routine that GPs and their tracked grids use, by running each once on a small GP.
+
+    numba compiles (or loads from its cache) a routine the first time it is called, and what that loads (LLVM's
+    code and the machine code) is private to the process. A process that forks a worker which draws maps from
+    tracked grids calls this first, so that the worker shares that code instead of loading its own: measured
+    on Lunar Lander with 300-point dictionaries, 55 MB less proportional memory for the two processes together.
+    """
+    from gpc.kernels import Matern, SquaredExponential
+
+    rng = np.random.default_rng(0)
+    for kernel in (Matern(1.0, np.ones(3), nu=1.5), SquaredExponential(1.0, np.ones(3))):
+        gp = OnlineGP(kernel, 0.1)
+        grids = [gp.track(rng.normal(size=(20, 3))), gp.track(rng.normal(size=(20, 3)), with_mean=False)]
+        for batch in (1, 1, 4):  # one append at a time, then several replayed as one product
+            for _ in range(batch):
+                gp.add(rng.normal(size=3), 0.5)
+            for grid in grids:
+                _ = grid.std
+        gp.replace(gp.nearest(rng.normal(size=3)), rng.normal(size=3), 0.1)
+        for grid in grids:
+            _ = grid.std
+        _ = grids[0].mean
+        grids[1].move(np.array([0, 1]), rng.normal(size=(2, 3)))
+        gp.predict(rng.normal(size=(12, 3)))

@@ -297,3 +297,28 @@ def test_a_tracked_grid_follows_the_gp_after_some_of_its_points_move():
     np.testing.assert_allclose(grid.std, std, atol=1e-5)
     np.testing.assert_allclose(means.std, std, atol=1e-5)
     np.testing.assert_allclose(means.mean, mean, atol=1e-9)
+
+
+def test_grids_solved_a_block_of_columns_at_a_time_are_exact(monkeypatch):
+    """Refreshing and moving solve a few columns at a time (bounded temporaries): the same posterior."""
+    import gpc.gp
+
+    monkeypatch.setattr(gpc.gp, "_BLOCK_BYTES", 8 * 50 * 3)  # blocks of 3 columns at 50 points
+    rng = np.random.default_rng(5)
+    gp = OnlineGP(Matern(1.0, 0.6, nu=1.5), 0.05)
+    for _ in range(50):
+        gp.add(rng.normal(size=2), float(rng.normal()))
+    probe = rng.normal(size=(20, 2))
+    grid = gp.track(probe)  # a refresh: every column solved from the factor
+    gp.replace(3, rng.normal(size=2), 0.5)  # then slots no longer follow the GP's order
+    moved = np.array([0, 4, 5, 11, 19])
+    probe[moved] += 0.2
+    grid.move(moved, probe[moved])
+    mean, std = gp.predict(probe)
+    np.testing.assert_allclose(grid.std, std, atol=1e-6)
+    np.testing.assert_allclose(grid.mean, mean, atol=1e-9)
+    gp.set_kernel(Matern(1.0, 0.4, nu=1.5))  # and a refresh for a new kernel
+    gp.add(rng.normal(size=2), 0.1)
+    mean, std = gp.predict(probe)
+    np.testing.assert_allclose(grid.std, std, atol=1e-6)
+    np.testing.assert_allclose(grid.mean, mean, atol=1e-9)

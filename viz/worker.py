@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import gc
 import json
 import multiprocessing
 import os
@@ -35,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from gpc.gp import load_compiled
 from gpc.loop import EpisodeRecord, History, Observer, SessionInfo, StepEvent, episode_seed
 from gpc.protocols import Action
 
@@ -95,6 +97,7 @@ class BackgroundDashboard(Observer):
         import viz.dashboard  # noqa: F401  (loaded here, inherited by the fork)
 
         viz.blueprint.make_blueprint(spec, 1)  # the blueprint types load their encoders on first use
+        load_compiled()  # and the grids' compiled code, which the worker then shares instead of loading its own
         self.spec = spec
         self.options = options
         self.flush_seconds = float(flush_seconds)
@@ -113,6 +116,10 @@ class BackgroundDashboard(Observer):
         """Fork the worker: it starts with an exact copy of the learner, as it is before the first step."""
         context = multiprocessing.get_context("fork")
         reader, writer = context.Pipe(duplex=False)
+        # What is alive now lives on in both processes: out of the collector's sight, its pages stay shared
+        # instead of being copied when a collection in either process writes to the objects' headers.
+        gc.collect()
+        gc.freeze()
         self._process = context.Process(
             target=_work, name="gpc-dashboard", daemon=True,
             args=((reader, writer), self.spec, info.learner, info.episodes, info.seed, self.options, os.getpid()),
