@@ -194,3 +194,23 @@ def test_evaluate_can_record_a_saved_policy_flying(tmp_path):
     summary = summarize(recording)
     assert summary["episodes"] == 2 and summary["corrections"] == 0
     assert summary["entities"]["/env/scene/rod"]["rows"] > 1
+
+
+def test_sessions_started_in_the_same_second_claim_different_recordings(tmp_path, monkeypatch):
+    """The default name is claimed by creating the file; a session that fails before recording leaves none."""
+    import argparse
+    from types import SimpleNamespace
+
+    from gpc.app.teach import _recording_path
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr("time.strftime", lambda fmt: "20260101-000000")
+    args = argparse.Namespace(save=None, teacher="oracle")
+    first, second = (_recording_path(args, SimpleNamespace(name="pendulum"), SimpleNamespace(name="gpc"))
+                     for _ in range(2))
+    assert first[1] and second[1] and first[0] != second[0]
+    assert first[0].exists() and second[0].name == "pendulum-gpc-oracle-20260101-000000-2.rrd"
+    (tmp_path / "other").mkdir()
+    failed = gpc_cli("teach", "pendulum", "--policy-out", "p.txt", "--viewer", "none", cwd=tmp_path / "other")
+    assert failed.returncode == 2 and "--policy-out expects a path ending in .npz" in failed.stderr
+    assert not list((tmp_path / "other" / "recordings").iterdir())

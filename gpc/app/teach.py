@@ -225,18 +225,34 @@ def add_evaluate(sub: Any) -> None:
                         help="frames per second of the recording's clock (default 5; 0: every frame)")
 
 
-def _recording_path(args: argparse.Namespace, spec: object, learner: object) -> Path:
+def _recording_path(args: argparse.Namespace, spec: object, learner: object) -> tuple[Path, bool]:
+    """--save, or a new name under recordings/ claimed by creating it empty: (the path, whether it was claimed)."""
     if args.save is not None:
         if args.save.suffix != ".rrd":
             raise CLIError(f"--save expects a path ending in .rrd, got {args.save}")
-        return args.save
+        return args.save, False
     stamp = time.strftime("%Y%m%d-%H%M%S")
     base = f"{spec.name.replace('/', '_')}-{learner.name}-{args.teacher}-{stamp}"
-    path = Path("recordings") / f"{base}.rrd"
-    n = 2
-    while path.exists() or OutputLock.lock_path(path).exists():  # two sessions started within one second
-        path, n = Path("recordings") / f"{base}-{n}.rrd", n + 1
-    return path
+    folder = Path("recordings")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CLIError(f"cannot create the folder {folder} for the recording: {exc.strerror or exc}; "
+                       "name another with --save PATH.rrd") from exc
+    n = 1
+    while True:  # two sessions started within one second: the name is claimed by creating the file, atomically
+        path = folder / (f"{base}.rrd" if n == 1 else f"{base}-{n}.rrd")
+        n += 1
+        if OutputLock.lock_path(path).exists():
+            continue
+        try:
+            os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644))
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            raise CLIError(f"cannot write the recording {path}: {exc.strerror or exc}; "
+                           "name another with --save PATH.rrd") from exc
+        return path, True
 
 
 def viewer_hint(path: Path) -> str:
@@ -308,7 +324,8 @@ def _check_view_options(args: argparse.Namespace) -> None:
         raise CLIError(f"--frame-hz must be a number ≥ 0 (0: every frame), got {args.frame_hz}")
 
 
-def _check_outputs(args: argparse.Namespace, learner: Any, recording: Path | None, env: Any) -> OutputLock:
+def _check_outputs(args: argparse.Namespace, learner: Any, recording: Path | None, env: Any,
+                   claimed: bool = False) -> OutputLock:
     """Every output checked (and locked) before the first step: one line and exit 2 if one cannot be written."""
     policy_out = getattr(args, "policy_out", None)
     if policy_out is not None and policy_out.suffix != ".npz":
@@ -325,7 +342,8 @@ def _check_outputs(args: argparse.Namespace, learner: Any, recording: Path | Non
                          replaces_own=same_file(policy_out, getattr(args, "policy_in", None)))
         if recording is not None:
             check_output(recording, "the recording", overwrite=args.overwrite, flag="--save",
-                         need_bytes=_RECORDING_ROOM)
+                         need_bytes=_RECORDING_ROOM,
+                         replaces_own=claimed)  # the empty file that claimed a default name is the session's
     except BaseException:
         lock.release()
         raise
@@ -376,13 +394,14 @@ def cmd_teach(args: argparse.Namespace) -> int:
     spec, env = resolve_env(args.env)
     viewer_process = None
     lock = None
+    recording, claimed = None, False
     try:
         learner = learner_for(args, env, spec)
         if args.active_learning and not learner.has_gp_maps:
             raise CLIError("--active-learning asks with the human model's uncertainty, which COACH does not have: "
                            "use --learner gpc or gpc-ns")
-        recording = _recording_path(args, spec, learner) if record else None
-        lock = _check_outputs(args, learner, recording, env)
+        recording, claimed = _recording_path(args, spec, learner) if record else (None, False)
+        lock = _check_outputs(args, learner, recording, env, claimed)
         teacher = teacher_for(args, env, spec)
         checkpoints = Checkpoints(learner, args.policy_out, seconds=args.checkpoint_seconds)
         observers: list = [checkpoints] + ([] if args.quiet else [ProgressBar()])
@@ -474,6 +493,8 @@ def cmd_teach(args: argparse.Namespace) -> int:
     finally:
         if lock is not None:
             lock.release()
+        if claimed and recording.exists() and recording.stat().st_size == 0:  # nothing was recorded in it
+            recording.unlink(missing_ok=True)
         env.close()
         if viewer == "serve" and viewer_process is not None:
             viewer_process.stop()
