@@ -30,6 +30,10 @@ __all__ = [
 ]
 
 
+RESET_ROLES = {False: 0, True: 2}
+"""The ``episode_seed`` role of an episode's reset: teaching (False) and evaluating (True); the teacher's is 1."""
+
+
 def episode_seed(seed: int, episode: int, role: int = 0) -> int:
     """A reproducible 32-bit seed for one episode and role (0: env, 1: teacher, 2: evaluation)."""
     return int(np.random.SeedSequence([int(seed), int(episode), int(role)]).generate_state(1)[0])
@@ -37,13 +41,17 @@ def episode_seed(seed: int, episode: int, role: int = 0) -> int:
 
 @dataclass(frozen=True)
 class SessionInfo:
-    """What observers learn at the start of a session."""
+    """What observers learn at the start of a session.
+
+    ``evaluation``: the episodes are reset as ``evaluate`` resets them (a policy watched without feedback).
+    """
 
     env: gym.Env
     learner: Learner
     teacher: Teacher
     episodes: int
     seed: int
+    evaluation: bool = False
 
 
 @dataclass(frozen=True)
@@ -170,6 +178,7 @@ def teach(
     stop: Callable[[], bool] | None = None,
     max_steps: int | None = None,
     fps: float | None = None,
+    evaluation: bool = False,
 ) -> History:
     """Run a teaching session.
 
@@ -184,6 +193,8 @@ def teach(
         stop: polled after every step; when it returns True the session ends after that step.
         max_steps: an optional cap on each episode's length (beyond the env's own time limit).
         fps: pace the loop in real time at this many steps per second (for a person); None runs flat out.
+        evaluation: reset each episode as ``evaluate(env, learner, episodes, seed)`` does, for watching an
+            evaluation through the loop (with a teacher that gives no feedback, the returns are ``evaluate``'s).
 
     Objects that exist when the session starts are kept out of garbage collection until it ends
     (``gc.freeze`` and ``gc.unfreeze``), so that collections during the session only walk its own objects.
@@ -194,7 +205,8 @@ def teach(
     if episodes < 0:
         raise ValueError(f"the number of episodes must be zero or more, got {episodes}")
     history = History()
-    info = SessionInfo(env=env, learner=learner, teacher=teacher, episodes=episodes, seed=seed)
+    info = SessionInfo(env=env, learner=learner, teacher=teacher, episodes=episodes, seed=seed, evaluation=evaluation)
+    role = RESET_ROLES[evaluation]
     _emit(observers, "on_session_start", info)
     global_step = 0
     period = 1.0 / fps if fps else 0.0
@@ -211,7 +223,7 @@ def teach(
     gc.freeze()
     try:
         for episode in range(episodes):
-            state, _ = env.reset(seed=episode_seed(seed, episode, 0))
+            state, _ = env.reset(seed=episode_seed(seed, episode, role))
             teacher.reset(episode_seed(seed, episode, 1))
             control.end_episode = False
             learner.new_episode()  # e.g. COACH's credit assigner must not reach into the last episode
@@ -289,7 +301,7 @@ def evaluate(env: gym.Env, learner: Learner, episodes: int = 10, seed: int = 10_
     """Returns of the learner's policy without feedback, on episodes seeded apart from training's."""
     returns = np.empty(episodes)
     for episode in range(episodes):
-        state, _ = env.reset(seed=episode_seed(seed, episode, 2))
+        state, _ = env.reset(seed=episode_seed(seed, episode, RESET_ROLES[True]))
         ret, done = 0.0, False
         while not done:
             action = learner.act(state).action

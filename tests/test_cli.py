@@ -185,8 +185,10 @@ def test_evaluate_can_record_a_saved_policy_flying(tmp_path):
                    cwd=tmp_path).returncode == 0
     recording = tmp_path / "watch.rrd"
     run = gpc_cli("evaluate", str(policy), "--episodes", "2", "--save", str(recording), "--viewer", "none",
-                  cwd=tmp_path)
+                  "--json", cwd=tmp_path)
     assert run.returncode == 0, run.stderr
+    plain = gpc_cli("evaluate", str(policy), "--episodes", "2", "--json", cwd=tmp_path)
+    assert json.loads(run.stdout)["returns"] == json.loads(plain.stdout)["returns"]  # watching changes nothing
     verify = subprocess.run([RERUN, "rrd", "verify", str(recording)], capture_output=True, text=True, timeout=60)
     assert verify.returncode == 0, verify.stderr
     from viz.inspect import summarize

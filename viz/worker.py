@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from gpc.gp import load_compiled
-from gpc.loop import EpisodeRecord, History, Observer, SessionInfo, StepEvent, episode_seed
+from gpc.loop import RESET_ROLES, EpisodeRecord, History, Observer, SessionInfo, StepEvent, episode_seed
 from gpc.protocols import Action
 
 __all__ = ["BackgroundDashboard", "DashboardOptions"]
@@ -122,7 +122,8 @@ class BackgroundDashboard(Observer):
         gc.freeze()
         self._process = context.Process(
             target=_work, name="gpc-dashboard", daemon=True,
-            args=((reader, writer), self.spec, info.learner, info.episodes, info.seed, self.options, os.getpid()),
+            args=((reader, writer), self.spec, info.learner, info.episodes, info.seed, self.options, os.getpid(),
+                  info.evaluation),
         )
         self._process.start()
         reader.close()
@@ -286,7 +287,7 @@ def _event(packed: tuple, i: int) -> StepEvent:
 
 
 def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: int, options: DashboardOptions,
-          parent: int) -> None:
+          parent: int, evaluation: bool = False) -> None:
     """The worker's main loop: replay every message into the replica, the env copy and the dashboard."""
     # Ctrl-C reaches the whole process group: the loop's process handles it and ends the session, and the
     # worker must go on to write what the session sent until then.
@@ -320,7 +321,8 @@ def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: i
     class _Teacher:  # what the explanation panel reads of the session's teacher
         control = None
 
-    info = SessionInfo(env=env, learner=learner, teacher=_Teacher(), episodes=episodes, seed=seed)
+    info = SessionInfo(env=env, learner=learner, teacher=_Teacher(), episodes=episodes, seed=seed,
+                       evaluation=evaluation)
     dashboard.on_session_start(info)
     from viz.replaylog import ReplayLog  # the recording is also the session's log, for `gpc replay`
 
@@ -349,7 +351,7 @@ def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: i
             if kind == "episode":
                 _, episode, state = message
                 if steps_env:
-                    env.reset(seed=episode_seed(seed, episode, 0))
+                    env.reset(seed=episode_seed(seed, episode, RESET_ROLES[evaluation]))
                 learner.new_episode()
                 dashboard.on_episode_start(episode, state)
             elif kind == "steps":

@@ -208,8 +208,7 @@ def add_evaluate(sub: Any) -> None:
     parser.add_argument("--json", action="store_true", help='print {"returns": [...], "mean": ..., "std": ...}')
     parser.add_argument("--save", type=Path, default=None, metavar="PATH.rrd",
                         help="record the episodes with the dashboard (the policy's maps and frames) to watch them "
-                             "later; watched episodes run through the teaching loop without feedback, so their "
-                             "seeds are those of teaching episodes with --seed")
+                             "later (the same episodes and returns as without it)")
     parser.add_argument("--viewer", default=None, choices=("spawn", "serve", "none"),
                         help="show the episodes live: spawn the native viewer, serve the web viewer, or none "
                              "(the default)")
@@ -607,7 +606,7 @@ def _evaluate_watched(args: argparse.Namespace, spec: Any, env: Any, learner: An
                            label="no feedback (evaluating a saved policy)")
     with StopFlag() as stop:
         history = teach(env, learner, _SilentTeacher(), args.episodes, seed=args.seed, observers=[dashboard],
-                        stop=stop, fps=args.fps)
+                        stop=stop, fps=args.fps, evaluation=True)
     return history.returns, lock, viewer_process
 
 
