@@ -232,7 +232,8 @@ def load_preset_file(path: str | Path) -> PresetFile:
     try:
         data = tomllib.loads(path.read_text())
     except (OSError, UnicodeDecodeError) as exc:
-        raise PresetFileError(f"cannot read preset file {path}: {exc.strerror or exc}") from None
+        hint = f" (the built-in presets are {' and '.join(VARIANTS)})" if not path.exists() else ""
+        raise PresetFileError(f"cannot read preset file {path}: {exc.strerror or exc}{hint}") from None
     except tomllib.TOMLDecodeError as exc:
         raise PresetFileError(f"preset file {path} is not valid TOML: {exc}") from None
     base = data.pop("base", "tuned")

@@ -164,6 +164,9 @@ def test_teach_takes_a_preset_file_and_set_goes_on_top(tmp_path):
     assert config.human_variance == 0.7  # the base variant is Table II's, not the tuned preset's 1.5
     bad = gpc_cli("teach", "pendulum", "--preset", str(tmp_path / "missing.toml"), cwd=tmp_path)
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+    assert "the built-in presets are tuned and paper" in bad.stderr
+    other = gpc_cli("teach", "cartpole", "--preset", str(preset), "--no-record", cwd=tmp_path)  # not silently ignored
+    assert other.returncode == 2 and "has settings for pendulum gpc, not for cartpole gpc" in other.stderr
 
 
 def test_help_settings_lists_every_setting_with_its_meaning_and_preset_values(tmp_path):

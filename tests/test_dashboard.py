@@ -303,7 +303,15 @@ def test_recordings_follow_the_sessions_own_clock(tmp_path):
     assert run.returncode == 0, run.stderr
     result = __import__("json").loads(run.stdout)
     assert result["steps"] == 600 and result["recording"] == str(tmp_path / "d.rrd")
-    entities = summarize(tmp_path / "d.rrd")["entities"]
+    session = {"env": "pendulum", "learner": "gpc", "preset": "tuned", "teacher": "oracle", "seed": 0,
+               "feedback_rate": 0.2, "error_rate": 0.0}
+    assert session.items() <= result.items()  # what the session was, beside what it did
+    summary = summarize(tmp_path / "d.rrd")
+    assert session.items() <= summary["session"].items()  # and the recording says it a week later
+    inspect = subprocess.run([sys.executable, "-m", "gpc", "inspect", str(tmp_path / "d.rrd")], capture_output=True,
+                             text=True, timeout=60)
+    assert "session      pendulum · gpc (preset tuned) · oracle γ 0.2, e 0 · seed 0" in inspect.stdout
+    entities = summary["entities"]
     assert entities["/env/scene/rod"]["rows"] >= 600 // 10
     assert entities["/maps/policy/a0"]["rows"] >= result["corrections"] // 5 + 3
 

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import warnings
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
-from viz.replaylog import STEPS_ENTITY, SessionLog, read_log
+from viz.replaylog import PROPERTY, STEPS_ENTITY, SessionLog, read_log
 
 __all__ = ["RecordingError", "read_scalars", "read_session", "repair_hint", "summarize"]
 
@@ -110,8 +111,13 @@ def summarize(path: str | Path) -> dict:
     except (RuntimeError, ValueError, OSError) as exc:
         raise RecordingError(f"{path}: the recording is truncated or damaged ({_first_line(exc)}); "
                              f"{_repair_hint(path)}") from exc
+    header: dict | None = None
     for chunk in _chunks(path):
         entity = chunk.entity_path
+        if entity == f"/__properties/{PROPERTY}":
+            names = chunk.to_record_batch().schema.names
+            if "header" in names:
+                header = json.loads(chunk.to_record_batch().column("header").to_pylist()[-1][0])
         if entity.startswith("/__"):
             continue
         batch = chunk.to_record_batch()
@@ -154,6 +160,10 @@ def summarize(path: str | Path) -> dict:
         "kind": _kind(rows, scalar_series, episodes),
         "scalar_series": len(scalar_series),
         "session_log": f"/{STEPS_ENTITY}" in rows,
+        "session": None if header is None else {
+            "env": header.get("env"), "learner": header.get("learner"), "seed": header.get("seed"),
+            "episodes_planned": header.get("episodes"), "evaluation": header.get("evaluation", False),
+            **header.get("session", {})},
     }
 
 

@@ -44,11 +44,15 @@ class ReplayLog(Observer):
         corrections: the most corrections held before they are sent. Each message has a fixed cost that
             would be a large share of a fast session's logging; what is held is sent at every episode's end
             and when the session ends, however it ends (the worker closes the recording when the loop dies).
+        session: what the command line made of the session (preset, teacher, γ, e, ...), kept in the header
+            for whoever opens the recording later (``gpc inspect`` shows it).
     """
 
-    def __init__(self, rec: Any, spec: Any, batch: int = 256, corrections: int = 5) -> None:
+    def __init__(self, rec: Any, spec: Any, batch: int = 256, corrections: int = 5,
+                 session: dict | None = None) -> None:
         self.rec = rec
         self.spec = spec
+        self.session = dict(session or {})
         self.batch = int(batch)
         self.corrections = int(corrections)
         self._held_corrections = 0
@@ -66,6 +70,7 @@ class ReplayLog(Observer):
             "env_id": getattr(learner, "env_id", ""), "observation_dim": int(learner.observation_dim),
             "action_low": learner.action_low.tolist(), "action_high": learner.action_high.tolist(),
             "seed": int(info.seed), "episodes": int(info.episodes), "initial_corrections": int(learner.corrections),
+            "evaluation": bool(info.evaluation), "session": self.session,
         }
         blob = np.zeros(0, dtype=np.uint8)
         if learner.corrections:

@@ -63,6 +63,7 @@ class DashboardOptions:
             learner), or None.
         stats_out: write the worker's measurements here as JSON at the end (each correction's delay until a
             map state showing it was logged, in seconds; map states drawn), or None.
+        session: what the command line made of the session (JSON-able), for the recording's header.
     """
 
     save: Any = None
@@ -78,6 +79,7 @@ class DashboardOptions:
     cue_threshold: float | None = None
     replica_out: Any = None
     stats_out: Any = None
+    session: Any = None
 
 
 class BackgroundDashboard(Observer):
@@ -326,7 +328,7 @@ def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: i
     dashboard.on_session_start(info)
     from viz.replaylog import ReplayLog  # the recording is also the session's log, for `gpc replay`
 
-    log = ReplayLog(rec, spec)
+    log = ReplayLog(rec, spec, session=options.session)
     log.on_session_start(info)  # before the replica learns: its config and starting policy
     # A learner that feeds its changes is mirrored from them; another is replayed, and if its corrections
     # depend on what it acted on (credit assignment) it must see every act.

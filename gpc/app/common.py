@@ -203,6 +203,10 @@ def learner_for(args: argparse.Namespace, env: Any, spec: EnvSpec) -> Learner:
                 found = load_preset_file(Path(variant))
             except PresetFileError as exc:
                 raise CLIError(str(exc)) from exc
+            if found.settings and (spec.name, name) not in found.settings:
+                has = ", ".join(f"{e} {learner}" for e, learner in sorted(found.settings))
+                raise CLIError(f"{variant} has settings for {has}, not for {spec.name} {name}: use a preset file for "
+                               f"{spec.name} (or --preset tuned|paper)")
             overrides = {**found.overrides(spec.name, name), **overrides}
             variant = found.base
         return make_learner(name, env, variant=variant, **overrides)

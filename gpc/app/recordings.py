@@ -78,6 +78,8 @@ def _print_summary(summary: dict) -> None:
                                                      "it has no episodes, curves or maps of a session"))
     else:
         returns = np.array(summary["returns"])
+        if summary.get("session"):
+            print(f"  session      {describe_session(summary['session'])}")
         print(f"  episodes     {summary['episodes']}")
         if returns.size:
             print(f"  returns      first {returns[0]:.1f}, last {returns[-1]:.1f}, best {returns.max():.1f}")
@@ -89,6 +91,30 @@ def _print_summary(summary: dict) -> None:
     print("  entities")
     for entity, info in summary["entities"].items():
         print(f"    {entity:40s} {info['rows']:7d} rows  {', '.join(info['archetypes'])}")
+
+
+def describe_session(session: dict) -> str:
+    """One line: what the recorded session was, from its header (older recordings say less)."""
+    parts = [str(session.get("env"))]
+    if session.get("study"):
+        parts.append(f"study {session['study']}, participant {session.get('participant')}, run {session.get('run')} "
+                     f"({session.get('kind')}, {session.get('label')})")
+    else:
+        learner = str(session.get("learner"))
+        if session.get("policy_in"):
+            learner += f" (from {session['policy_in']})"
+        elif session.get("preset"):
+            learner += f" (preset {session['preset']})"
+        parts.append(learner)
+    teacher = session.get("teacher")
+    if teacher:
+        if session.get("feedback_rate") is not None:
+            teacher += f" γ {session['feedback_rate']:g}, e {session.get('error_rate') or 0:g}"
+        parts.append(teacher)
+    if session.get("evaluation"):
+        parts.append("an evaluation without feedback")
+    parts.append(f"seed {session.get('seed')}")
+    return " · ".join(parts)
 
 
 def cmd_screenshot(args: argparse.Namespace) -> int:

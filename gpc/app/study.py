@@ -525,7 +525,11 @@ def _run_one(protocol: Protocol, run: StudyRun, total: int, participant: str, fo
                 frame_every=1 if person else max(1, round(float(env.metadata.get("render_fps") or 30) / 5)),
                 teacher_label="person" if person is not None else "simulated teacher (oracle)",
                 keys_text=keys_text, live=fps is not None, blind=True,
-                cue_threshold=protocol.cue_threshold if protocol.active_learning and person is not None else None))
+                cue_threshold=protocol.cue_threshold if protocol.active_learning and person is not None else None,
+                # What the run was, for whoever opens it later; the learner stays behind its label.
+                session={"study": protocol.name, "participant": participant, "run": run.index + 1,
+                         "label": run.label, "kind": run.kind, "env": run.env, "seed": run.seed,
+                         "teacher": "person" if person is not None else "oracle"}))
             observers.append(dashboard)
         if person is not None:
             person.start.new_run(f"run {run.index + 1} of {total} · ", protocol.episodes)

@@ -268,7 +268,7 @@ def viewer_hint(path: Path) -> str:
 
 
 def _dashboard(spec: Any, env: Any, sinks: Any, args: argparse.Namespace, keys_text: str, person: bool,
-               paced: bool, label: str | None = None) -> Any:
+               paced: bool, label: str | None = None, session: dict | None = None) -> Any:
     """The dashboard worker: a person watches in real time (every frame, maps as fresh as a correction)."""
     from viz.worker import BackgroundDashboard, DashboardOptions
 
@@ -288,6 +288,7 @@ def _dashboard(spec: Any, env: Any, sinks: Any, args: argparse.Namespace, keys_t
         # Active learning with a person: the frame says when the learner asks for feedback (the paper's open
         # question is whether people answer such asks).
         cue_threshold=0.5 if person and getattr(args, "active_learning", False) else None,
+        session=session,
     )
     return BackgroundDashboard(spec, options)
 
@@ -422,10 +423,13 @@ def cmd_teach(args: argparse.Namespace) -> int:
             print(f"the keys ({fps:g} steps per second):\n{keys_text}", file=sys.stderr)
         _compile_notice(learner, args.quiet)
         if dashboard_on:
-            dashboard = _dashboard(spec, env, sinks, args, keys_text, person=person, paced=fps is not None)
+            dashboard = _dashboard(spec, env, sinks, args, keys_text, person=person, paced=fps is not None,
+                                   session=_session_settings(args, spec, learner))
             observers.append(_KeepOpen(dashboard))
         if not args.quiet:
-            print(f"teaching {spec.name} ({spec.gym_id}) with {learner.name}, {args.teacher} teacher, "
+            how = (f"continuing {args.policy_in}" if args.policy_in is not None
+                   else f"preset {args.preset or 'tuned'}")
+            print(f"teaching {spec.name} ({spec.gym_id}) with {learner.name} ({how}), {args.teacher} teacher, "
                   f"{plural(args.episodes, 'episode')}, seed {args.seed}", file=sys.stderr)
         if viewer_process is not None and viewer_process.url:
             print(f"the web viewer is at {viewer_process.url}", file=sys.stderr)
@@ -471,7 +475,7 @@ def cmd_teach(args: argparse.Namespace) -> int:
             late = sum(e.late_steps for e in history.episodes)
             if args.json:
                 print(json.dumps(_session_json(history, eval_returns, late, fps, sinks.save if dashboard else None,
-                                               args.policy_out and path)))
+                                               args.policy_out and path, _session_settings(args, spec, learner))))
                 print(summary_table(history, eval_returns), file=sys.stderr)
             else:
                 print(summary_table(history, eval_returns))
@@ -603,7 +607,9 @@ def _evaluate_watched(args: argparse.Namespace, spec: Any, env: Any, learner: An
             print(f"the web viewer is at {viewer_process.url}", file=sys.stderr)
     sinks = Sinks(args.save, args.viewer or "none", viewer_process.grpc_url if viewer_process else None)
     dashboard = _dashboard(spec, env, sinks, args, "", person=False, paced=args.fps is not None,
-                           label="no feedback (evaluating a saved policy)")
+                           label="no feedback (evaluating a saved policy)",
+                           session={"env": spec.name, "learner": learner.name, "policy_in": str(args.policy),
+                                    "seed": args.seed})
     with StopFlag() as stop:
         history = teach(env, learner, _SilentTeacher(), args.episodes, seed=args.seed, observers=[dashboard],
                         stop=stop, fps=args.fps, evaluation=True)
@@ -631,9 +637,21 @@ def _serve_until_interrupted(viewer: Any) -> None:
             signal.signal(sig, handler)
 
 
+def _session_settings(args: argparse.Namespace, spec: Any, learner: Any) -> dict:
+    """What the session was: env, learner, its preset (or the policy it continues), teacher and seed."""
+    policy_in = getattr(args, "policy_in", None)
+    out = {"env": spec.name, "learner": learner.name,
+           "preset": None if policy_in is not None else str(getattr(args, "preset", None) or "tuned"),
+           "policy_in": None if policy_in is None else str(policy_in),
+           "teacher": args.teacher, "seed": args.seed}
+    if args.teacher in ("oracle", "mixed"):
+        out.update(feedback_rate=args.feedback_rate, error_rate=args.error_rate)
+    return out
+
+
 def _session_json(history: Any, eval_returns: Any, late: int, fps: float | None, recording: Path | None,
-                  policy: Path | None) -> dict:
-    """``gpc teach --json``: the session's results for machines."""
+                  policy: Path | None, settings: dict | None = None) -> dict:
+    """``gpc teach --json``: the session's results for machines (``settings``: ``_session_settings``)."""
     intervals = np.asarray(history.step_intervals, dtype=np.float64) * 1e3
     paced = {}
     if fps is not None and intervals.size:
@@ -641,6 +659,7 @@ def _session_json(history: Any, eval_returns: Any, late: int, fps: float | None,
                                       "p99": float(np.percentile(intervals, 99)), "max": float(intervals.max()),
                                       "over_30": int(np.sum(intervals > 30.0))}}
     return {
+        **(settings or {}),
         "episodes": len(history.episodes),
         "interrupted": history.interrupted,
         "returns": [e.ret for e in history.episodes],
