@@ -114,6 +114,7 @@ def test_interrupt_saves_policy_and_a_valid_recording_and_exits_130(tmp_path, si
         (["teach", "pendulum", "--set", "policy_variance=abc"],
          "--set policy_variance must be a number > 0, got 'abc'"),
         (["evaluate", "p.npz", "--episodes", "0"], "--episodes must be at least 1"),
+        (["screenshot", "x.rrd", "--size", "big"], "expected WIDTHxHEIGHT in pixels"),
     ],
 )
 def test_more_bad_input(args, message, tmp_path):
@@ -219,3 +220,13 @@ def test_sessions_started_in_the_same_second_claim_different_recordings(tmp_path
     failed = gpc_cli("teach", "pendulum", "--policy-out", "p.txt", "--viewer", "none", cwd=tmp_path / "other")
     assert failed.returncode == 2 and "--policy-out expects a path ending in .npz" in failed.stderr
     assert not list((tmp_path / "other" / "recordings").iterdir())
+
+
+def test_a_display_that_cannot_be_opened_is_one_line_with_what_to_do(tmp_path):
+    """A stale DISPLAY (an SSH session's, a closed X server): the viewer dies at once; say what else works."""
+    run = gpc_cli("teach", "pendulum", "--episodes", "1", "--no-record", cwd=tmp_path,
+                  env={**os.environ, "DISPLAY": ":77", "WAYLAND_DISPLAY": ""})
+    lines = run.stderr.strip().splitlines()
+    assert run.returncode == 2 and len(lines) == 1, run.stderr
+    assert "the Rerun viewer exited at once" in lines[0] and "use --viewer serve" in lines[0]
+    assert "\x1b[" not in lines[0]

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ScreenshotError", "capture", "image_stats", "view_file_name"]
+__all__ = ["ScreenshotError", "capture", "image_stats", "last_words", "view_file_name"]
 
 
 class ScreenshotError(RuntimeError):
@@ -31,6 +31,17 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+_ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
+
+
+def last_words(stderr: str) -> str:
+    """What a process that died said about why, in one line: its last error line, without terminal colours."""
+    lines = [_ANSI.sub("", line).strip() for line in stderr.splitlines()]
+    lines = [line for line in lines if line]
+    errors = [line for line in lines if "error" in line.lower()]
+    return (errors or lines or [""])[-1][:300]
 
 
 def _rerun_executable() -> str:
@@ -114,11 +125,11 @@ def capture(
         deadline = time.monotonic() + 30
         while client is None:
             if proc.poll() is not None:
-                err = proc.stderr.read().decode(errors="replace")[-800:] if proc.stderr else ""
-                raise ScreenshotError(
-                    "the headless Rerun viewer exited before rendering; it needs a Vulkan driver "
-                    f"(Debian: apt-get install mesa-vulkan-drivers). Its last words: {err.strip()}"
-                )
+                said = last_words(proc.stderr.read().decode(errors="replace") if proc.stderr else "")
+                if "vulkan" in said.lower() or "adapter" in said.lower() or not said:
+                    raise ScreenshotError("the headless Rerun viewer exited before rendering; it needs a Vulkan "
+                                          f"driver (Debian: apt-get install mesa-vulkan-drivers). It said: {said}")
+                raise ScreenshotError(f"the headless Rerun viewer exited before rendering: {said}")
             try:
                 client = ViewerClient.connect(f"rerun+http://127.0.0.1:{port}/proxy")
                 client.get_state()

@@ -27,9 +27,20 @@ def add_screenshot(sub: Any) -> None:
                                       "CPU).")
     parser.add_argument("recording", type=Path, metavar="RECORDING.rrd")
     parser.add_argument("--out", type=Path, default=Path("screenshots"), help="output folder (default screenshots/)")
-    parser.add_argument("--size", default="1600x1000", help="the viewer's window size (default 1600x1000)")
+    parser.add_argument("--size", type=_window_size, default="1600x1000",
+                        help="the viewer's window size, WIDTHxHEIGHT in pixels (default 1600x1000)")
     parser.add_argument("--at", type=ranged(float, 0.0, 1.0, "a fraction"), default=1.0, metavar="FRACTION",
                         help="where on the step timeline, as a fraction of the session (default 1: its end)")
+
+
+def _window_size(text: str) -> str:
+    """WIDTHxHEIGHT, each from 200 to 8000 pixels (argparse turns the ValueError into one line, exit 2)."""
+    width, sep, height = text.lower().partition("x")
+    if not (sep and width.isdigit() and height.isdigit() and 200 <= int(width) <= 8000
+            and 200 <= int(height) <= 8000):
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT in pixels (200–8000 each), e.g. 1600x1000, "
+                                         f"got {text!r}")
+    return f"{int(width)}x{int(height)}"
 
 
 def add_inspect(sub: Any) -> None:

@@ -106,9 +106,16 @@ class ViewerProcess:
         deadline = time.monotonic() + self.start_timeout
         while not _listening(self.port):
             if self._process.poll() is not None:
-                words = (self._process.stderr.read() or b"").decode(errors="replace").strip().splitlines()
+                from viz.screenshots import last_words
+
+                said = last_words((self._process.stderr.read() or b"").decode(errors="replace"))
+                advice = ""
+                if self.mode == "spawn":
+                    display = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+                    advice = (f"; if the display ({display}) cannot be opened (e.g. over SSH), use --viewer serve and "
+                              "open the printed address in a browser, or --viewer none")
                 raise ViewerError(f"the Rerun viewer exited at once (code {self._process.returncode})"
-                                  + (f": {words[-1]}" if words else ""))
+                                  + (f": {said}" if said else "") + advice)
             if time.monotonic() > deadline:
                 self.stop()
                 raise ViewerError(f"the Rerun viewer did not listen on port {self.port} within "
