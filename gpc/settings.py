@@ -211,9 +211,20 @@ class Vector(Constraint):
             raise self._fail(name, value)
         return items
 
+    def parse(self, name: str, text: str) -> Any:
+        """JSON (``[1, 2.5, 3]``), or the same numbers without brackets or in parentheses (``1,2.5,3``)."""
+        stripped = text.strip()
+        if stripped.startswith("(") and stripped.endswith(")"):
+            stripped = "[" + stripped[1:-1] + "]"
+        elif "," in stripped and not stripped.startswith("["):
+            stripped = "[" + stripped + "]"
+        return super().parse(name, stripped)
+
     def text(self) -> str:
-        """E.g. "a list of numbers > 0 (or null)"."""
-        text = f"a list of {self.item.text().removeprefix('a ').removeprefix('an ')}s"
+        """E.g. "a list of numbers > 0, e.g. [1, 2, 3] (or null)"."""
+        item = self.item.text().removeprefix("a ").removeprefix("an ")
+        items = item.replace("number", "numbers", 1) if "number" in item else f"{item}s"
+        text = f"a list of {items}, e.g. [1, 2, 3]"
         if self.scalar:
             text = f"{self.item.text()} or {text}"
         return text + (" (or null)" if self.optional else "")

@@ -181,6 +181,18 @@ def test_help_settings_lists_every_setting_with_its_meaning_and_preset_values(tm
     for f in dataclasses.fields(GPCConfig):
         assert f.name in text, f.name
     assert "fixed_rate" in text and "constant_rate" in text and "1.5" in text  # the pendulum preset's c_h
+    assert "| [4, 4, 0.1, 0.5] |" in text  # a list as --set takes it
+
+
+def test_set_takes_a_list_as_it_is_shown_and_as_people_write_it():
+    from gpc.agent import GPCConfig
+    from gpc.settings import SettingError, parse_setting
+
+    for text in ("[1, 2.5, 3]", "(1, 2.5, 3)", "1,2.5,3"):
+        assert parse_setting(GPCConfig, "policy_weights", text) == (1.0, 2.5, 3.0)
+    assert parse_setting(GPCConfig, "policy_weights", "null") is None
+    with pytest.raises(SettingError, match=r"a list of numbers > 0, e.g. \[1, 2, 3\] \(or null\), got 'abc'"):
+        parse_setting(GPCConfig, "policy_weights", "abc")
 
 
 def test_evaluate_can_record_a_saved_policy_flying(tmp_path):

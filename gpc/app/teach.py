@@ -188,7 +188,7 @@ def _short(value: Any) -> str:
     if isinstance(value, float):
         return f"{value:g}"
     if isinstance(value, tuple):
-        return "(" + ", ".join(_short(v) for v in value) + ")"
+        return "[" + ", ".join(_short(v) for v in value) + "]"  # as --set takes it
     if value is None:
         return "null"
     return str(value).lower() if isinstance(value, bool) else str(value)
