@@ -182,11 +182,18 @@ def read_policy_file(path: str | Path) -> tuple[dict[str, Any], dict[str, np.nda
     path = Path(path)
     if not path.is_file():
         raise PolicyFileError(f"{path}: no such policy file (expected a .npz written by `gpc teach --policy-out`)")
+    with path.open("rb") as fh:
+        head = fh.read(4)
+    if head != b"PK\x03\x04":  # every .npz is a zip archive; numpy would take anything else for a pickle
+        raise PolicyFileError(f"{path}: not a policy file (a .npz written by `gpc teach --policy-out` starts with "
+                              f"PK\\x03\\x04, this one with {head!r})")
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {key: data[key] for key in data.files}
     except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
-        raise PolicyFileError(f"{path}: not a readable .npz file ({exc}); it may be truncated or corrupted") from exc
+        reason = str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__
+        raise PolicyFileError(f"{path}: not a readable .npz file ({reason}); it may be truncated or "
+                              "corrupted") from exc
     if "header" not in arrays:
         raise PolicyFileError(f"{path}: a .npz file, but not a gpc policy (it has no header)")
     try:
