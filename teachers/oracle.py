@@ -58,16 +58,22 @@ class FeedbackSchedule:
 def parse_schedule(text: str, rate: float) -> FeedbackSchedule:
     """Read ``constant``, ``exp:TAU`` or ``linear:EPISODES`` (the CLI's ``--feedback-schedule``)."""
     kind, _, arg = text.partition(":")
+    if kind == "constant" and not arg:
+        return FeedbackSchedule("constant", rate)
+    if kind not in ("exp", "exponential", "linear"):
+        raise ValueError(f"bad feedback schedule {text!r}: expected constant, exp:TAU or linear:EPISODES")
     try:
-        if kind == "constant" and not arg:
-            return FeedbackSchedule("constant", rate)
-        if kind in ("exp", "exponential"):
-            return FeedbackSchedule("exponential", rate, tau=float(arg))
+        value = float(arg)
+    except ValueError:
+        what = ("episodes until γ reaches 0, e.g. linear:20" if kind == "linear"
+                else "the decay per episode, e.g. exp:0.1")
+        raise ValueError(f"bad feedback schedule {text!r}: {kind}: takes a number ({what})") from None
+    try:
         if kind == "linear":
-            return FeedbackSchedule("linear", rate, horizon=float(arg))
+            return FeedbackSchedule("linear", rate, horizon=value)
+        return FeedbackSchedule("exponential", rate, tau=value)
     except ValueError as exc:
         raise ValueError(f"bad feedback schedule {text!r}: {exc}") from exc
-    raise ValueError(f"bad feedback schedule {text!r}: expected constant, exp:TAU or linear:EPISODES")
 
 
 class OracleTeacher:

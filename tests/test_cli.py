@@ -118,6 +118,10 @@ def test_interrupt_saves_policy_and_a_valid_recording_and_exits_130(tmp_path, si
          "--set policy_variance must be a number > 0, got 'abc'"),
         (["evaluate", "p.npz", "--episodes", "0"], "--episodes must be at least 1"),
         (["screenshot", "x.rrd", "--size", "big"], "expected WIDTHxHEIGHT in pixels"),
+        (["teach", "pendulum", "--save", "x.rrd", "--no-record"], "contradict each other"),
+        (["teach", "pendulum", "--max-steps", "0", "--no-record"], "must be at least 1, got 0"),
+        (["teach", "pendulum", "--map-size", "1", "--no-record"], "--map-size must be from 4 to 512 grid points"),
+        (["teach", "pendulum", "--feedback-schedule", "exp:abc", "--no-record"], "exp: takes a number"),
     ],
 )
 def test_more_bad_input(args, message, tmp_path):

@@ -87,7 +87,8 @@ def cmd_envs(args: argparse.Namespace) -> int:
               f"c_h={p['human_variance']} l_h={p['human_lengthscale']} c_r={p['constant_rate']} "
               f"weights={p['policy_weights']}")
         print(f"{'':12s} maps over: {' × '.join(r['map'])}\n")
-    print("Any other gymnasium id with a Box action space works too (gpc-ns needs no tuning).")
+    print("Any other gymnasium id with a Box action space works too, taught by a person (--teacher keyboard or "
+          "terminal; the oracle needs a reference controller), best with --learner gpc-ns (it needs no weights).")
     return 0
 
 

@@ -317,9 +317,10 @@ class _KeepOpen(Observer):
 
 
 def _check_view_options(args: argparse.Namespace) -> None:
-    if not 4 <= args.map_size <= 512 or (args.map_every is not None and args.map_every < 1):
-        raise CLIError(f"--map-size must be from 4 to 512 and --map-every ≥ 1, got {args.map_size} and "
-                       f"{args.map_every}")
+    if not 4 <= args.map_size <= 512:
+        raise CLIError(f"--map-size must be from 4 to 512 grid points per side, got {args.map_size}")
+    if args.map_every is not None and args.map_every < 1:
+        raise CLIError(f"--map-every must be at least 1, got {args.map_every}")
     if args.frame_hz is not None and not (math.isfinite(args.frame_hz) and args.frame_hz >= 0):
         raise CLIError(f"--frame-hz must be a number ≥ 0 (0: every frame), got {args.frame_hz}")
 
@@ -387,6 +388,11 @@ def cmd_teach(args: argparse.Namespace) -> int:
     if not (args.checkpoint_seconds > 0):
         raise CLIError(f"--checkpoint-seconds must be a number > 0 (inf: at episode ends only), got "
                        f"{args.checkpoint_seconds}")
+    if args.no_record and args.save is not None:
+        raise CLIError(f"--save {args.save} and --no-record contradict each other: drop one")
+    if args.max_steps == 0:
+        raise CLIError("--max-steps caps every episode at that many steps and must be at least 1, got 0 (leave it "
+                       "out for the environment's own limit)")
     person = args.teacher in ("keyboard", "mixed", "terminal")
 
     record = not args.no_record

@@ -48,7 +48,7 @@ import numpy as np
 
 from gpc import presets as preset_table
 from gpc.app.backends import BACKENDS, RayBackend, require_ray
-from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, count, probability
+from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, count, plural, probability
 
 __all__ = ["EVAL_SEED", "RANGES", "TUNED", "Dimension", "Task", "add_tune", "cmd_tune", "read_trials",
            "run_trial", "search_space"]
@@ -186,8 +186,8 @@ class Task:
     def describe(self) -> str:
         """The teachers in words, for the progress line and the preset file's comment."""
         if not self.conditions:
-            return f"γ = {self.feedback_rate:g}, e = {self.error_rate:g}, {self.episodes} episodes"
-        return "; ".join(f"γ = {c[0]:g}, e = {c[1]:g}, {int(c[2])} episodes, target {c[3]:g}"
+            return f"γ = {self.feedback_rate:g}, e = {self.error_rate:g}, {plural(self.episodes, 'episode')}"
+        return "; ".join(f"γ = {c[0]:g}, e = {c[1]:g}, {plural(int(c[2]), 'episode')}, target {c[3]:g}"
                          for c in self.conditions)
 
     @classmethod
@@ -623,6 +623,11 @@ def _floats(per_seed: list) -> list:
     return [[float(v) for v in x] if isinstance(x, list | tuple) else float(x) for x in per_seed]
 
 
+def seed_range(seeds: int) -> str:
+    """"seed 0" or "seeds 0–K−1": the training seeds of a trial."""
+    return "seed 0" if seeds == 1 else f"seeds 0–{seeds - 1}"
+
+
 def format_seeds(per_seed: list, sep: str = " ") -> str:
     """Per-seed returns in a line; a seed's returns under several conditions joined by "/"."""
     return sep.join("/".join(f"{v:.1f}" for v in x) if isinstance(x, list | tuple) else f"{x:.1f}"
@@ -670,7 +675,7 @@ def write_best(path: Path, task: Task, best: dict, searcher: str, total: int) ->
     per_seed = format_seeds(best["per_seed"], ", ")
     what = ("smallest margin over the targets" if task.conditions else
             "lowest no-feedback return" if task.objective == "worst" else "mean no-feedback return")
-    comments = [f"gpc tune {task.env} --learner {task.learner}: {task.describe()}, training seeds 0–{task.seeds - 1}",
+    comments = [f"gpc tune {task.env} --learner {task.learner}: {task.describe()}, training {seed_range(task.seeds)}",
                 f"best of {total} trials ({searcher}): trial {best['number']}, {what} "
                 f"{best['objective']:.1f} (per seed: {per_seed})"]
     return preset_table.write_preset_file(
@@ -745,8 +750,10 @@ def _task(args: argparse.Namespace) -> Task:
     if env not in REFERENCES:
         raise CLIError(f"tuning needs the oracle's reference controller and {env} has none "
                        f"(have: {', '.join(REFERENCES)})")
-    if min(args.seeds, args.trials, args.eval_episodes) < 1 or (args.episodes is not None and args.episodes < 1):
-        raise CLIError("--seeds, --trials, --episodes and --eval-episodes must be at least 1")
+    for flag, value in (("--seeds", args.seeds), ("--trials", args.trials), ("--eval-episodes", args.eval_episodes),
+                        ("--episodes", args.episodes)):
+        if value is not None and value < 1:
+            raise CLIError(f"{flag} must be at least 1, got {value}")
     if args.time_budget is not None and not (math.isfinite(args.time_budget) and args.time_budget > 0):
         raise CLIError(f"--time-budget must be a positive number of seconds, got {args.time_budget}")
     if args.address and args.backend != "ray":
@@ -809,7 +816,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     best = best_trial(records)
     began = time.perf_counter()
     jobs = args.jobs or os.cpu_count() or 1
-    print(f"gpc tune: {task.env} {task.learner}, {task.describe()}; {task.seeds} seeds per trial,"
+    print(f"gpc tune: {task.env} {task.learner}, {task.describe()}; {plural(task.seeds, 'seed')} per trial,"
           f" {len(dims)} settings, from {args.start}; {len(prior)} of "
           f"{args.trials} trials already in {out}", file=sys.stderr)
 
@@ -824,7 +831,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
             best = record
         what = "complete" if record["state"] == "complete" else f"pruned after {len(record['per_seed'])} seed(s)"
         best_text = f"best {best['objective']:8.1f} (#{best['number']})" if best else "best –"
-        print(f"  trial {record['number'] + 1:3d}/{args.trials} {what:22s} objective {record['objective']:8.1f}  "
+        # Trials are numbered from 0, as in trials.csv and best.toml; "k of N" counts them.
+        print(f"  trial #{record['number']:<3d} ({record['number'] + 1:3d} of {args.trials}) {what:22s} "
+              f"objective {record['objective']:8.1f}  "
               f"{best_text}  ({record.get('seconds', 0.0):.1f} s, {time.perf_counter() - began:5.0f} s so far)",
               file=sys.stderr)
 
