@@ -13,6 +13,7 @@ resumes, Backspace ends the episode, Escape ends the session.
 from __future__ import annotations
 
 import json
+import os
 import sys
 import threading
 import time
@@ -415,10 +416,11 @@ def _start_listener(on_press, on_release):
     try:
         from pynput import keyboard
     except ImportError as exc:  # pynput raises ImportError when there is no X server to connect to
+        display = os.environ.get("DISPLAY")
+        where = f"the display {display} cannot be opened" if display else "there is no display (DISPLAY is not set)"
         raise KeyboardUnavailable(
-            "the keyboard teacher needs an X server: pynput listens to the keyboard through the display "
-            f"and could not connect ({str(exc).splitlines()[0]}). Run on a desktop session, or under a virtual "
-            "one (xvfb-run gpc teach ...), or use --teacher oracle"
+            f"the keyboard teacher listens to the keys through the X display (pynput), and {where}: run in a "
+            "desktop session, or use --teacher oracle"
         ) from exc
     listener = keyboard.Listener(on_press=on_press, on_release=on_release)
     listener.start()

@@ -276,5 +276,6 @@ def test_without_a_display_the_keyboard_teacher_explains_itself(tmp_path):
                          capture_output=True, text=True, env=env, cwd=tmp_path, timeout=60)
     assert run.returncode == 2
     lines = run.stderr.strip().splitlines()
-    assert lines[-1].startswith("gpc: error: the keyboard teacher needs an X server")
-    assert "xvfb-run" in lines[-1] and "--teacher oracle" in lines[-1] and "Traceback" not in run.stderr
+    assert lines[-1].startswith("gpc: error: the keyboard teacher listens to the keys through the X display")
+    assert "--teacher terminal" in lines[-1] and "--teacher oracle" in lines[-1] and "Traceback" not in run.stderr
+    assert "('" not in lines[-1]  # no raw exception tuple

@@ -257,8 +257,9 @@ def teacher_for(args: argparse.Namespace, env: Any, spec: EnvSpec, start: Any = 
     k = int(env.action_space.shape[0])
     terminal = args.teacher == "terminal"
     if args.teacher in ("keyboard", "mixed") and not has_display() and terminal_is_there():
-        print("gpc: no X display here: reading your keys from this terminal instead (--teacher terminal)",
-              file=sys.stderr)
+        instead = "the oracle teaches, and you may override it from this terminal" if args.teacher == "mixed" \
+            else "reading your keys from this terminal instead (as --teacher terminal does)"
+        print(f"gpc: no X display here: {instead}", file=sys.stderr)
         terminal = True
     if start is None:
         # A first-time teacher needs a moment before the agent moves: the first episode starts as --start says
