@@ -47,7 +47,7 @@ def main() -> None:
         small(early["dashboard"], args.out / "dashboard-lunarlander-early.png")
         late = capture(tmp / "lunar.rrd", tmp / "late")
         small(late["dashboard"], args.out / "dashboard-lunarlander.png")
-        kinds = ["policy-P-s", "policy-uncertainty", "human-model-uncertainty", "learning-rate", "sigma_h-over-state"]
+        kinds = ["policy-P-s", "policy-uncertainty", "human-model-sigma", "learning-rate", "sigma_h-s-a"]
         tiles = [Image.open(late[next(n for n in late if n.startswith(k) and n.endswith("main-engine"))])
                  for k in kinds]
         width, height = tiles[0].size

@@ -181,11 +181,11 @@ def test_the_headless_viewer_shows_every_map_with_its_colour_scale(tmp_path):
     assert (full["width"], full["height"]) == (1600, 1000)
     assert "dashboard-maps-lateral-engine" in shots  # the second tab is captured too
     maps = [name for name in shots if any(name.startswith(k) for k in (
-        "policy-P-s", "policy-uncertainty", "human-model-uncertainty", "learning-rate", "sigma_h-over-state"))]
+        "policy-P-s", "policy-uncertainty", "human-model-sigma", "learning-rate", "sigma_h-s-a"))]
     assert len(maps) == 10, sorted(shots)  # five maps for each of the two engines
     # The darkest colour of each σ or rate scale means σ = 0 or r = c_r, which the maps of a short session
     # never reach: only the colour bar beside the map (right of its centre) shows it.
-    bottom = {"policy-uncertainty": (68, 1, 84), "human-model": (68, 1, 84), "sigma_h-over": (68, 1, 84),
+    bottom = {"policy-uncertainty": (68, 1, 84), "human-model": (68, 1, 84), "sigma_h-s-a": (68, 1, 84),
               "learning-rate": (0, 0, 4)}
     for name in maps:
         pixels = np.asarray(Image.open(shots[name]).convert("RGB"), dtype=np.float64)

@@ -11,7 +11,9 @@ __all__ = ["MAP_KINDS", "explanation", "make_blueprint"]
 MAP_KINDS = ("policy", "policy_uncertainty", "human_uncertainty", "learning_rate", "human_state_action")
 
 # The event table: the text (which says the episode and step), no entity path or level.
+# The body says the episode and its step (as the CLI numbers them); the timelines' columns would only take width.
 _EVENT_COLUMNS = rrba.TextLogColumns(
+    timeline_columns=[rrbe.TimelineColumn(name, visible=False) for name in ("step", "episode", "wall")],
     text_log_columns=[rrbe.TextLogColumn("EntityPath", visible=False), rrbe.TextLogColumn("LogLevel", visible=False),
                       rrbe.TextLogColumn("Body")],
 )
@@ -19,9 +21,9 @@ _EVENT_COLUMNS = rrba.TextLogColumns(
 _TITLES = {
     "policy": "policy P(s)",
     "policy_uncertainty": "policy uncertainty σ_p(s)",
-    "human_uncertainty": "human-model uncertainty σ_h(s, P(s))",
-    "learning_rate": "learning rate r(s) = σ_p + σ_h + c_r",
-    "human_state_action": "σ_h over state × action, with P(s)",
+    "human_uncertainty": "human model σ_h(s, P(s))",
+    "learning_rate": "learning rate r(s)",
+    "human_state_action": "σ_h(s, a), with P(s)",
 }
 
 
@@ -161,7 +163,7 @@ of the drop), so that the small drops around a single correction show.
   feedback does near the right action.
 - *learning rate r(s)*: how far the next correction would move the action: large where the agent has
   not been taught, small where it has been corrected back and forth.
-- *σ_h over state × action*: the human model along {u} (→) against the action (↑), with the policy's
+- *σ_h(s, a), with P(s)*: the human model along {u} (→) against the action (↑), with the policy's
   action drawn as a white curve: uncertainty shrinks where feedback was given.
 
 **Curves**: *return* and *corrections* per episode, *r / r_max* (the learning rate of each correction divided by

@@ -419,15 +419,16 @@ class RerunDashboard(Observer):
             h = int(event.h[j])
             self._feedback[j].append((pixel, h))
             self._marks_dirty = True
-            how = "replaced an entry" if update.replaced[j] else "new entry"
+            how = "replacing" if update.replaced[j] else "new"
             who = f" [{event.sources[j]}]" if j < len(event.sources) and event.sources[j] else ""
-            parts.append(f"{names[j]} {'+1 (more)' if h > 0 else '−1 (less)'}{who}: a {event.action.action[j]:+.3f} → "
-                         f"{update.target[j]:+.3f}, rate {update.rate[j]:.3f}, {how} #{update.index[j]}")
+            # Short enough for the panel: what the teacher said, what the action became, and at what rate.
+            parts.append(f"{names[j]} {'+1 more' if h > 0 else '−1 less'}{who} {event.action.action[j]:+.2f} → "
+                         f"{update.target[j]:+.2f} r {update.rate[j]:.2f} {how}")
         r_max = self._learner.learning_rate_range()[1]
         rates = np.asarray(update.rate, dtype=np.float64)
         normalised = rates / r_max if r_max > 0 else rates
         # Numbered from 1, as the progress lines and the summary number them.
-        text = f"episode {event.episode + 1} step {event.t + 1}: " + "; ".join(parts)
+        text = f"ep {event.episode + 1} t {event.t + 1}: " + "; ".join(parts)
         self._corrections.append((event.step, event.episode, time.perf_counter() - self._started, text, normalised))
 
     def log_feedback(self) -> None:

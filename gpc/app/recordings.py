@@ -146,7 +146,7 @@ def cmd_screenshot(args: argparse.Namespace) -> int:
 SCREENSHOT_VIEWS = {
     "policy": "policy P(s)",
     "policy_uncertainty": "policy uncertainty σ_p(s)",
-    "human_uncertainty": "human-model uncertainty σ_h(s, P(s))",
+    "human_uncertainty": "human model σ_h(s, P(s))",
     "learning_rate": "learning rate r(s)",
-    "human_state_action": "σ_h over state × action",
+    "human_state_action": "σ_h(s, a), with P(s)",
 }
