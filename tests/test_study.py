@@ -79,6 +79,8 @@ def test_plans_balance_learners_across_participants_and_hide_them():
     by_place = {(r.env, r.kind, r.repeat, r.learner): r.seed for r in runs}
     assert by_place[("pendulum", "recorded", 1, "gpc")] == by_place[("pendulum", "recorded", 1, "coach")]
     assert participant_index(protocol(2, participants=["x", "y"]), "y") == 1
+    with pytest.raises(ValueError, match="has no number"):  # a hash could give alice and bob one order
+        participant_index(protocol(2), "alice")
 
 
 @pytest.mark.parametrize("study, message", [

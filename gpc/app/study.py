@@ -308,8 +308,9 @@ def balanced_latin_square(n: int, row: int) -> list[int]:
 def participant_index(protocol: Protocol, participant: str) -> int:
     """The participant's row of the Latin square: their place in ``participants``, else the number in the ID.
 
-    "P1", "P2", ... (or "7", "s03") take rows 0, 1, ...; an ID without a number takes a row from its hash, the
-    same every time.
+    "P1", "P2", ... (or "7", "s03") take rows 0, 1, ...; an ID without a number is refused unless the protocol
+    lists its participants: any other rule (a hash) could give two participants the same order and undo the
+    counterbalancing.
     """
     if not _PARTICIPANT.match(participant):
         raise ValueError(f"participant ID {participant!r}: use letters, digits, '_', '-' or '.' (e.g. P01)")
@@ -321,9 +322,9 @@ def participant_index(protocol: Protocol, participant: str) -> int:
     digits = re.findall(r"\d+", participant)
     if digits:
         return max(int(digits[-1]) - 1, 0)
-    import hashlib
-
-    return int(hashlib.sha256(participant.encode()).hexdigest(), 16) % 1_000_003
+    raise ValueError(f"participant ID {participant!r} has no number, and the number picks the participant's order "
+                     "of the learners (P1 → the first row of the Latin square, P2 → the second, ...): number the IDs "
+                     "(e.g. P1, P2), or list them in the protocol (participants = [...]) to give the order")
 
 
 def blind_labels(protocol: Protocol) -> dict[tuple[str, str], str]:
