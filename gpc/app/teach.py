@@ -264,7 +264,7 @@ def viewer_hint(path: Path) -> str:
             command = str(Path(command).relative_to(Path.cwd()))
     if has_display():
         return f"{command} {path}"
-    return f"{command} --web-viewer {path}"
+    return f"{command} --web-viewer --bind 127.0.0.1 {path}"  # this machine only, as --viewer serve
 
 
 def _dashboard(spec: Any, env: Any, sinks: Any, args: argparse.Namespace, keys_text: str, person: bool,
