@@ -55,7 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
                           description="List the benchmark environments: what each task is, its states and actions, "
                                       "the GPC preset, the reference controller's return (what the oracle "
                                       "teaches towards) and the slice the maps are drawn over. Any other "
-                                      "gymnasium id with a Box action space works with default settings.")
+                                      "gymnasium id with a Box action space can be taught by a person.")
     envs.add_argument("--json", action="store_true", help="print the list as JSON")
     return parser
 
