@@ -100,8 +100,9 @@ def _print_summary(summary: dict) -> None:
     blueprint = "yes" if summary["has_blueprint"] else "no"
     print(f"  timelines    {', '.join(summary['timelines']) or 'none'}; blueprint: {blueprint}")
     print("  entities")
+    width = max((len(e) for e in summary["entities"]), default=0)
     for entity, info in summary["entities"].items():
-        print(f"    {entity:40s} {info['rows']:7d} rows  {', '.join(info['archetypes'])}")
+        print(f"    {entity:{width}s} {info['rows']:7d} rows  {', '.join(info['archetypes']) or 'values'}")
 
 
 def describe_session(session: dict) -> str:
