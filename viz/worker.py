@@ -119,8 +119,8 @@ class BackgroundDashboard(Observer):
         context = multiprocessing.get_context("fork")
         reader, writer = context.Pipe(duplex=False)
         # What is alive now lives on in both processes: out of the collector's sight, its pages stay shared
-        # instead of being copied when a collection in either process writes to the objects' headers.
-        gc.collect()
+        # instead of being copied when a collection in either process writes to the objects' headers (no
+        # gc.collect() first: with Rerun and Box2D loaded it takes ~0.1 s, a fifth of a fast session).
         gc.freeze()
         self._process = context.Process(
             target=_work, name="gpc-dashboard", daemon=True,
