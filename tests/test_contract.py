@@ -70,7 +70,7 @@ def test_damaged_policy_files_are_refused_with_the_fault_named(tmp_path, learner
         load_learner(tmp_path / "missing.npz")
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"this is not a zip file")
-    with pytest.raises(PolicyFileError, match="junk.npz: not a readable"):
+    with pytest.raises(PolicyFileError, match="junk.npz: not a policy file"):
         load_learner(junk)
     foreign = tmp_path / "foreign.npz"
     np.savez(foreign, weights=np.zeros(3))
