@@ -68,6 +68,8 @@ def test_a_policy_for_another_env_is_refused(tmp_path):
     assert run.returncode == 2 and "taught on 'pendulum', not 'cartpole'" in run.stderr
     run = gpc_cli("evaluate", str(policy), "--env", "cartpole")
     assert run.returncode == 2 and "expects 3 states" in run.stderr
+    run = gpc_cli("teach", "pendulum", "--save", str(policy / "x.rrd"), "--viewer", "none")  # a file in the way
+    assert run.returncode == 2 and f"{policy} is a file, not a folder" in run.stderr
     (tmp_path / "best.toml").write_text("base = 'tuned'\n")  # another kind of file: no talk of pickles
     run = gpc_cli("teach", "pendulum", "--policy-in", str(tmp_path / "best.toml"), "--no-record")
     assert run.returncode == 2 and "not a policy file" in run.stderr and "pickle" not in run.stderr

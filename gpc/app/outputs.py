@@ -73,6 +73,17 @@ def _reason(exc: OSError) -> str:
     return exc.strerror or str(exc)
 
 
+def make_folder(folder: Path, named: str) -> None:
+    """Create ``folder`` (and its parents) for ``named`` output, or a one-line ``CLIError`` saying why not."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError) as exc:  # a file where a folder of the path should be
+        blocking = next((p for p in [folder, *folder.parents] if p.exists() and not p.is_dir()), folder)
+        raise CLIError(f"cannot write {named}: {blocking} is a file, not a folder; choose another path") from exc
+    except OSError as exc:
+        raise CLIError(f"cannot create the folder of {named}: {_reason(exc)}") from exc
+
+
 def check_output(path: Path, what: str, *, overwrite: bool, need_bytes: int = 0, flag: str = "",
                  replaces_own: bool = False) -> None:
     """Check that ``path`` can be written now, or raise a one-line ``CLIError`` that says why and what to do.
@@ -91,10 +102,7 @@ def check_output(path: Path, what: str, *, overwrite: bool, need_bytes: int = 0,
     if path.exists() and not (overwrite or replaces_own):
         raise CLIError(f"{named} exists: pass --overwrite to replace it, or choose another path")
     folder = path.parent
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise CLIError(f"cannot create the folder of {named}: {_reason(exc)}") from exc
+    make_folder(folder, named)
     if not folder.is_dir():
         raise CLIError(f"cannot write {named}: {folder} is not a folder")
     try:
@@ -163,7 +171,11 @@ class OutputLock:
         for path in self.paths:
             lock = self.lock_path(path)
             try:
-                lock.parent.mkdir(parents=True, exist_ok=True)
+                make_folder(lock.parent, str(path))
+            except CLIError:
+                self.release()
+                raise
+            try:
                 fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
             except OSError as exc:
                 self.release()
