@@ -251,3 +251,18 @@ def test_a_display_that_cannot_be_opened_is_one_line_with_what_to_do(tmp_path):
     assert run.returncode == 2 and len(lines) == 1, run.stderr
     assert "the Rerun viewer exited at once" in lines[0] and "use --viewer serve" in lines[0]
     assert "\x1b[" not in lines[0]
+
+
+def test_a_reader_that_goes_away_does_not_cut_the_session_short(tmp_path):
+    """`gpc teach ... 2>&1 | head -3`: the session goes on to the end and closes its recording."""
+    recording, policy = tmp_path / "r.rrd", tmp_path / "p.npz"
+    proc = subprocess.Popen([sys.executable, "-m", "gpc", "teach", "pendulum", "--episodes", "8", "--save",
+                             str(recording), "--viewer", "none", "--policy-out", str(policy)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=tmp_path)
+    proc.stdout.readline()
+    proc.stdout.close()  # as head does after its lines
+    assert proc.wait(timeout=120) == 0
+    summary = summarize(recording)
+    assert summary["episodes"] == 8 and load_learner(policy).corrections == summary["corrections"]
+    verify = subprocess.run([RERUN, "rrd", "verify", str(recording)], capture_output=True, text=True, timeout=60)
+    assert verify.returncode == 0, verify.stderr
