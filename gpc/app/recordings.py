@@ -23,8 +23,10 @@ def add_screenshot(sub: Any) -> None:
     parser = sub.add_parser("screenshot", help="save PNGs of a recording as the viewer shows it",
                           description="Open a recording in Rerun's headless viewer and save PNGs of the whole "
                                       "dashboard (one per tab of maps) and of every view, each named after its "
-                                      "title (needs a Vulkan driver; on Debian mesa-vulkan-drivers renders on the "
-                                      "CPU).")
+                                      "title, and again under short names (policy.png, policy_uncertainty.png, "
+                                      "human_uncertainty.png, learning_rate.png, human_state_action.png) for the "
+                                      "first action dimension's maps (needs a Vulkan driver; on Debian "
+                                      "mesa-vulkan-drivers renders on the CPU).")
     parser.add_argument("recording", type=Path, metavar="RECORDING.rrd")
     parser.add_argument("--out", type=Path, default=Path("screenshots"), help="output folder (default screenshots/)")
     parser.add_argument("--size", type=_window_size, default="1600x1000",
