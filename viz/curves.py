@@ -14,8 +14,6 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-import rerun as rr
-import rerun.blueprint as rrb
 
 __all__ = ["write_curves"]
 
@@ -68,6 +66,9 @@ def write_curves(path: Path, cells: list, quantities: tuple[str, ...] | None = N
         bands: draw the ±1 sd (ddof = 1) band.
         smooth: the walking mean's window applied per seed before the mean (1: off; the paper plots 3).
     """
+    import rerun as rr  # here: importing this module for walking_mean must not load Rerun
+    import rerun.blueprint as rrb
+
     rec = rr.RecordingStream("gpc-reproduce")
     keys = [k for k, _, _ in _QUANTITIES if quantities is None or k in quantities]
     groups: dict[tuple[str, str, str], list] = {}

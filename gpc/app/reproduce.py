@@ -16,7 +16,6 @@ from gpc.app import studies as ex
 from gpc.app.backends import BACKENDS, make_backend
 from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, count
 from gpc.presets import PresetFileError, load_preset_file
-from viz.curves import write_curves
 
 __all__ = ["add_reproduce", "cmd_reproduce"]
 
@@ -118,6 +117,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         results = ex.load_results(out)
     seconds = time.perf_counter() - started
     cells = ex.write_outputs(out, results, seconds)
+    from viz.curves import write_curves
+
     write_curves(out / "curves.rrd", cells)
     print((out / "summary.md").read_text())
     print(f"wrote {out / 'episodes.csv'}, {out / 'summary.md'}, {out / 'summary.json'} and {out / 'curves.rrd'} "
