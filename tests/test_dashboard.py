@@ -515,3 +515,53 @@ def test_a_session_goes_on_when_the_dashboard_worker_dies(tmp_path):
     env.close()
     assert len(history.episodes) == 4 and time.monotonic() - started < 60
     assert dashboard._outbox.broken and dashboard.worker_exitcode == -signal.SIGKILL
+
+
+def test_a_worker_given_up_on_ends_although_the_session_catches_sigterm(tmp_path):
+    """The fork inherits the session's SIGTERM handler; the worker drops it, so `terminate()` ends it (else the
+    loop's process waited for it at exit forever, as when a viewer died before taking the stream)."""
+    import signal
+
+    from viz.worker import BackgroundDashboard, DashboardOptions
+
+    env = gpc.make_env("pendulum")
+    learner = gpc.make_learner("gpc", env)
+    dashboard = BackgroundDashboard(ENVS["pendulum"], DashboardOptions(save=tmp_path / "d.rrd"))
+    caught = []
+    previous = signal.signal(signal.SIGTERM, lambda *args: caught.append(args))  # as gpc teach's StopFlag does
+    try:
+        dashboard.on_session_start(gpc.loop.SessionInfo(env, learner, None, 1, 0))
+        dashboard._process.terminate()
+        dashboard._process.join(10)
+        assert not dashboard._process.is_alive() and dashboard._process.exitcode == -signal.SIGTERM
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        if dashboard._process.is_alive():
+            dashboard._process.kill()
+        env.close()
+    assert not caught  # the signal went to the worker, not to this process
+
+
+def test_closing_never_waits_long_for_a_viewer_that_went_away(tmp_path, monkeypatch, capsys):
+    """A viewer that died before it took the stream held an unbounded flush (and the session's end) forever."""
+    import socket
+    import time
+
+    import viz.dashboard
+
+    monkeypatch.setattr(viz.dashboard, "FLUSH_SECONDS", 1.0)
+    with socket.socket() as probe:  # a port nobody listens on
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    env = gpc.make_env("pendulum")
+    learner = gpc.make_learner("gpc", env)
+    blueprint = make_blueprint(ENVS["pendulum"], 1, is_gp=True, scene_size=(250.0, 250.0))
+    sinks = Sinks(save=tmp_path / "gone.rrd", viewer="serve", grpc_url=f"rerun+http://127.0.0.1:{port}/proxy")
+    dashboard = RerunDashboard(ENVS["pendulum"], open_stream(sinks, blueprint))
+    teacher = OracleTeacher.for_env("pendulum", env, feedback_rate=0.3, seed=0)
+    started = time.monotonic()
+    gpc.teach(env, learner, teacher, 1, seed=0, observers=[dashboard], max_steps=50)
+    env.close()
+    assert time.monotonic() - started < 30
+    assert "did not reach every sink" in capsys.readouterr().err
+    assert summarize(tmp_path / "gone.rrd")["episodes"] == 1  # the file is whole

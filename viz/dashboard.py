@@ -13,6 +13,7 @@ human_state_action}/a{j}``; overlays ``maps/trajectory``, ``maps/dictionary/a{j}
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections.abc import Sequence
 
@@ -25,6 +26,9 @@ from viz.maps import LearnerMaps
 from viz.scales import Scale, scale_for
 
 __all__ = ["RerunDashboard"]
+
+FLUSH_SECONDS = 10.0
+"""The longest the end of a session waits for its stream to reach the sinks (a file takes well under a second)."""
 
 PLUS = (46, 204, 113)  # +1: "more"
 # One colour per action dimension, the same in every curve.
@@ -244,7 +248,12 @@ class RerunDashboard(Observer):
         if self._maps is not None:
             self._maps.close()
         try:
-            self.rec.flush()
+            # Bounded: a viewer that died before it took the stream would hold an unbounded flush forever
+            # (Rerun's gRPC client keeps trying to connect), and the session's end with it.
+            self.rec.flush(timeout_sec=FLUSH_SECONDS)
+        except RuntimeError as exc:
+            print(f"gpc: warning: the stream's end did not reach every sink within {FLUSH_SECONDS:g} s (a viewer that "
+                  f"went away?): {str(exc).splitlines()[0][:160]}", file=sys.stderr)
         finally:
             self.rec.disconnect()
 

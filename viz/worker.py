@@ -127,7 +127,13 @@ class BackgroundDashboard(Observer):
             args=((reader, writer), self.spec, info.learner, info.episodes, info.seed, self.options, os.getpid(),
                   info.evaluation),
         )
-        self._process.start()
+        # SIGTERM is held back across the fork: the child inherits the session's handler (a flag it never
+        # reads) until it restores the default, and a SIGTERM in between must still end it.
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
+        try:
+            self._process.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
         reader.close()
         self._outbox = _Outbox(writer)
         # The loop's learner moves to pages of its own, so that its updates never wait for copies of pages it
@@ -294,6 +300,11 @@ def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: i
     # Ctrl-C reaches the whole process group: the loop's process handles it and ends the session, and the
     # worker must go on to write what the session sent until then.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # The fork inherited the session's SIGTERM handler, which only sets a flag this process never reads: the
+    # loop's `terminate()` (a worker it gives up on) must end it, or the loop's own exit waits for it forever.
+    # (The signal was blocked across the fork; one sent meanwhile is delivered now, with the default action.)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
     # The loop comes first: where the two compete for a core (the worker's Rerun threads, a busy machine), the
     # scheduler gives the loop its time and the worker what is left.
     os.nice(10)

@@ -22,6 +22,10 @@ from urllib.parse import quote
 __all__ = ["ViewerError", "ViewerProcess", "rerun_executable"]
 
 
+SPAWN_SETTLE_SECONDS = 1.0
+"""How long a spawned viewer must stay up after it listens to count as started."""
+
+
 class ViewerError(RuntimeError):
     """A viewer that cannot start: a busy port, no display, or a ``rerun`` that exited at once."""
 
@@ -106,22 +110,34 @@ class ViewerProcess:
         deadline = time.monotonic() + self.start_timeout
         while not _listening(self.port):
             if self._process.poll() is not None:
-                from viz.screenshots import last_words
-
-                said = last_words((self._process.stderr.read() or b"").decode(errors="replace"))
-                advice = ""
-                if self.mode == "spawn":
-                    display = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
-                    advice = (f"; if the display ({display}) cannot be opened (e.g. over SSH), use --viewer serve and "
-                              "open the printed address in a browser, or --viewer none")
-                raise ViewerError(f"the Rerun viewer exited at once (code {self._process.returncode})"
-                                  + (f": {said}" if said else "") + advice)
+                return self._died()
             if time.monotonic() > deadline:
                 self.stop()
                 raise ViewerError(f"the Rerun viewer did not listen on port {self.port} within "
                                   f"{self.start_timeout:g} s")
             time.sleep(0.05)
+        if self.mode == "spawn":
+            # The native viewer listens before it opens its window: one that cannot open it (a display that
+            # is set but cannot be reached) exits a moment later.
+            settle = time.monotonic() + SPAWN_SETTLE_SECONDS
+            while time.monotonic() < settle:
+                if self._process.poll() is not None:
+                    return self._died()
+                time.sleep(0.05)
         return self
+
+    def _died(self) -> ViewerProcess:
+        """Raise the ``ViewerError`` of a viewer that exited while starting: its own words, and what to do."""
+        from viz.screenshots import last_words
+
+        said = last_words((self._process.stderr.read() or b"").decode(errors="replace"))
+        advice = ""
+        if self.mode == "spawn":
+            display = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+            advice = (f"; if the display ({display}) cannot be opened (e.g. over SSH), use --viewer serve and "
+                      "open the printed address in a browser, or --viewer none")
+        raise ViewerError(f"the Rerun viewer exited at once (code {self._process.returncode})"
+                          + (f": {said}" if said else "") + advice)
 
     def alive(self) -> bool:
         """Whether the viewer process still runs."""
