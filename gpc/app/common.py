@@ -99,7 +99,8 @@ class StopFlag:
 
     Once the loop is over, ``hold()`` makes every further signal a note: the final save and the summary are
     never cut short by a second Ctrl-C or SIGTERM. ``interruptible()`` makes a signal a ``KeyboardInterrupt``
-    again for what may be abandoned (waiting for the dashboard to finish its recording).
+    again for what may be abandoned (waiting for the dashboard to finish its recording). When a signal ended
+    the session, further ones are ignored after the block: the command is on its way out with 130.
     """
 
     def __init__(self) -> None:
@@ -147,6 +148,13 @@ class StopFlag:
         return self
 
     def __exit__(self, *exc: object) -> None:
+        if self.signal is not None:
+            # The command is ending on a signal, its save done: more of them (a burst of Ctrl-C, a SIGTERM after
+            # it) are ignored to the end. A Python handler would not do: the interpreter's finalisation puts back
+            # the default action, and a signal arriving then ended the process with -15 instead of 130.
+            for sig in self._previous:
+                signal.signal(sig, signal.SIG_IGN)
+            return
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
 
