@@ -115,9 +115,9 @@ def summarize(path: str | Path) -> dict:
     for chunk in _chunks(path):
         entity = chunk.entity_path
         if entity == f"/__properties/{PROPERTY}":
-            names = chunk.to_record_batch().schema.names
-            if "header" in names:
-                header = json.loads(chunk.to_record_batch().column("header").to_pylist()[-1][0])
+            batch = chunk.to_record_batch()
+            if "header" in batch.schema.names:
+                header = json.loads(batch.column("header").to_pylist()[-1][0])
         if entity.startswith("/__"):
             continue
         batch = chunk.to_record_batch()
