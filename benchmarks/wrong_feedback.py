@@ -6,7 +6,10 @@ every evaluation episode reaches 200. Beside it, for the seeds that reach 200 an
 corrections they received, the fraction of them that pointed away from the reference's action (the oracle's
 erroneous feedback), and how many of their first 10 corrections did.
 
-    python benchmarks/wrong_feedback.py [--first-seed 200] [--seeds 60] [--jobs 2] [--json]
+    python benchmarks/wrong_feedback.py [--first-seed 200] [--seeds 60] [--jobs 2] [--set JSON] [--json]
+
+``--set '{"policy_noise": 0.001}'`` teaches with Table II's noise level (0.01·√c_p) instead of the preset's
+√c_p, for the comparison in the README.
 """
 
 from __future__ import annotations
@@ -26,9 +29,9 @@ import numpy as np  # noqa: E402
 ROWS = [(0.0, 10), (0.1, 10), (0.2, 10), (0.2, 20), (0.2, 30)]
 
 
-def run_one(args: tuple[float, int, int]) -> tuple[bool, int, int, int]:
+def run_one(args: tuple[float, int, int, dict]) -> tuple[bool, int, int, int]:
     """Teach one seed; (every evaluation episode at 200, corrections, wrong ones, wrong among the first 10)."""
-    error, episodes, seed = args
+    error, episodes, seed, overrides = args
     import gpc
     from gpc.loop import Observer, StepEvent, evaluate, teach
     from teachers import REFERENCES, OracleTeacher
@@ -45,7 +48,7 @@ def run_one(args: tuple[float, int, int]) -> tuple[bool, int, int, int]:
 
     env = gpc.make_env("cartpole")
     try:
-        learner = gpc.make_learner("gpc", env)
+        learner = gpc.make_learner("gpc", env, **overrides)
         teacher = OracleTeacher.for_env("cartpole", env, feedback_rate=0.05, error_rate=error, seed=seed)
         count = Count()
         teach(env, learner, teacher, episodes, seed=seed, observers=[count])
@@ -60,10 +63,14 @@ def main() -> None:
     parser.add_argument("--first-seed", type=int, default=200, help="the first training seed (default 200)")
     parser.add_argument("--seeds", type=int, default=60, help="training seeds per row (default 60)")
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--set", default="{}", metavar="JSON", help="config overrides on top of the tuned preset")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     args = parser.parse_args()
+    overrides = json.loads(args.set)
+    if not isinstance(overrides, dict):
+        parser.error(f"--set takes a JSON object of settings, e.g. '{{\"policy_noise\": 0.001}}'; got {args.set!r}")
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    work = [(error, episodes, seed) for error, episodes in ROWS for seed in seeds]
+    work = [(error, episodes, seed, overrides) for error, episodes in ROWS for seed in seeds]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         results = list(pool.map(run_one, work, chunksize=4))
     rows = []
@@ -82,9 +89,10 @@ def main() -> None:
             "wrong_in_first_10": [mean(part[ok, 3]), mean(part[~ok, 3])],
         })
     if args.json:
-        print(json.dumps({"first_seed": args.first_seed, "rows": rows}))
+        print(json.dumps({"first_seed": args.first_seed, "overrides": overrides, "rows": rows}))
         return
-    print(f"Cart-Pole, tuned preset, oracle γ 0.05, training seeds {seeds.start}–{seeds.stop - 1}"
+    with_set = f" with {args.set}" if overrides else ""
+    print(f"Cart-Pole, tuned preset{with_set}, oracle γ 0.05, training seeds {seeds.start}–{seeds.stop - 1}"
           " (reaching 200 / not):")
     print("| e | episodes | seeds at 200 | corrections | wrong fraction | wrong of the first 10 |")
     print("|---|---|---|---|---|---|")

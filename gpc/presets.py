@@ -81,15 +81,20 @@ _CARTPOLE_WEIGHTS = (4.0, 4.0, 0.1, 0.5)
 _PENDULUM_WEIGHTS = (4.416328142447872, 2.6705629313354033, 15.30928510294426)
 
 # The tuned GPC-CS presets change Table II's rows as follows (the noise levels stay those of Table II's
-# variances, as ``table_ii`` sets them, also where a variance is changed; Pendulum's, found by a search, scale
-# with its variances instead, as ``gpc tune`` ties them):
+# variances, as ``table_ii`` sets them, also where a variance is changed, except for Cart-Pole's policy below;
+# Pendulum's, found by a search, scale with its variances instead, as ``gpc tune`` tied them then):
 # - Pendulum: found by ``gpc tune pendulum --condition 0.2,0,20,-150 --condition 0.05,0.2,30,-300 --seeds 10``
 #   (both learning targets at once, training seeds 0–9; checked on seeds 100–109, see the README). The
 #   reference is bang-bang (±2 while swinging up), and c_r 0.93 makes one correction nearly a full-torque
 #   step; the policy is rough (ν 0.5) and wide (length-scales l_p·w 3.0, 1.8 and 10.6 on cos θ, sin θ, θ̇)
 #   with a small c_p, the human model's σ_h is large (c_h 9.2), and the low threshold 0.093 replaces only
 #   where the policy is already sure.
-# - Cart-Pole: the widths above, ν 0.5, l_p 0.8, c_h 0.2 and c_r 0.05 (a larger rate), threshold 0.25.
+# - Cart-Pole: the widths above, ν 0.5, l_p 0.8, c_h 0.2 and c_r 0.05 (a larger rate), threshold 0.25, and
+#   the policy's noise at its prior σ (σ_n = √c_p, not Table II's 0.01·√c_p): the policy then averages
+#   neighbouring corrections instead of passing through each, so a wrong one is outvoted by the right ones
+#   near it. With e = 0.2, 70 % of 200 seeds (500–699) reach 200 instead of 58 %, 94 % after 30 episodes
+#   instead of 82 %, and with a 0.4 s delay 93 of 100 seeds reach 190 instead of 86 (benchmarks/
+#   wrong_feedback.py; the ratio was chosen on seeds 300–399).
 # - Lunar Lander: the rate was barely above the oracle's 5 % dead-zone; c_r 0.1 and c_h 0.05 raise it, and
 #   l_p 0.8 lets each correction cover more of the state space.
 # GPC-NS needs no per-task weights; its tuned presets are Table II's rows.
@@ -104,7 +109,7 @@ GPC_PRESETS: dict[tuple[str, str], GPCConfig] = {
     ("pendulum", "gpc-ns"): PAPER_PRESETS[("pendulum", "gpc-ns")],
     ("cartpole", "gpc"): PAPER_PRESETS[("cartpole", "gpc")].replace(
         policy_weights=_CARTPOLE_WEIGHTS, human_weights=(*_CARTPOLE_WEIGHTS, 1.0), policy_lengthscale=0.8,
-        policy_nu=0.5, human_variance=0.2, constant_rate=0.05, threshold=0.25),
+        policy_nu=0.5, policy_noise=0.1, human_variance=0.2, constant_rate=0.05, threshold=0.25),
     ("cartpole", "gpc-ns"): PAPER_PRESETS[("cartpole", "gpc-ns")],
     ("lunarlander", "gpc"): PAPER_PRESETS[("lunarlander", "gpc")].replace(
         policy_weights=_LUNAR_WEIGHTS, human_weights=(*_LUNAR_WEIGHTS, 1.0), constant_rate=0.1, human_variance=0.05,

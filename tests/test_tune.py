@@ -39,13 +39,19 @@ def test_the_space_follows_the_declared_ranges() -> None:
     assert all(by_name[f"policy_weights[{i}]"].log for i in range(3))
     assert by_name["policy_nu"].choices == tune.NU_CHOICES
     assert (by_name["constant_rate"].low, by_name["constant_rate"].high) == tune.RANGES[("gpc", "constant_rate")][:2]
+    # σ_n/√c_p from RANGES, starting at Table II's 0.01.
+    assert (by_name[tune.NOISE_RATIO].low, by_name[tune.NOISE_RATIO].high) == tune.RANGES[("gpc", tune.NOISE_RATIO)][:2]
+    assert by_name[tune.NOISE_RATIO].log and start[tune.NOISE_RATIO] == pytest.approx(0.01)
     # Every point of the space is a config the settings accept, and the start is Table II's row.
     assert start["policy_variance"] == paper.policy_variance and start["policy_nu"] == paper.policy_nu
     for pick in (lambda d: d.choices[0] if d.choices else d.low, lambda d: d.choices[-1] if d.choices else d.high):
         settings = task.settings({d.name: pick(d) for d in dims})
         config = paper.replace(**settings)
         assert config.human_weights == (*config.policy_weights, 1.0)  # tied, as in every preset
-        assert config.policy_noise / config.policy_variance ** 0.5 == pytest.approx(0.01)  # follows its variance
+        # The policy's noise is searched against its prior σ; the human model's follows its variance.
+        ratio = pick(by_name[tune.NOISE_RATIO])
+        assert config.policy_noise / config.policy_variance ** 0.5 == pytest.approx(ratio)
+        assert config.human_noise / config.human_variance ** 0.5 == pytest.approx(0.1)
     # GPC-NS searches no weights; COACH its own rates.
     ns = {d.name for d in tune.search_space(tune.Task("pendulum", "gpc-ns", 0.05, 0.0, 2, 2))[0]}
     assert not any(n.startswith("policy_weights") for n in ns) and "human_variance" in ns

@@ -18,9 +18,13 @@ range its ``setting`` declares, on a log scale where it declares one (variances,
 GPC-CS weights (scales, like length-scales). Where the declared range is unbounded, ``RANGES`` chooses one
 (and says why), or the search spans two decades either side of the starting value (``DECADE``): the scale
 of a variance or length-scale depends on the task's units, which the starting preset fixes, and the best
-values found lie up to a decade and more from Table II's. The noise levels follow their variances (as
-Table II's rows set them), and the human model's state weights follow the policy's (as in every preset), so
-the search spends no trials on them.
+values found lie up to a decade and more from Table II's. The policy's noise is searched as its ratio to the
+prior σ, σ_n/√c_p (``policy_noise_ratio``): Table II's rows set it to 0.01, so that the policy passes through
+its dictionary, but with wrong feedback a policy that averages neighbouring corrections learns more often
+(Cart-Pole's preset at γ = 0.05, e = 0.2, on 200 seeds: 70 % of them reach 200 at a ratio of 1, 58 % at
+0.01). The human model's noise follows its variance (only σ_h enters the algorithm, and its noise made no
+measurable difference), and its state weights follow the policy's (as in every preset), so the search spends
+no trials on them.
 
 Everything lands in ``--out DIR``: ``tune.json`` (the task), ``trials.jsonl`` (one line per finished trial,
 written as it finishes: a second call with the same folder resumes, feeding the finished trials to the
@@ -50,19 +54,22 @@ from gpc import presets as preset_table
 from gpc.app.backends import BACKENDS, RayBackend, require_ray
 from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, count, plural, probability
 
-__all__ = ["EVAL_SEED", "RANGES", "TUNED", "Dimension", "Task", "add_tune", "cmd_tune", "read_trials",
-           "run_trial", "search_space"]
+__all__ = ["EVAL_SEED", "NOISE_RATIO", "RANGES", "TUNED", "Dimension", "Task", "add_tune", "cmd_tune",
+           "read_trials", "run_trial", "search_space"]
 
 EVAL_SEED = 2_000_000
 """Evaluation episodes of training seed s start at seed EVAL_SEED + s: held out from every training session."""
 
 EPISODES = {"pendulum": 30, "cartpole": 10, "lunarlander": 50}
 
+NOISE_RATIO = "policy_noise_ratio"
+"""The searched form of ``policy_noise``: σ_n/√c_p (a trial's ``policy_noise`` is this times √ of its c_p)."""
+
 TUNED: dict[str, tuple[str, ...]] = {
     "gpc": ("policy_variance", "policy_lengthscale", "policy_nu", "human_variance", "human_lengthscale",
-            "constant_rate", "threshold", "policy_weights"),
+            "constant_rate", "threshold", "policy_weights", NOISE_RATIO),
     "gpc-ns": ("policy_variance", "policy_lengthscale", "policy_nu", "human_variance", "human_lengthscale",
-               "constant_rate", "threshold"),
+               "constant_rate", "threshold", NOISE_RATIO),
     "coach": ("width", "error_magnitude", "human_rate", "constant_rate"),
 }
 """The settings a search varies, per learner (the others keep the starting point's values)."""
@@ -73,6 +80,9 @@ RANGES: dict[tuple[str, str], tuple[float, float, bool]] = {
     ("gpc", "constant_rate"): (1e-3, 1.0, True),
     # σ_thres is a fraction of the policy's prior σ: at 1 or above every correction replaces an entry.
     ("gpc", "threshold"): (0.05, 0.95, False),
+    # σ_n/√c_p, the policy's noise against its prior σ: at 1e-3 the policy passes through its dictionary (Table
+    # II's 0.01 is near it); at 3 a single correction moves the mean at its state by a tenth of r·h.
+    ("gpc", "policy_noise_ratio"): (1e-3, 3.0, True),
     # β and c_c are rates on a model whose values lie in [−1, 1]: beyond 1 a single correction overshoots.
     ("coach", "human_rate"): (0.01, 1.0, True),
     ("coach", "constant_rate"): (1e-3, 1.0, True),
@@ -245,7 +255,10 @@ class Task:
                 out[name] = float(value)
         for base, items in vectors.items():
             out[base] = [items[i] for i in range(len(items))]
-        if "policy_variance" in fields and "policy_variance" in params:  # the noise follows its variance
+        if NOISE_RATIO in out:  # searched against the prior σ, stored as the setting
+            variance = out.get("policy_variance", config.policy_variance)
+            out["policy_noise"] = float(out.pop(NOISE_RATIO)) * math.sqrt(variance)
+        elif "policy_variance" in fields and "policy_variance" in params:  # the noise follows its variance
             ratio = math.sqrt(out["policy_variance"] / config.policy_variance)
             out["policy_noise"] = config.policy_noise * ratio
         if "human_variance" in fields and "human_variance" in params:
@@ -283,6 +296,10 @@ def search_space(task: Task) -> tuple[list[Dimension], dict[str, float]]:
             dim = _dimension(task.learner, name, item, float(value))
             dims.append(dim)
             start[name] = dim.clip(float(value))
+    if NOISE_RATIO in TUNED.get(task.learner, ()) and "policy_noise" in fields:
+        dim = _dimension(task.learner, NOISE_RATIO, None, 0.0)
+        dims.append(dim)
+        start[NOISE_RATIO] = dim.clip(config.policy_noise / math.sqrt(config.policy_variance))
     return dims, start
 
 
