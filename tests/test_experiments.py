@@ -116,6 +116,28 @@ def test_a_failing_run_is_reported_and_the_others_are_kept(tmp_path):
     assert not (tmp_path / "runs" / f"{bad.key}.json").exists()
 
 
+def test_a_stored_run_made_with_other_settings_runs_again(tmp_path):
+    run = ex.Run("robustness", "cartpole", "gpc", 0.0, 0.2, 0, 1)
+    first = ex.run_sweep([run], tmp_path, jobs=1)[run.key]
+    assert first["settings"] == ex.run_settings(run) and first["settings"]["policy_noise"] == 0.1
+    path = tmp_path / "runs" / f"{run.key}.json"
+    stored = json.loads(path.read_text())
+    # As if the preset had changed since the run was stored: its key ("tuned") is the same, its values not.
+    stored["settings"]["policy_noise"] = 0.001
+    stored["eval_return"] = -1.0
+    path.write_text(json.dumps(stored))
+    notices = []
+    again = ex.run_sweep([run], tmp_path, jobs=1, notice=notices.append)[run.key]
+    assert again["eval_return"] == first["eval_return"] and again["settings"] == first["settings"]
+    assert notices == ["1 stored run(s) were made with other settings than the presets give now "
+                       "(1 of cartpole gpc (tuned)): running them again"]
+    # A run stored before runs kept their settings is taken as it is.
+    del stored["settings"]
+    path.write_text(json.dumps(stored))
+    assert ex.run_sweep([run], tmp_path, jobs=1, notice=notices.append)[run.key]["eval_return"] == -1.0
+    assert len(notices) == 1
+
+
 def test_the_teachers_study_plans_every_model_with_credit_where_there_is_a_delay():
     import dataclasses
     import hashlib

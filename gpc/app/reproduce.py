@@ -102,12 +102,15 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     try:
         # SIGINT/SIGTERM: let the running sessions finish, keep them, write what there is, exit 130.
         with StopFlag() as stop:
-            results = ex.run_sweep(runs, out, jobs, progress, stop=stop, backend=backend)
+            def notice(text: str) -> None:
+                print(f"gpc reproduce: {text}", file=sys.stderr)
+
+            results = ex.run_sweep(runs, out, jobs, progress, stop=stop, backend=backend, notice=notice)
             if "active-learning" in studies and not stop():
                 follow = ex.follow_up(runs, results)
                 if presets is not None:
                     follow = ex.with_preset(follow, presets)
-                results.update(ex.run_sweep(follow, out, jobs, progress, stop=stop, backend=backend))
+                results.update(ex.run_sweep(follow, out, jobs, progress, stop=stop, backend=backend, notice=notice))
         if stop.signal is not None:
             raise KeyboardInterrupt
     except (KeyboardInterrupt, ex.SweepError) as exc:

@@ -384,6 +384,30 @@ class _Rates(Observer):
         self.gamma.append(self.oracle.asked_probability / wrong if wrong else float("nan"))
 
 
+_SETTINGS: dict[str, dict] = {}
+
+
+def run_settings(run: Run) -> dict:
+    """The learner's settings the run starts from: its preset's values with its overrides, as JSON.
+
+    Stored with each run and compared when a sweep resumes: a run key names its preset ("tuned"), not the
+    preset's values, so a folder resumed after a preset changed would otherwise mix old and new results.
+    """
+    cell = json.dumps([run.env, run.learner, run.preset, run.overrides])  # overrides may hold lists
+    if cell not in _SETTINGS:
+        config = make_learner(run.learner, run.env, variant=run.preset, **dict(run.overrides)).config
+        _SETTINGS[cell] = json.loads(json.dumps(asdict(config)))
+    return _SETTINGS[cell]
+
+
+def _settings_or_none(run: Run) -> dict | None:
+    """``run_settings``, or None where the run cannot be set up (it then runs again and reports why)."""
+    try:
+        return run_settings(run)
+    except Exception:  # noqa: BLE001  (an unknown setting, a bad value: the run's own error says which)
+        return None
+
+
 def execute(run: Run) -> dict:
     """Teach and evaluate one run (in a worker process)."""
     rates: list[_Rates] = []
@@ -403,6 +427,7 @@ def execute(run: Run) -> dict:
     return {
         "run": asdict(run),
         "key": run.key,
+        "settings": run_settings(run),
         "seconds": result.seconds,
         "eval_return": float(np.mean(result.eval_returns)),
         "eval_returns": result.eval_returns.tolist(),
@@ -515,8 +540,12 @@ def run_sweep(
     progress: Callable[[int, int, dict | None], None] | None = None,
     stop: Callable[[], bool] | None = None,
     backend: Backend | None = None,
+    notice: Callable[[str], None] | None = None,
 ) -> dict[str, dict]:
     """Run what is not done yet in ``out/runs``, ``jobs`` at a time; returns every run's results by key.
+
+    A stored run is done if it is well formed and was made with the settings its preset gives now
+    (``run_settings``; a run stored without them is taken as it is); the others run again.
 
     Args:
         runs: the runs of the sweep.
@@ -525,20 +554,30 @@ def run_sweep(
         progress: called with (done, total, None) before the first run and (done, total, result) after each.
         stop: checked after each run; True cancels what has not started.
         backend: where the runs execute (default: a local process pool of ``jobs`` workers).
+        notice: told in one line how many stored runs had other settings (and run again).
     """
     store = out / "runs"
     store.mkdir(parents=True, exist_ok=True)
     results: dict[str, dict] = {}
     todo = []
+    stale: dict[str, int] = {}
     for run in runs:
         path = store / f"{run.key}.json"
         if path.is_file():
             data = load_result(path, run.key)
+            if data is not None and "settings" in data and data["settings"] != _settings_or_none(run):
+                cell = f"{run.env} {run.learner} ({run.preset})"
+                stale[cell] = stale.get(cell, 0) + 1
+                data = None
             if data is not None:
                 results[run.key] = data
                 continue
-            path.unlink()  # half-written or malformed (e.g. ``{}``): run it again
+            path.unlink()  # half-written, malformed (e.g. ``{}``) or made with other settings: run it again
         todo.append(run)
+    if stale and notice:
+        cells = ", ".join(f"{n} of {cell}" for cell, n in stale.items())
+        notice(f"{sum(stale.values())} stored run(s) were made with other settings than the presets give now "
+               f"({cells}): running them again")
     done = len(runs) - len(todo)
     if progress:
         progress(done, len(runs), None)
