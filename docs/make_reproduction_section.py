@@ -17,9 +17,11 @@ def _short(text: str, limit: int = 90) -> str:
     return text if len(text) <= limit else text[: limit - 1].rstrip() + "…"
 
 
-def _n(value: float) -> str:
-    """Numbers at one precision per scale: returns with one decimal, rates with three."""
-    return f"{value:.3f}" if abs(value) < 10 else f"{value:.1f}"
+def _n(value: float, like: float | None = None) -> str:
+    """Numbers at one precision per scale: returns with one decimal, rates with three (a mean and its sd at
+    the precision of the larger of the two)."""
+    scale = abs(value) if like is None else max(abs(value), abs(like))
+    return f"{value:.3f}" if scale < 10 else f"{value:.1f}"
 
 
 def _p(value: float | None) -> str:
@@ -37,10 +39,13 @@ def rows(summary: dict) -> list[str]:
             parts = []
             for test in claim["tests"]:
                 mark = "✓" if test.get("passed") else "✗"
-                numbers = (f"{_n(test['mean_a'])} ± {_n(test['sd_a'])}" if test.get("sd_a") is not None
+                sd_a = test.get("sd_a")
+                numbers = (f"{_n(test['mean_a'], sd_a)} ± {_n(sd_a, test['mean_a'])}" if sd_a is not None
                            else _n(test.get("mean_a", float("nan"))))
                 if test.get("mean_b") is not None:
-                    numbers += f" vs {_n(test['mean_b'])}" + (f" ± {_n(test['sd_b'])}" if test.get("sd_b") else "")
+                    sd_b = test.get("sd_b")
+                    numbers += (f" vs {_n(test['mean_b'], sd_b)} ± {_n(sd_b, test['mean_b'])}" if sd_b
+                                else f" vs {_n(test['mean_b'])}")
                 parts.append(f"{mark} {_short(test['comparison'], 120)}: {numbers}, p {_p(test.get('p'))}")
             evidence = "<br>".join(parts)
         out.append(f"| “{_short(claim['quote'])}” | {claim['section']} | **{claim['status']}** | {evidence} |")
