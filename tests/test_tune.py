@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import json
 import signal
@@ -101,11 +102,18 @@ def test_tune_writes_a_preset_a_table_and_a_recording_and_resumes(tmp_path: Path
     assert found.base == "paper" and found.overrides("cartpole", "gpc") == tune.Task(
         "cartpole", "gpc", 0.05, 0.0, 2, 2, 1, "paper").settings(best["params"])
 
-    # The same folder resumes: the finished trials stay, two more are added.
+    # The same folder resumes: the finished trials stay, two more are added. A trial stored before the policy's
+    # noise was searched (it followed the variance) counts as one at the start's ratio: here the first, which
+    # ran at the start.
+    old = [json.loads(line) for line in first]
+    assert old[0]["params"].pop(tune.NOISE_RATIO) == start[tune.NOISE_RATIO] == 0.01
+    (out / "trials.jsonl").write_text("".join(json.dumps(r) + "\n" for r in old))
     assert main(["tune", "cartpole", "--from", "paper", "--trials", "6", *TINY, "--out", str(out)]) == 0
     assert "4 of 6 trials already" in capsys.readouterr().err
     again = (out / "trials.jsonl").read_text().splitlines()
-    assert again[:4] == first and len(again) == 6
+    assert [json.loads(line) for line in again[:4]] == old and len(again) == 6
+    table = list(csv.DictReader((out / "trials.csv").open()))
+    assert float(table[0][tune.NOISE_RATIO]) == 0.01 and table[0]["state"] == "complete"
 
     # Another task in the same folder is refused; the preset is accepted by --from and by reproduce --preset.
     assert main(["tune", "cartpole", "--from", "paper", "--trials", "6", "--episodes", "3", "--out", str(out)]) == 2

@@ -629,6 +629,17 @@ def read_trials(out: Path) -> list[dict]:
     return records
 
 
+def _tied_noise(records: list[dict], start: dict[str, float]) -> list[dict]:
+    """The trials, those stored before the policy's noise was searched given the ratio they ran at.
+
+    Their noise followed the variance from the starting point's, so their ratio σ_n/√c_p is the start's.
+    """
+    if NOISE_RATIO in start:
+        for record in records:
+            record["params"].setdefault(NOISE_RATIO, start[NOISE_RATIO])
+    return records
+
+
 def best_trial(records: list[dict]) -> dict | None:
     """The finished (not pruned) trial with the highest objective."""
     complete = [r for r in records if r["state"] == "complete" and math.isfinite(r["objective"])]
@@ -828,7 +839,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise CLIError(f"cannot write to {out}: {exc.strerror or exc}") from None
     dims, start = search_space(task)
-    prior = read_trials(out)
+    prior = _tied_noise(read_trials(out), start)
     records = list(prior)
     best = best_trial(records)
     began = time.perf_counter()
@@ -873,7 +884,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     if interrupted:
         print("gpc tune: interrupted; finished trials are kept and the next call with this --out resumes",
               file=sys.stderr)
-    records = read_trials(out)
+    records = _tied_noise(read_trials(out), start)
     best = best_trial(records)
     write_table(out / "trials.csv", records, dims)
     write_recording(out / "tune.rrd", records, dims)
