@@ -114,6 +114,14 @@ def test_a_piloted_study_resumes_and_reports_every_row(tmp_path):
     done = sorted((tmp_path / "out" / "P1").glob("*/run.json"))
     assert len(done) == 1 and "stopping after 1 run as asked" in first.stderr
     stamp = done[0].stat().st_mtime_ns
+    # a protocol edited after a participant began is refused for them: their runs would mix two plans
+    (tmp_path / "edited.toml").write_text(TWO.format(questionnaire="false").replace("recorded_runs = 1",
+                                                                                  "recorded_runs = 2"))
+    edited = gpc_cli("study", "run", "edited.toml", "--participant", "P1", "--out", "out", "--teacher", "oracle",
+                     "--no-record", cwd=tmp_path)
+    assert edited.returncode == 2 and edited.stderr.count("\n") == 1, edited.stderr
+    assert "plan from another version of the protocol (recorded_runs changed)" in edited.stderr
+    assert sorted((tmp_path / "out" / "P1").glob("*/run.json")) == done
     # a run that was interrupted is not finished: it starts over
     unfinished = tmp_path / "out" / "P1" / plan(parse_protocol(
         __import__("tomllib").loads(TWO.format(questionnaire="false"))), "P1")[1].run_id

@@ -600,9 +600,10 @@ def run_study(protocol: Protocol, participant: str, out: Path, args: Any, stream
     runs = plan(protocol, participant)
     base = out / participant
     base.mkdir(parents=True, exist_ok=True)
-    _write_json(base / "plan.json", {"study": protocol.name, "participant": participant,
-                                     "row": participant_index(protocol, participant),
-                                     "runs": [{**asdict(r), "run_id": r.run_id} for r in runs]})
+    stored = {"study": protocol.name, "participant": participant, "row": participant_index(protocol, participant),
+              "runs": [{**asdict(r), "run_id": r.run_id} for r in runs], "protocol": _protocol_record(protocol)}
+    _check_same_plan(base / "plan.json", stored)
+    _write_json(base / "plan.json", stored)
     todo = [r for r in runs if not finished(base / r.run_id)]
     if not todo:
         _say(f"{participant} has finished all {plural(len(runs), 'run')} of {protocol.name}.", stream)
@@ -666,6 +667,41 @@ def run_study(protocol: Protocol, participant: str, out: Path, args: Any, stream
             person.close()
     _say(f"\nThank you: {participant} has finished {protocol.name}.", stream)
     return 0
+
+
+def _protocol_record(protocol: Protocol) -> dict[str, Any]:
+    """What of the protocol decides the runs (all of it but the instructions' text), as JSON."""
+    record = json.loads(json.dumps(asdict(protocol), default=float))
+    record.pop("instructions", None)
+    return record
+
+
+def _check_same_plan(path: Path, now: Mapping[str, Any]) -> None:
+    """Refuse to go on with a participant whose stored plan came from another protocol.
+
+    Resuming after the protocol changed would mix runs of two plans in one folder (and in the report): the
+    runs a participant finished were made under the old one.
+    """
+    try:
+        before = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return  # a plan cut short before any run started: written anew
+    if not isinstance(before, dict):
+        return
+    changed = []
+    old_protocol = before.get("protocol")
+    if isinstance(old_protocol, dict):
+        changed = [k for k in sorted(set(old_protocol) | set(now["protocol"]))
+                   if old_protocol.get(k) != now["protocol"].get(k)]
+    old_runs = [r.get("run_id") for r in before.get("runs", []) if isinstance(r, dict)]
+    if not changed and old_runs == [r["run_id"] for r in now["runs"]] and before.get("row") == now["row"]:
+        return
+    what = f" ({', '.join(changed)} changed)" if changed else " (its runs differ)"
+    raise CLIError(f"{path} holds {now['participant']}'s plan from another version of the protocol{what}: the "
+                   "finished runs were made under it, so going on would mix two plans. Restore the protocol, "
+                   "or give this version its own --out")
 
 
 def _paused(stream: TextIO, participant: str, run: StudyRun) -> int:
