@@ -298,19 +298,28 @@ def test_the_worker_replica_equals_the_learner_after_a_session(tmp_path, learner
 def test_recordings_follow_the_sessions_own_clock(tmp_path):
     """Frames every few steps and a map state after every 5th correction, however fast the session ran."""
     run = subprocess.run([sys.executable, "-m", "gpc", "teach", "pendulum", "--episodes", "3", "--feedback-rate",
-                          "0.2", "--save", str(tmp_path / "d.rrd"), "--viewer", "none", "--quiet", "--json"],
+                          "0.2", "--save", str(tmp_path / "d.rrd"), "--viewer", "none", "--quiet", "--json",
+                          "--teacher-model", "lapse=0.1", "--set", "threshold=0.2"],
                          capture_output=True, text=True, timeout=180, cwd=tmp_path)
     assert run.returncode == 0, run.stderr
     result = __import__("json").loads(run.stdout)
     assert result["steps"] == 600 and result["recording"] == str(tmp_path / "d.rrd")
+    import gpc
+
     session = {"env": "pendulum", "learner": "gpc", "preset": "tuned", "teacher": "oracle", "seed": 0,
-               "feedback_rate": 0.2, "error_rate": 0.0}
-    assert session.items() <= result.items()  # what the session was, beside what it did
+               "feedback_rate": 0.2, "error_rate": 0.0, "delta": 0.05, "feedback_schedule": "constant",
+               "active_learning": False, "teacher_model": ["Lapse(probability=0.1)"], "set": {"threshold": "0.2"},
+               "gpc_version": gpc.__version__}
+    assert {k: result.get(k) for k in session} == session  # what the session was, beside what it did
     summary = summarize(tmp_path / "d.rrd")
-    assert session.items() <= summary["session"].items()  # and the recording says it a week later
+    assert {k: summary["session"].get(k) for k in session} == session  # and the recording says it a week later
     inspect = subprocess.run([sys.executable, "-m", "gpc", "inspect", str(tmp_path / "d.rrd")], capture_output=True,
                              text=True, timeout=60)
-    assert "session      pendulum · gpc (preset tuned) · oracle γ 0.2, e 0 · seed 0" in inspect.stdout
+    assert ("session      pendulum · gpc (preset tuned) · set threshold=0.2 · oracle γ 0.2, e 0 with "
+            "Lapse(probability=0.1) · seed 0") in inspect.stdout
+    # every setting the learner ran with, whatever the presets say by then, and what made the recording
+    assert "settings     policy_variance=0.001174," in inspect.stdout and "threshold=0.2," in inspect.stdout
+    assert f"made with    gpc {gpc.__version__}" in inspect.stdout
     entities = summary["entities"]
     assert entities["/env/scene/rod"]["rows"] >= 600 // 10
     assert entities["/maps/policy/a0"]["rows"] >= result["corrections"] // 5 + 3

@@ -133,13 +133,31 @@ def test_tune_writes_a_preset_a_table_and_a_recording_and_resumes(tmp_path: Path
 
 
 def test_bad_tune_input_is_one_line_and_exit_2(tmp_path: Path, capsys) -> None:
+    (tmp_path / "pendulum.toml").write_text('base = "paper"\n[pendulum.gpc]\nthreshold = 0.5\n')
     for argv, message in ((["tune", "cartpole", "--from", str(tmp_path / "none.toml")], "cannot read"),
+                          (["tune", "cartpole", "--from", str(tmp_path / "pendulum.toml")],
+                           "has settings for pendulum gpc, not for cartpole gpc"),
                           (["tune", "nosuchenv"], "nosuchenv"),
                           (["tune", "cartpole", "--time-budget", "-1"], "--time-budget"),
                           (["tune", "cartpole", "--address", "auto"], "--address needs --backend ray")):
         assert main([*argv, "--out", str(tmp_path / "o")]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and message in err[0]
+
+
+def test_a_start_outside_the_space_and_a_resume_from_elsewhere_are_said(tmp_path: Path, capsys) -> None:
+    (tmp_path / "wide.toml").write_text('base = "paper"\n[cartpole.gpc]\nthreshold = 3\n')
+    out = str(tmp_path / "o")
+    assert main(["tune", "cartpole", "--from", str(tmp_path / "wide.toml"), "--trials", "1", *TINY, "--out", out]) == 0
+    err = capsys.readouterr().err
+    assert "outside the searched range in threshold 3 → 0.95" in err
+    assert "from a preset file (paper with 1 setting changed); 0 of 1 trials already" in err
+    assert tune.read_trials(tmp_path / "o")[0]["params"]["threshold"] == 0.95
+    # Resuming with another --from keeps the folder's start, and says so.
+    assert main(["tune", "cartpole", "--from", "paper", "--trials", "1", *TINY, "--out", out]) == 0
+    err = capsys.readouterr().err
+    assert "resumes its search from where it started, a preset file (paper with 1 setting changed)" in err
+    assert "1 of 1 trials already" in err
 
 
 def test_without_optuna_the_local_search_is_a_seeded_random_search(tmp_path: Path, monkeypatch) -> None:

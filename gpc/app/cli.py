@@ -37,6 +37,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
+    import gpc
     from gpc.app.recordings import add_inspect, add_screenshot
     from gpc.app.replay import add_replay
     from gpc.app.reproduce import add_reproduce
@@ -44,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     from gpc.app.tune import add_tune
 
     parser = _Parser(prog="gpc", description="Gaussian Process Coach: teach a controller with corrections.")
+    parser.add_argument("--version", action="version", version=f"gpc {gpc.__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     add_teach(sub)
     add_evaluate(sub)

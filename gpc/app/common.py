@@ -75,6 +75,17 @@ def ranged(kind: type, low: float, high: float, what: str) -> Any:
     return parse
 
 
+def positive(text: str) -> int:
+    """An argument that is a whole number ≥ 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number ≥ 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number ≥ 1, got {value}")
+    return value
+
+
 def count(text: str) -> int:
     """An argument that is a whole number ≥ 0."""
     try:

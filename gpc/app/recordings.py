@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import textwrap
 import warnings
 from pathlib import Path
 from typing import Any
@@ -91,8 +92,14 @@ def _print_summary(summary: dict) -> None:
                                                      "it has no episodes, curves or maps of a session"))
     else:
         returns = np.array(summary["returns"])
-        if summary.get("session"):
-            print(f"  session      {describe_session(summary['session'])}")
+        session = summary.get("session") or {}
+        if session:
+            print(f"  session      {describe_session(session)}")
+        if session.get("settings"):
+            text = ", ".join(f"{k}={_setting(v)}" for k, v in session["settings"].items())
+            print(textwrap.fill(text, 116, initial_indent="  settings     ", subsequent_indent=" " * 15))
+        if session.get("gpc_version"):
+            print(f"  made with    gpc {session['gpc_version']}")
         print(f"  episodes     {summary['episodes']}")
         if returns.size:
             print(f"  returns      first {returns[0]:.1f}, last {returns[-1]:.1f}, best {returns.max():.1f}")
@@ -105,6 +112,15 @@ def _print_summary(summary: dict) -> None:
     width = max((len(e) for e in summary["entities"]), default=0)
     for entity, info in summary["entities"].items():
         print(f"    {entity:{width}s} {info['rows']:7d} rows  {', '.join(info['archetypes']) or 'values'}")
+
+
+def _setting(value: object) -> str:
+    """A setting's value, short: floats to 4 significant digits, lists as [a, b]."""
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_setting(v) for v in value) + "]"
+    return str(value)
 
 
 def describe_session(session: dict) -> str:
@@ -120,10 +136,22 @@ def describe_session(session: dict) -> str:
         elif session.get("preset"):
             learner += f" (preset {session['preset']})"
         parts.append(learner)
+    if session.get("set"):
+        parts.append("set " + ", ".join(f"{k}={v}" for k, v in session["set"].items()))
     teacher = session.get("teacher")
     if teacher:
         if session.get("feedback_rate") is not None:
             teacher += f" γ {session['feedback_rate']:g}, e {session.get('error_rate') or 0:g}"
+            if session.get("delta") is not None and session["delta"] != 0.05:
+                teacher += f", δ {session['delta']:g}"
+            if session.get("feedback_schedule") not in (None, "constant"):
+                teacher += f", schedule {session['feedback_schedule']}"
+            if session.get("active_learning"):
+                teacher += ", active learning"
+        if session.get("teacher_model"):
+            teacher += " with " + " + ".join(session["teacher_model"])
+        if session.get("credit_delay_steps"):
+            teacher += f", credit {session['credit_delay_steps']} steps back"
         parts.append(teacher)
     if session.get("evaluation"):
         parts.append("an evaluation without feedback")

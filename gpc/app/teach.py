@@ -644,14 +644,29 @@ def _serve_until_interrupted(viewer: Any) -> None:
 
 
 def _session_settings(args: argparse.Namespace, spec: Any, learner: Any) -> dict:
-    """What the session was: env, learner, its preset (or the policy it continues), teacher and seed."""
+    """What the session was, as the command line made it.
+
+    Env, learner, its preset (or the policy it continues) and the settings changed with ``--set``, the teacher
+    as it behaved (the oracle's options, a teacher model, credit assignment), the seed and the version of gpc.
+    The learner's resolved settings are in the recording's header beside it.
+    """
+    import gpc
+
     policy_in = getattr(args, "policy_in", None)
     out = {"env": spec.name, "learner": learner.name,
            "preset": None if policy_in is not None else str(getattr(args, "preset", None) or "tuned"),
            "policy_in": None if policy_in is None else str(policy_in),
-           "teacher": args.teacher, "seed": args.seed}
+           "set": {key: value for key, value in getattr(args, "settings", None) or []},
+           "teacher": args.teacher, "seed": args.seed, "gpc_version": gpc.__version__}
     if args.teacher in ("oracle", "mixed"):
-        out.update(feedback_rate=args.feedback_rate, error_rate=args.error_rate)
+        out.update(feedback_rate=args.feedback_rate, error_rate=args.error_rate, delta=args.delta,
+                   feedback_schedule=args.feedback_schedule, active_learning=bool(args.active_learning))
+    models = getattr(args, "teacher_model", None)
+    if models:
+        out["teacher_model"] = [repr(m) for m in models]
+    credit_delay = getattr(learner.config, "credit_delay", None)
+    if credit_delay is not None:
+        out["credit_delay_steps"] = int(credit_delay)
     return out
 
 

@@ -52,7 +52,7 @@ import numpy as np
 
 from gpc import presets as preset_table
 from gpc.app.backends import BACKENDS, RayBackend, require_ray
-from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, count, plural, probability
+from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, plural, positive, probability
 
 __all__ = ["EVAL_SEED", "NOISE_RATIO", "RANGES", "TUNED", "Dimension", "Task", "add_tune", "cmd_tune",
            "read_trials", "run_trial", "search_space"]
@@ -629,6 +629,31 @@ def read_trials(out: Path) -> list[dict]:
     return records
 
 
+def _origin(task: Task) -> str:
+    """Where a search starts, in words."""
+    if not task.start:
+        return task.base
+    return f"a preset file ({task.base} with {plural(len(task.start), 'setting')} changed)"
+
+
+def _clipped_start(task: Task, start: dict[str, float]) -> list[str]:
+    """The starting point's values that lie outside their searched range ("threshold 3 → 0.95")."""
+    config = task.start_config
+    out = []
+    for name, value in start.items():
+        if name == NOISE_RATIO:
+            raw = config.policy_noise / math.sqrt(config.policy_variance)
+        elif "[" in name:
+            base, index = name[:-1].split("[")
+            vector = getattr(config, base)
+            raw = 1.0 if vector is None else float(vector[int(index)])
+        else:
+            raw = float(getattr(config, name))
+        if not math.isclose(raw, value, rel_tol=1e-9, abs_tol=1e-12):
+            out.append(f"{name} {raw:.4g} → {value:.4g}")
+    return out
+
+
 def _tied_noise(records: list[dict], start: dict[str, float]) -> list[dict]:
     """The trials, those stored before the policy's noise was searched given the ratio they ran at.
 
@@ -743,15 +768,15 @@ def add_tune(sub: Any) -> None:
                         "and --episodes): a trial teaches each on every seed and scores the smallest margin of "
                         "its return over the target, so that ≥ 0 meets them all; e.g. --condition 0.2,0,20,-150 "
                         "--condition 0.05,0.2,30,-300")
-    p.add_argument("--episodes", type=count, default=None,
+    p.add_argument("--episodes", type=positive, default=None,
                    help="episodes per session (default: pendulum 30, cartpole 10, lunarlander 50, else 30)")
-    p.add_argument("--seeds", type=count, default=3, help="training sessions per trial, seeds 0…K−1 (default 3)")
+    p.add_argument("--seeds", type=positive, default=3, help="training sessions per trial, seeds 0…K−1 (default 3)")
     p.add_argument("--objective", choices=("mean", "worst"), default="mean",
                    help="what a trial scores: the mean evaluation return over the seeds (default), or the worst "
                         "seed's (for a target every seed must meet)")
-    p.add_argument("--eval-episodes", type=count, default=5,
+    p.add_argument("--eval-episodes", type=positive, default=5,
                    help="no-feedback evaluation episodes per session, on held-out seeds (default 5)")
-    p.add_argument("--trials", type=count, default=60, help="trials in all, counting those already in --out "
+    p.add_argument("--trials", type=positive, default=60, help="trials in all, counting those already in --out "
                                                             "(default 60)")
     p.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
                    help="stop starting trials after this long (default: none)")
@@ -760,7 +785,7 @@ def add_tune(sub: Any) -> None:
     p.add_argument("--backend", choices=BACKENDS, default="local",
                    help="local: one trial at a time in this process (default); ray: Ray Tune, several at once")
     p.add_argument("--address", default=None, help="with --backend ray: the cluster (auto or ray://HOST:PORT)")
-    p.add_argument("--jobs", type=count, default=None, help="with a local Ray: its CPUs (default: the cores)")
+    p.add_argument("--jobs", type=positive, default=None, help="with a local Ray: its CPUs (default: the cores)")
     p.add_argument("--search-seed", type=int, default=0, help="seeds the sampler (default 0)")
     p.add_argument("--out", type=Path, default=None,
                    help="output folder (default recordings/tune-ENV-<time>/); a folder with trials resumes")
@@ -778,10 +803,6 @@ def _task(args: argparse.Namespace) -> Task:
     if env not in REFERENCES:
         raise CLIError(f"tuning needs the oracle's reference controller and {env} has none "
                        f"(have: {', '.join(REFERENCES)})")
-    for flag, value in (("--seeds", args.seeds), ("--trials", args.trials), ("--eval-episodes", args.eval_episodes),
-                        ("--episodes", args.episodes)):
-        if value is not None and value < 1:
-            raise CLIError(f"{flag} must be at least 1, got {value}")
     if args.time_budget is not None and not (math.isfinite(args.time_budget) and args.time_budget > 0):
         raise CLIError(f"--time-budget must be a positive number of seconds, got {args.time_budget}")
     if args.address and args.backend != "ray":
@@ -804,6 +825,10 @@ def _task(args: argparse.Namespace) -> Task:
             presets = preset_table.load_preset_file(args.start)
         except preset_table.PresetFileError as exc:
             raise CLIError(f"--from takes paper, tuned or a preset file: {exc}") from None
+        if presets.settings and (env, args.learner) not in presets.settings:  # as gpc teach --preset refuses it
+            has = ", ".join(f"{e} {learner}" for e, learner in sorted(presets.settings))
+            raise CLIError(f"--from {args.start} has settings for {has}, not for {env} {args.learner}: start from a "
+                           f"preset file for {env} (or --from tuned|paper)")
         base, start = presets.base, presets.overrides(env, args.learner)
     task = Task(env, args.learner, rate, error, episodes, args.seeds, args.eval_episodes, base, start, args.objective,
                 conditions)
@@ -832,6 +857,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
                 raise CLIError(f"{out} holds a search of another task ({previous.env} {previous.learner}, "
                                f"{previous.describe()}, {previous.seeds} seeds, objective {previous.objective}); "
                                f"use another --out")
+            if (previous.base, previous.start) != (task.base, task.start):
+                print(f"gpc tune: {out} resumes its search from where it started, {_origin(previous)}; --from "
+                      f"{args.start} applies to a new --out", file=sys.stderr)
             task = Task(**{**task.as_json(), "base": previous.base, "start": previous.start})
         else:
             stored.write_text(json.dumps(task.as_json(), indent=1))
@@ -839,14 +867,19 @@ def cmd_tune(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise CLIError(f"cannot write to {out}: {exc.strerror or exc}") from None
     dims, start = search_space(task)
+    clipped = _clipped_start(task, start)
+    if clipped:
+        print(f"gpc tune: the starting point lies outside the searched range in {', '.join(clipped)}: the first "
+              "trial starts at the nearest value inside it", file=sys.stderr)
     prior = _tied_noise(read_trials(out), start)
     records = list(prior)
     best = best_trial(records)
     began = time.perf_counter()
     jobs = args.jobs or os.cpu_count() or 1
+    done = (f"{len(prior)} of {args.trials} trials already in {out}" if len(prior) <= args.trials else
+            f"{len(prior)} trials already in {out}, more than --trials {args.trials}: none to run")
     print(f"gpc tune: {task.env} {task.learner}, {task.describe()}; {plural(task.seeds, 'seed')} per trial,"
-          f" {len(dims)} settings, from {args.start}; {len(prior)} of "
-          f"{args.trials} trials already in {out}", file=sys.stderr)
+          f" {len(dims)} settings, from {_origin(task)}; {done}", file=sys.stderr)
 
     def on_trial(record: dict) -> None:
         nonlocal best
