@@ -245,12 +245,17 @@ def test_sessions_started_in_the_same_second_claim_different_recordings(tmp_path
 
 def test_a_display_that_cannot_be_opened_is_one_line_with_what_to_do(tmp_path):
     """A stale DISPLAY (an SSH session's, a closed X server): the viewer dies at once; say what else works."""
-    run = gpc_cli("teach", "pendulum", "--episodes", "1", "--no-record", cwd=tmp_path,
-                  env={**os.environ, "DISPLAY": ":77", "WAYLAND_DISPLAY": ""})
+    stale = {**os.environ, "DISPLAY": ":77", "WAYLAND_DISPLAY": ""}
+    run = gpc_cli("teach", "pendulum", "--episodes", "1", "--no-record", "--viewer", "spawn", cwd=tmp_path, env=stale)
     lines = run.stderr.strip().splitlines()
     assert run.returncode == 2 and len(lines) == 1, run.stderr
     assert "the Rerun viewer exited at once" in lines[0] and "use --viewer serve" in lines[0]
-    assert "\x1b[" not in lines[0]
+    assert "\x1b[" not in lines[0] and ".rs:" not in lines[0]  # neither colours nor the Rust source's path
+    # Without --viewer (the default spawns one where a display is set) the session goes on without a window.
+    run = gpc_cli("teach", "pendulum", "--episodes", "1", "--save", "s.rrd", cwd=tmp_path, env=stale)
+    assert run.returncode == 0, run.stderr
+    assert "gpc: note: no viewer window (the Rerun viewer exited at once" in run.stderr
+    assert summarize(tmp_path / "s.rrd")["episodes"] == 1
 
 
 def test_a_reader_that_goes_away_does_not_cut_the_session_short(tmp_path):

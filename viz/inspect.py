@@ -163,7 +163,7 @@ def summarize(path: str | Path) -> dict:
         "session": None if header is None else {
             "env": header.get("env"), "learner": header.get("learner"), "seed": header.get("seed"),
             "episodes_planned": header.get("episodes"), "evaluation": header.get("evaluation", False),
-            **header.get("session", {})},
+            "settings": header.get("config"), **header.get("session", {})},
     }
 
 

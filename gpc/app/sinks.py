@@ -11,6 +11,7 @@ session until Ctrl-C. The stream itself is opened where the logging happens (the
 from __future__ import annotations
 
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -131,6 +132,7 @@ class ViewerProcess:
         from viz.screenshots import last_words
 
         said = last_words((self._process.stderr.read() or b"").decode(errors="replace"))
+        said = re.sub(r" at \S+\.rs:\d+(:\d+)?:", ":", said)  # the Rust source file that raised it says nothing
         advice = ""
         if self.mode == "spawn":
             display = os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")

@@ -421,7 +421,13 @@ def cmd_teach(args: argparse.Namespace) -> int:
             try:
                 viewer_process = ViewerProcess(viewer, bind=args.bind, port=args.port, web_port=args.web_port).start()
             except ViewerError as exc:
-                raise CLIError(str(exc)) from exc
+                if args.viewer is not None:  # asked for: the user must hear it failed
+                    raise CLIError(str(exc)) from exc
+                # The default (a display is set): the session goes on without a window, as it would without one.
+                print(f"gpc: note: no viewer window ({str(exc).split('; if the display')[0]}); teaching without "
+                      "one (--viewer serve shows it in a browser, --viewer none skips this)", file=sys.stderr)
+                viewer = "none"
+                dashboard_on = record
         sinks = Sinks(recording, viewer, viewer_process.grpc_url if viewer_process else None)
         fps = args.fps
         if person:
