@@ -141,6 +141,14 @@ def test_a_piloted_study_resumes_and_reports_every_row(tmp_path):
     assert all(len(r["returns"].split()) == 2 for r in rows) and (tmp_path / "out" / "curves.rrd").stat().st_size
     summary = (tmp_path / "out" / "summary.md").read_text()
     assert "| gpc − coach | final return | 2 |" in summary or "| coach − gpc | final return | 2 |" in summary
+    # time taught: the steps at the protocol's pace (pendulum = 50 steps/s), though the pilot ran unpaced
+    assert all(float(r["time_taught"]) == pytest.approx(30 / 50) for r in rows)  # 2 episodes of 15 steps
+    assert "Not finished" not in summary
+    assert gpc_cli("study", "run", "p.toml", "--participant", "P3", "--out", "out", "--teacher", "oracle",
+                   "--no-record", "--max-runs", "1", cwd=tmp_path).returncode == 0
+    assert gpc_cli("study", "report", "out", cwd=tmp_path).returncode == 0
+    summary = (tmp_path / "out" / "summary.md").read_text()
+    assert "Not finished: P3 (1 of 4 runs); their finished runs are counted." in summary
     bad = gpc_cli("study", "plan", "missing.toml", "--participant", "P1", cwd=tmp_path)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "no such protocol file" in bad.stderr
 

@@ -544,7 +544,8 @@ def _run_one(protocol: Protocol, run: StudyRun, total: int, participant: str, fo
             learner.save(folder / "policy.npz")
     finally:
         env.close()
-    pace = fps or float(env.metadata.get("render_fps") or 30)
+    # Time taught is what the run takes a person: steps at the protocol's pace, also for an unpaced pilot.
+    pace = fps or protocol.pace(run.env)
     episodes = [{
         "episode": e.episode, "return": e.ret, "steps": e.steps, "corrections": int(e.corrections.sum()),
         "person_corrections": sum(src == "person" for c in history.corrections if c.episode == e.episode
@@ -847,6 +848,22 @@ def _ms(values: Sequence[float]) -> str:
     return f"{v.mean():.1f} ± {v.std(ddof=1):.1f}" if v.size > 1 else f"{v.mean():.1f}"
 
 
+def _unfinished(out: Path, rows: list[dict]) -> str:
+    """The participants whose plan has runs not finished yet, with how many of them are done ("P5 (1 of 4)")."""
+    done: dict[str, int] = {}
+    for r in rows:
+        done[r["participant"]] = done.get(r["participant"], 0) + 1
+    parts = []
+    for participant in sorted(done):
+        try:
+            planned = len(json.loads((out / participant / "plan.json").read_text(encoding="utf-8"))["runs"])
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if done[participant] < planned:
+            parts.append(f"{participant} ({done[participant]} of {planned} runs)")
+    return ", ".join(parts)
+
+
 def report(out: Path, dest: Path | None = None) -> dict[str, Path]:
     """Pool the participants under ``out`` into ``summary.md``, ``runs.csv`` and ``curves.rrd`` (in ``dest``).
 
@@ -891,7 +908,10 @@ def report(out: Path, dest: Path | None = None) -> dict[str, Path]:
              f"{', '.join(sorted({r['teacher'] for r in rows}))}.", "",
              "Every number is over participants (mean ± sample sd), each participant's recorded runs averaged "
              "first. The final return is the walking mean of 3 (the paper's, Sec. V) at the last episode; time "
-             "taught counts steps at the session's pace.", ""]
+             "taught counts steps at the protocol's pace (a pilot's too, though it ran faster).", ""]
+    unfinished = _unfinished(out, rows)
+    if unfinished:
+        lines[4:4] = [f"Not finished: {unfinished}; their finished runs are counted.", ""]
     for env in dict.fromkeys(r["env"] for r in rows):
         env_cells = [c for (e, _), c in cells.items() if e == env]
         if not env_cells:
