@@ -117,7 +117,9 @@ def test_tune_writes_a_preset_a_table_and_a_recording_and_resumes(tmp_path: Path
 
     # Another task in the same folder is refused; the preset is accepted by --from and by reproduce --preset.
     assert main(["tune", "cartpole", "--from", "paper", "--trials", "6", "--episodes", "3", "--out", str(out)]) == 2
-    assert "holds a search of another task" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "holds a search of another task (cartpole gpc, γ = 0.05, e = 0, 2 episodes" in err
+    assert "asked: cartpole gpc, γ = 0.05, e = 0, 3 episodes" in err
     assert main(["tune", "cartpole", "--from", str(out / "best.toml"), "--trials", "1", *TINY,
                  "--out", str(tmp_path / "from-file")]) == 0
     assert tune.read_trials(tmp_path / "from-file")[0]["params"] == pytest.approx(best["params"])

@@ -937,7 +937,7 @@ def report(out: Path, dest: Path | None = None) -> dict[str, Path]:
         pairs = list(itertools.combinations(env_cells, 2))
         if pairs:
             lines += ["", "Paired comparisons over the participants who taught both (exact sign-flip permutation "
-                      "test, two-sided; see `gpc.app.study.paired_test` for why):", "",
+                      "test, two-sided; docs/study.md says why):", "",
                       "| comparison | quantity | n | mean difference | sd | p | smallest possible p |",
                       "|---|---|---|---|---|---|---|"]
             for a, b in pairs:

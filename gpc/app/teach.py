@@ -441,7 +441,10 @@ def cmd_teach(args: argparse.Namespace) -> int:
         if not args.quiet:
             how = (f"continuing {args.policy_in}" if args.policy_in is not None
                    else f"preset {args.preset or 'tuned'}")
-            print(f"teaching {spec.name} ({spec.gym_id}) with {learner.name} ({how}), {args.teacher} teacher, "
+            teacher_text = f"{args.teacher} teacher"
+            if args.teacher in ("oracle", "mixed"):
+                teacher_text += f" (γ {args.feedback_rate:g}, e {args.error_rate:g})"
+            print(f"teaching {spec.name} ({spec.gym_id}) with {learner.name} ({how}), {teacher_text}, "
                   f"{plural(args.episodes, 'episode')}, seed {args.seed}", file=sys.stderr)
         if viewer_process is not None and viewer_process.url:
             print(f"the web viewer is at {viewer_process.url}", file=sys.stderr)

@@ -854,8 +854,11 @@ def cmd_tune(args: argparse.Namespace) -> int:
             except (json.JSONDecodeError, TypeError) as exc:
                 raise CLIError(f"{stored} is not a task this command wrote ({exc}); use another --out") from None
             if not previous.same_search(task):
-                raise CLIError(f"{out} holds a search of another task ({previous.env} {previous.learner}, "
-                               f"{previous.describe()}, {previous.seeds} seeds, objective {previous.objective}); "
+                def what(t: Task) -> str:
+                    return (f"{t.env} {t.learner}, {t.describe()}, {t.seeds} seeds, {t.eval_episodes} evaluation "
+                            f"episodes, objective {t.objective}")
+
+                raise CLIError(f"{out} holds a search of another task ({what(previous)}; asked: {what(task)}); "
                                f"use another --out")
             if (previous.base, previous.start) != (task.base, task.start):
                 print(f"gpc tune: {out} resumes its search from where it started, {_origin(previous)}; --from "
