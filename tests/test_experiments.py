@@ -50,6 +50,10 @@ def test_tiny_reproduce_end_to_end_and_resume(tmp_path):
     assert "AL combined with ALR has superior performance." in summary
     assert "not evaluated" in summary  # one seed: no claim can be tested
     assert "0 held, 0 not held, 20 not evaluated" in summary  # ... and none is said to hold or fail
+    # the terminal is spared the claims whose cells the run lacks (the file keeps them)
+    absent = summary.count("(not in this run")
+    assert absent and "(not in this run" not in run.stdout
+    assert f"{absent} claims not evaluated: this run has none of their cells (summary.md lists them)." in run.stdout
     assert (out / "summary.json").is_file()
     assert (out / "curves.rrd").stat().st_size > 0
     # resume: delete two finished runs; only those run again

@@ -14,7 +14,7 @@ from typing import Any
 
 from gpc.app import studies as ex
 from gpc.app.backends import BACKENDS, make_backend
-from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, count
+from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, count, plural
 from gpc.presets import PresetFileError, load_preset_file
 
 __all__ = ["add_reproduce", "cmd_reproduce"]
@@ -123,8 +123,19 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from viz.curves import write_curves
 
     write_curves(out / "curves.rrd", cells)
-    print((out / "summary.md").read_text())
+    print(_for_terminal((out / "summary.md").read_text()))
     print(f"wrote {out / 'episodes.csv'}, {out / 'summary.md'}, {out / 'summary.json'} and {out / 'curves.rrd'} "
           f"({seconds / 60:.1f} min)",
           file=sys.stderr)
     return EXIT_INTERRUPTED if interrupted else 0
+
+
+def _for_terminal(summary: str) -> str:
+    """The summary without the claims a partial run cannot judge (one line says how many; the file keeps them)."""
+    lines = summary.splitlines()
+    absent = [line for line in lines if "**not evaluated** (not in this run" in line]
+    if not absent:
+        return summary
+    kept = [line for line in lines if line not in absent]
+    return "\n".join([*kept, "", f"{plural(len(absent), 'claim')} not evaluated: this run has none of their cells "
+                                 f"(summary.md lists them)."])
