@@ -1,8 +1,8 @@
 """What the dashboard costs, as ratios against the same work without it, measured in one run.
 
 1. An oracle Pendulum session (30 episodes, γ = 0.2) recorded to a file by the dashboard worker, as
-   ``gpc teach`` records it, vs. the same session with no recording: the ratio of the medians of three
-   alternating runs (the recorded session includes waiting for the worker to finish), and the file's size.
+   ``gpc teach`` records it, vs. the same session with no recording (both warmed up): the ratio of the medians
+   of five alternating runs (the recorded session includes waiting for the worker to finish), and the file's size.
 2. Lunar Lander paced at 50 steps/s with N-point policy dictionaries (reference flights), oracle γ = 0.2,
    recorded vs. not: the step intervals' p99, the longest, and how many exceed 30 ms.
 3. Refreshing the maps of one action dimension after a correction at N = 1000: the tracked grids' update
@@ -228,10 +228,13 @@ def main() -> None:
         return
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        pendulum_session(tmp / "warmup.rrd", 2)  # warm up (numba, imports, the recording stream)
+        # Warm up both (numba, imports, the recording stream; the plain session's first runs are slower too,
+        # and with only the recorded one warmed the ratio came out 1.2-1.35 where it is 1.7-1.8).
+        pendulum_session(tmp / "warmup.rrd", 2)
+        pendulum_session(None, 2)
         # Alternate the two and take medians: on a shared 2-core machine single runs vary by ±30 %.
         plains, recordeds = [], []
-        for _ in range(3):
+        for _ in range(5):
             plains.append(pendulum_session(None))
             recordeds.append(pendulum_session(tmp / "pendulum.rrd"))
         plain, recorded = float(np.median(plains)), float(np.median(recordeds))
