@@ -183,6 +183,7 @@ def test_a_scripted_participant_completes_a_two_condition_study(xvfb, tmp_path):
         proc.wait(timeout=30)
     finally:
         stop.set()
+        presser.join(timeout=20)  # before the fixture stops the X server under its last xdotool call
         if proc.poll() is None:
             proc.kill()
     text = "".join(lines)
