@@ -1,5 +1,6 @@
 """`gpc study`: order and blinding as pure functions, a piloted and resumed study, and a scripted participant."""
 
+import contextlib
 import csv
 import itertools
 import json
@@ -167,7 +168,10 @@ def test_a_scripted_participant_completes_a_two_condition_study(xvfb, tmp_path):
 
     def press_keys():  # the participant corrects now and then
         while not stop.is_set():
-            xdotool(xvfb, "key", "Left")
+            # A press the X server refuses (rarely, under load) is followed by the next 50 ms later; the
+            # corrections the runs received are what is checked below.
+            with contextlib.suppress(subprocess.CalledProcessError):
+                xdotool(xvfb, "key", "Left")
             time.sleep(0.05)
 
     presser = threading.Thread(target=press_keys, daemon=True)
