@@ -75,26 +75,25 @@ def ranged(kind: type, low: float, high: float, what: str) -> Any:
     return parse
 
 
-def positive(text: str) -> int:
-    """An argument that is a whole number ≥ 1."""
+def _whole(text: str, low: int) -> int:
+    """A whole number ≥ ``low``, else the argparse message that says so."""
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number ≥ 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number ≥ 1, got {value}")
+        raise argparse.ArgumentTypeError(f"expected a whole number ≥ {low}, got {text!r}") from None
+    if value < low:
+        raise argparse.ArgumentTypeError(f"expected a whole number ≥ {low}, got {value}")
     return value
+
+
+def positive(text: str) -> int:
+    """An argument that is a whole number ≥ 1."""
+    return _whole(text, 1)
 
 
 def count(text: str) -> int:
     """An argument that is a whole number ≥ 0."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number ≥ 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a whole number ≥ 0, got {value}")
-    return value
+    return _whole(text, 0)
 
 
 def setting_pair(text: str) -> tuple[str, str]:
