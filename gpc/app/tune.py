@@ -272,12 +272,17 @@ class Task:
 
 def search_space(task: Task) -> tuple[list[Dimension], dict[str, float]]:
     """The searched dimensions and the starting point's value in each (clipped into its range)."""
+    space = _space(task)
+    return [dim for dim, _ in space], {dim.name: dim.clip(raw) for dim, raw in space}
+
+
+def _space(task: Task) -> list[tuple[Dimension, float]]:
+    """Each searched dimension with the starting point's value in it, as the start has it (maybe outside)."""
     import dataclasses
 
     config = task.start_config
     fields = {f.name: f for f in dataclasses.fields(config)}
-    dims: list[Dimension] = []
-    start: dict[str, float] = {}
+    space: list[tuple[Dimension, float]] = []
     for name in TUNED.get(task.learner, ()):
         if name not in fields:
             continue
@@ -287,20 +292,15 @@ def search_space(task: Task) -> tuple[list[Dimension], dict[str, float]]:
             value = (1.0,) * task.obs_dim
         if isinstance(value, tuple):
             item = getattr(constraint, "item", constraint)
-            for i, v in enumerate(value):
-                dim = _dimension(task.learner, f"{name}[{i}]", item, float(v))
-                dims.append(dim)
-                start[dim.name] = dim.clip(float(v))
+            space += [(_dimension(task.learner, f"{name}[{i}]", item, float(v)), float(v))
+                      for i, v in enumerate(value)]
         elif isinstance(value, int | float) and not isinstance(value, bool):
             item = getattr(constraint, "item", constraint)
-            dim = _dimension(task.learner, name, item, float(value))
-            dims.append(dim)
-            start[name] = dim.clip(float(value))
+            space.append((_dimension(task.learner, name, item, float(value)), float(value)))
     if NOISE_RATIO in TUNED.get(task.learner, ()) and "policy_noise" in fields:
-        dim = _dimension(task.learner, NOISE_RATIO, None, 0.0)
-        dims.append(dim)
-        start[NOISE_RATIO] = dim.clip(config.policy_noise / math.sqrt(config.policy_variance))
-    return dims, start
+        space.append((_dimension(task.learner, NOISE_RATIO, None, 0.0),
+                      config.policy_noise / math.sqrt(config.policy_variance)))
+    return space
 
 
 # ------------------------------------------------------------------------------------------ one trial
@@ -636,22 +636,9 @@ def _origin(task: Task) -> str:
     return f"a preset file ({task.base} with {plural(len(task.start), 'setting')} changed)"
 
 
-def _clipped_start(task: Task, start: dict[str, float]) -> list[str]:
+def _clipped_start(task: Task) -> list[str]:
     """The starting point's values that lie outside their searched range ("threshold 3 → 0.95")."""
-    config = task.start_config
-    out = []
-    for name, value in start.items():
-        if name == NOISE_RATIO:
-            raw = config.policy_noise / math.sqrt(config.policy_variance)
-        elif "[" in name:
-            base, index = name[:-1].split("[")
-            vector = getattr(config, base)
-            raw = 1.0 if vector is None else float(vector[int(index)])
-        else:
-            raw = float(getattr(config, name))
-        if not math.isclose(raw, value, rel_tol=1e-9, abs_tol=1e-12):
-            out.append(f"{name} {raw:.4g} → {value:.4g}")
-    return out
+    return [f"{dim.name} {raw:.4g} → {dim.clip(raw):.4g}" for dim, raw in _space(task) if dim.clip(raw) != raw]
 
 
 def _tied_noise(records: list[dict], start: dict[str, float]) -> list[dict]:
@@ -870,7 +857,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise CLIError(f"cannot write to {out}: {exc.strerror or exc}") from None
     dims, start = search_space(task)
-    clipped = _clipped_start(task, start)
+    clipped = _clipped_start(task)
     if clipped:
         print(f"gpc tune: the starting point lies outside the searched range in {', '.join(clipped)}: the first "
               "trial starts at the nearest value inside it", file=sys.stderr)
