@@ -8,6 +8,7 @@ bit, with or without them.
 from __future__ import annotations
 
 import gc
+import itertools
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -43,15 +44,18 @@ def episode_seed(seed: int, episode: int, role: int = 0) -> int:
 class SessionInfo:
     """What observers learn at the start of a session.
 
+    ``episodes``: at most this many episodes; None runs until the step budget ``total_steps`` is spent.
     ``evaluation``: the episodes are reset as ``evaluate`` resets them (a policy watched without feedback).
+    ``total_steps``: the session's budget in steps over all episodes (None: no budget).
     """
 
     env: gym.Env
     learner: Learner
     teacher: Teacher
-    episodes: int
+    episodes: int | None
     seed: int
     evaluation: bool = False
+    total_steps: int | None = None
 
 
 @dataclass(frozen=True)
@@ -114,6 +118,8 @@ class EpisodeRecord:
         interrupted: True when the session was stopped during this episode.
         late_steps: with real-time pacing, steps that fell more than a frame behind (the loop then drops the
             lag instead of drifting).
+        cut_by_budget: True when the session's step budget ended this episode before the env did (its return
+            covers only part of an episode).
     """
 
     episode: int
@@ -126,6 +132,7 @@ class EpisodeRecord:
     wall_time: float
     interrupted: bool = False
     late_steps: int = 0
+    cut_by_budget: bool = False
 
     @property
     def feedback_rate(self) -> float:
@@ -140,6 +147,8 @@ class History:
     episodes: list[EpisodeRecord] = field(default_factory=list)
     corrections: list[CorrectionRecord] = field(default_factory=list)
     interrupted: bool = False
+    budget_spent: bool = False
+    """True when the step budget (``teach(total_steps=...)``) ended the session."""
     step_intervals: list[float] = field(default_factory=list)
     """With real-time pacing: the wall seconds between consecutive steps' starts (how regular the pace was)."""
 
@@ -172,13 +181,14 @@ def teach(
     env: gym.Env,
     learner: Learner,
     teacher: Teacher,
-    episodes: int,
+    episodes: int | None,
     seed: int = 0,
     observers: Sequence[Observer] = (),
     stop: Callable[[], bool] | None = None,
     max_steps: int | None = None,
     fps: float | None = None,
     evaluation: bool = False,
+    total_steps: int | None = None,
 ) -> History:
     """Run a teaching session.
 
@@ -187,7 +197,7 @@ def teach(
         learner: the learner (GPC, GPC-NS or COACH).
         teacher: the teacher (``gpc.Teacher``): it advises on every step and steers the session through its
             ``control`` (pause, end the episode, end the session), as the keyboard's Space, Backspace and Escape do.
-        episodes: how many episodes (≥ 0).
+        episodes: how many episodes (≥ 0); None: as many as the step budget ``total_steps`` allows.
         seed: seeds every episode's reset and the teacher's generator.
         observers: receive the session's events.
         stop: polled after every step; when it returns True the session ends after that step.
@@ -195,6 +205,10 @@ def teach(
         fps: pace the loop in real time at this many steps per second (for a person); None runs flat out.
         evaluation: reset each episode as ``evaluate(env, learner, episodes, seed)`` does, for watching an
             evaluation through the loop (with a teacher that gives no feedback, the returns are ``evaluate``'s).
+        total_steps: a budget in steps over the whole session (≥ 1): the episode under way when it is spent ends
+            there (``EpisodeRecord.cut_by_budget``) and so does the session (``History.budget_spent``). A person's
+            time is the unit a teaching method is judged by, and episodes are a poor measure of it: an untaught
+            Lunar Lander crashes within seconds, a taught one flies for twenty.
 
     Objects that exist when the session starts are kept out of garbage collection until it ends
     (``gc.freeze`` and ``gc.unfreeze``), so that collections during the session only walk its own objects.
@@ -202,10 +216,16 @@ def teach(
     Returns:
         The ``History`` of the session; ``history.interrupted`` tells whether ``stop`` ended it.
     """
-    if episodes < 0:
+    if episodes is None and total_steps is None:
+        raise ValueError("teach needs a number of episodes, a step budget (total_steps) or both")
+    if episodes is not None and episodes < 0:
         raise ValueError(f"the number of episodes must be zero or more, got {episodes}")
+    if total_steps is not None and (isinstance(total_steps, bool) or int(total_steps) != total_steps
+                                    or total_steps < 1):
+        raise ValueError(f"the step budget must be a whole number of at least 1, got {total_steps!r}")
     history = History()
-    info = SessionInfo(env=env, learner=learner, teacher=teacher, episodes=episodes, seed=seed, evaluation=evaluation)
+    info = SessionInfo(env=env, learner=learner, teacher=teacher, episodes=episodes, seed=seed, evaluation=evaluation,
+                       total_steps=total_steps)
     role = RESET_ROLES[evaluation]
     _emit(observers, "on_session_start", info)
     global_step = 0
@@ -222,7 +242,9 @@ def teach(
     # for the session (gc.freeze).
     gc.freeze()
     try:
-        for episode in range(episodes):
+        for episode in itertools.count() if episodes is None else range(episodes):
+            if total_steps is not None and global_step >= total_steps:
+                break
             state, _ = env.reset(seed=episode_seed(seed, episode, role))
             teacher.reset(episode_seed(seed, episode, 1))
             control.end_episode = False
@@ -232,7 +254,7 @@ def teach(
             ret, t, feedback_steps = 0.0, 0, 0
             corrections = np.zeros(learner.action_low.size, dtype=int)
             rates: list[float] = []
-            done = stopped = False
+            done = stopped = cut = False
             late = 0
             deadline = time.perf_counter()
             while not done:
@@ -261,7 +283,8 @@ def teach(
                 ret += float(reward)
                 t += 1
                 stopped = should_stop()
-                done = (terminated or truncated or stopped or control.end_episode
+                cut = total_steps is not None and global_step + 1 >= total_steps and not (terminated or truncated)
+                done = (terminated or truncated or stopped or cut or control.end_episode
                         or (max_steps is not None and t >= max_steps))
                 _emit(observers, "on_step", StepEvent(episode, global_step, t - 1, np.asarray(state), action, h,
                                                       update, float(reward), np.asarray(next_state), done, sources))
@@ -283,12 +306,14 @@ def teach(
                 episode=episode, ret=ret, steps=t, corrections=corrections, feedback_steps=feedback_steps,
                 dictionary_size=learner.dictionary_size(), mean_rate=float(np.mean(rates)) if rates else float("nan"),
                 wall_time=time.perf_counter() - started, interrupted=stopped, late_steps=late,
+                cut_by_budget=cut and not stopped,
             )
             history.episodes.append(record)
             _emit(observers, "on_episode_end", record)
             if stopped:
                 history.interrupted = True
                 break
+        history.budget_spent = total_steps is not None and global_step >= total_steps
     finally:
         try:
             _emit(observers, "on_session_end", history)

@@ -143,3 +143,31 @@ def test_every_benchmark_env_has_a_preset_and_a_reference(name):
     assert env.action_space.contains(action.astype(np.float32))
     view = spec.to_view(obs[None])
     np.testing.assert_allclose(spec.from_view(view)[0], obs, atol=1e-6)
+
+
+def test_a_step_budget_ends_the_episode_under_way_and_the_session():
+    env = make_env("pendulum")
+    learner = gpc.make_learner("gpc", env)
+    teacher = OracleTeacher.for_env("pendulum", env, feedback_rate=0.2, seed=0)
+    history = gpc.teach(env, learner, teacher, None, seed=0, total_steps=450)  # Pendulum: 200 steps an episode
+    assert [e.steps for e in history.episodes] == [200, 200, 50]
+    assert [e.cut_by_budget for e in history.episodes] == [False, False, True]
+    assert history.budget_spent and not history.interrupted
+    # The same budget with episodes to spare, and a budget the episodes run out before.
+    again = gpc.teach(env, gpc.make_learner("gpc", env), OracleTeacher.for_env("pendulum", env, feedback_rate=0.2,
+                      seed=0), 10, seed=0, total_steps=450)
+    np.testing.assert_array_equal(again.returns, history.returns)
+    short = gpc.teach(env, gpc.make_learner("gpc", env), teacher, 1, seed=0, total_steps=450)
+    assert [e.steps for e in short.episodes] == [200] and not short.budget_spent
+    exact = gpc.teach(env, gpc.make_learner("gpc", env), teacher, None, seed=0, total_steps=400)
+    assert [e.cut_by_budget for e in exact.episodes] == [False, False] and exact.budget_spent
+
+
+@pytest.mark.parametrize("budget", [0, -3, 2.5, True])
+def test_a_step_budget_is_a_whole_number_of_at_least_one(budget):
+    env = make_env("pendulum")
+    teacher = OracleTeacher.for_env("pendulum", env, feedback_rate=0.2, seed=0)
+    with pytest.raises(ValueError, match="step budget"):
+        gpc.teach(env, gpc.make_learner("gpc", env), teacher, 1, total_steps=budget)
+    with pytest.raises(ValueError, match="episodes, a step budget"):
+        gpc.teach(env, gpc.make_learner("gpc", env), teacher, None)

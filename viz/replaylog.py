@@ -69,7 +69,8 @@ class ReplayLog(Observer):
             "config": dataclasses.asdict(learner.config), "env": self.spec.name, "gym_id": self.spec.gym_id,
             "env_id": getattr(learner, "env_id", ""), "observation_dim": int(learner.observation_dim),
             "action_low": learner.action_low.tolist(), "action_high": learner.action_high.tolist(),
-            "seed": int(info.seed), "episodes": int(info.episodes), "initial_corrections": int(learner.corrections),
+            "seed": int(info.seed), "episodes": None if info.episodes is None else int(info.episodes),
+            "total_steps": info.total_steps, "initial_corrections": int(learner.corrections),
             "evaluation": bool(info.evaluation), "session": self.session,
         }
         blob = np.zeros(0, dtype=np.uint8)

@@ -166,7 +166,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
                 raise CLIError(f"could not save the policy to {args.policy_out}: {exc.strerror or exc}") from exc
     finally:
         env.close()
-    planned = int(header.get("episodes", 0))
+    planned = int(header.get("episodes") or 0)
     cut = result["episodes"] < planned
     result.update({"recording": str(args.recording), "repaired": repaired, "policy": str(path),
                    "learner": learner.name, "session_learner": session_kind, "same_learner": same,
