@@ -93,8 +93,13 @@ class EpisodeStart:
         """A new run begins: count its episodes from 1 again."""
         self.label, self.episodes, self._episode = label, int(episodes), 0
 
-    def begin(self, control: SessionControl) -> None:
-        """Called from a teacher's ``reset``: hold the episode or count down, as the mode says."""
+    def begin(self, control: SessionControl, resume: str = "Space") -> None:
+        """Called from a teacher's ``reset``: hold the episode or count down, as the mode says.
+
+        Args:
+            control: the teacher's session control.
+            resume: what the person presses to go on (a gamepad's "Start").
+        """
         self._episode += 1
         mode = self.first if self._episode == 1 else self.mode
         if mode == "now":
@@ -104,7 +109,7 @@ class EpisodeStart:
         stream = self.stream or sys.stderr
         if mode == "paused":
             control.paused = True
-            stream.write(f"\n{what}: press Space when ready\n")
+            stream.write(f"\n{what}: press {resume} when ready\n")
             stream.flush()
             return
         stream.write(f"\n{what} starts in")
