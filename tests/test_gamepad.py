@@ -2,7 +2,9 @@
 
 import io
 import json
+import re
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -117,6 +119,16 @@ def test_pad_map_files(tmp_path):
         load_padmap(broken, 1)
     with pytest.raises(ValueError, match="no such pad-map file"):
         load_padmap(tmp_path / "missing.toml", 1)
+
+
+def test_the_readmes_pad_map_is_valid(tmp_path):
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme.split("### Teaching with a gamepad", 1)[1].split("\n### ", 1)[0]
+    example = tmp_path / "my-pad.toml"
+    example.write_text(re.search(r"```toml\n(.*?)```", section, re.S).group(1))
+    padmap = load_padmap(example, 2)
+    assert padmap.bindings["right_trigger"] == (1, 1) and padmap.dead_zone == 0.35
+    assert padmap.session == {"end_session": "y", "pause": "start", "end_episode": "back"}
 
 
 def test_the_map_reads_as_words():
