@@ -136,7 +136,7 @@ def main() -> None:
     draw.text((20, PANEL_H + 30), "blue: corrects   ·   gold: steers the session   ·   names as SDL gives them "
               "(Xbox layout: A is the bottom face button on every pad)", fill=(150, 150, 150), font=small)
     out = Path(__file__).with_name("gamepad.png")
-    image.save(out, optimize=True)
+    image.quantize(colors=128).save(out, optimize=True)  # a few flat colours and their anti-aliasing
     print(out)
 
 
