@@ -836,8 +836,12 @@ def _start_sdl() -> None:
     """
     os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
     os.environ.setdefault("SDL_JOYSTICK_ALLOW_BACKGROUND_EVENTS", "1")
-    import pygame
-    from pygame._sdl2 import controller
+    try:
+        import pygame
+        from pygame._sdl2 import controller
+    except ImportError as exc:
+        raise GamepadUnavailable(f"the gamepad teacher reads pads through pygame-ce's SDL, which cannot be imported "
+                                 f"({exc}): pip install pygame-ce") from exc
 
     _guard_pygame_quit(pygame)
     try:

@@ -2,6 +2,7 @@
 
 import io
 import json
+import os
 import re
 import threading
 from pathlib import Path
@@ -9,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers import wait_for
-from virtual_pad import VirtualPad, headless_environment, load_sdl
+from virtual_pad import HEADLESS, VirtualPad, load_sdl
 
 import gpc
 from gpc.protocols import Action
@@ -155,17 +156,20 @@ def test_the_names_are_sdls_numbers():
 # ------------------------------------------------------------------------------------ SDL's virtual pads
 @pytest.fixture(scope="module")
 def sdl():
-    headless_environment()
-    pygame = pytest.importorskip("pygame")
-    from pygame._sdl2 import controller
+    with pytest.MonkeyPatch.context() as env:  # the environment is restored when the module is done
+        for name, value in HEADLESS.items():
+            if name not in os.environ:
+                env.setenv(name, value)
+        pygame = pytest.importorskip("pygame")
+        from pygame._sdl2 import controller
 
-    pygame.display.init()
-    pygame.joystick.init()
-    controller.init()
-    lib, why = load_sdl()
-    if lib is None:
-        pytest.skip(why)
-    return lib
+        pygame.display.init()
+        pygame.joystick.init()
+        controller.init()
+        lib, why = load_sdl()
+        if lib is None:
+            pytest.skip(why)
+        yield lib
 
 
 @pytest.fixture

@@ -219,11 +219,14 @@ class VirtualPad:
             raise RuntimeError(f"SDL refused a virtual input: {self.sdl.SDL_GetError().decode()}")
 
 
+HEADLESS = {"SDL_VIDEODRIVER": "dummy", "SDL_AUDIODRIVER": "dummy", "PYGAME_HIDE_SUPPORT_PROMPT": "1"}
+"""No window and no audio, what a CI machine has (where not set otherwise)."""
+
+
 def headless_environment() -> None:
-    """No window and no audio: what a CI machine has."""
-    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
-    os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
-    os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+    """Set ``HEADLESS`` where the environment does not say otherwise."""
+    for name, value in HEADLESS.items():
+        os.environ.setdefault(name, value)
 
 
 if __name__ == "__main__":  # a quick look: where pygame's SDL is
