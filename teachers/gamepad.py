@@ -1,7 +1,8 @@
 """A person with a gamepad as the teacher: SDL's game-controller API through pygame-ce, with no window.
 
 pygame-ce (which ``gymnasium[box2d]`` installs) bundles SDL, and SDL reads pads from ``/dev/input`` without a
-display, so the gamepad teaches over SSH, on Wayland and on a console. SDL knows most pads as *game
+display, so a pad plugged into the machine that runs the session teaches on Wayland, on a console and in an SSH
+session to that machine. SDL knows most pads as *game
 controllers*: whatever their make, their controls carry the Xbox layout's names (d-pad, left stick, A/B/X/Y,
 Start, Back, Guide) through SDL's database of mappings. A pad SDL has no mapping for is read as a raw
 joystick, with numbered buttons, hats and axes.
@@ -15,7 +16,8 @@ a held key does, and a tap shorter than one step still counts once.
 A thread pumps SDL's events (pygame's event queue needs SDL's video subsystem; its dummy driver opens no
 window). A pad that is unplugged pauses the session, with one line to the person, and the session resumes
 when a pad is back. If SDL is shut down under the teacher (a pygame environment's ``close()`` calls
-``pygame.quit()``), the teacher starts SDL again and reopens the same pad without a word.
+``pygame.quit()``), the teacher starts SDL again and reopens the same pad without a word; ``pygame.quit()`` is
+wrapped so that it waits for the thread and closes the pads first (see ``_guard_pygame_quit`` for why).
 """
 
 from __future__ import annotations
