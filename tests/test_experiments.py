@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from gpc.app import studies as ex
-from viz.curves import walking_mean
+from gpc.stats import walking_mean
 
 
 def reproduce(*args, cwd):
@@ -193,3 +193,10 @@ def test_reproduce_teachers_end_to_end_judges_its_hypotheses(tmp_path):
     assert bad.returncode == 2 and "--teacher-models takes" in bad.stderr and "tired" in bad.stderr
     wrong = reproduce("robustness", "--teacher-models", "oracle", "--out", str(tmp_path / "y"), cwd=tmp_path)
     assert wrong.returncode == 2 and "option of the teachers study" in wrong.stderr
+
+
+def test_the_sample_sd_is_undefined_below_two_values():
+    from gpc.stats import sample_sd
+
+    assert sample_sd([1.0, 3.0]) == pytest.approx(np.std([1.0, 3.0], ddof=1))
+    assert np.isnan(sample_sd([2.0])) and np.isnan(sample_sd([]))

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gpc.stats import walking_mean
+
 __all__ = ["write_curves"]
 
 # (key, title, what the x axis counts)
@@ -24,25 +26,6 @@ _QUANTITIES = (("return", "return", "episode"), ("normalised_learning_rate", "le
 # Tableau's ten colours: distinct, and kind to the colour-blind in their first six.
 _COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
            (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
-
-
-def walking_mean(values: np.ndarray, window: int = 3) -> np.ndarray:
-    """The trailing walking mean over the last axis, NaN-aware.
-
-    The paper plots its results so (Sec. V: "a walking mean of 3 samples"); the first ``window − 1`` points
-    average what there is.
-    """
-    values = np.asarray(values, dtype=np.float64)
-    if window <= 1 or values.shape[-1] == 0:
-        return values
-    out = np.empty_like(values)
-    for t in range(values.shape[-1]):
-        chunk = values[..., max(0, t - window + 1):t + 1]
-        finite = np.isfinite(chunk)
-        count = finite.sum(axis=-1)
-        total = np.where(finite, chunk, 0.0).sum(axis=-1)
-        out[..., t] = np.where(count > 0, total / np.maximum(count, 1), np.nan)
-    return out
 
 
 def _slug(text: str) -> str:
@@ -66,7 +49,7 @@ def write_curves(path: Path, cells: list, quantities: tuple[str, ...] | None = N
         bands: draw the ±1 sd (ddof = 1) band.
         smooth: the walking mean's window applied per seed before the mean (1: off; the paper plots 3).
     """
-    import rerun as rr  # here: importing this module for walking_mean must not load Rerun
+    import rerun as rr  # here: importing this module must not load Rerun
     import rerun.blueprint as rrb
 
     rec = rr.RecordingStream("gpc-reproduce")

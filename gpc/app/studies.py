@@ -40,8 +40,8 @@ from gpc.envs import make_env
 from gpc.loop import EpisodeRecord, History, Observer, SessionInfo, StepEvent, evaluate, teach
 from gpc.protocols import Action, Feedback, Learner, Teacher
 from gpc.registry import make_learner
+from gpc.stats import walking_mean
 from teachers import FeedbackSchedule, OracleTeacher
-from viz.curves import walking_mean
 
 __all__ = ["ALL_STUDIES", "REQUIRED", "STUDIES", "TEACHER_CASES", "Run", "SessionResult", "SweepError",
            "load_result", "load_results", "oracle_session",

@@ -835,7 +835,7 @@ class _Cell:
 
 
 def _final(row: dict) -> float:
-    from viz.curves import walking_mean
+    from gpc.stats import walking_mean
 
     returns = np.asarray(row["returns"], dtype=np.float64)
     return float(walking_mean(returns, 3)[-1]) if returns.size else math.nan
@@ -872,7 +872,7 @@ def report(out: Path, dest: Path | None = None) -> dict[str, Path]:
     episode), corrections and time taught; and per environment, each pair of learners compared with
     ``paired_test`` over the participants who taught both.
     """
-    from viz.curves import walking_mean
+    from gpc.stats import walking_mean
 
     rows = load_rows(out)
     if not rows:
