@@ -6,6 +6,8 @@
 
 Each ``EnvSpec`` also names the 2-D slice of the state space that the dashboard draws (in "view"
 coordinates: the pendulum is drawn over angle × angular velocity, not over its cos/sin observation).
+``TASKS`` holds, beside them, every per-task constant of the experiments (episodes, a person's pace, the
+"solved" return, the margin of "similar", the teachers study's γ), so that every command reads one table.
 """
 
 from __future__ import annotations
@@ -21,10 +23,13 @@ import numpy as np
 __all__ = [
     "CARTPOLE_ID",
     "ENVS",
+    "TASKS",
     "EnvSpec",
+    "TaskConstants",
     "UnknownEnvironment",
     "UnsupportedEnvironment",
     "make_env",
+    "person_pace",
     "resolve",
 ]
 
@@ -128,6 +133,54 @@ ENVS: dict[str, EnvSpec] = {
         description="land between the flags (LunarLander-v3, continuous: main and lateral engines)",
     ),
 }
+
+
+@dataclass(frozen=True)
+class TaskConstants:
+    """The experiment constants of one benchmark task: every command that needs one reads it here.
+
+    Attributes:
+        episodes: episodes per run of the paper's studies (``gpc reproduce``, Sec. IV-A).
+        tune_episodes: episodes per session of a ``gpc tune`` search by default: the learning benchmark's
+            cells (``benchmarks/learning.py``), which the searches served (Cart-Pole's 10 episodes there, 20 in
+            the paper's studies).
+        person_pace: steps per second when a person teaches (``gpc teach``, ``gpc study``): an untaught
+            episode lasts about five seconds, ten or more reaction times (docs/study.md measures why).
+        frame_rate: the env's own frame rate (its ``render_fps``): the clock at which a delay in seconds becomes
+            steps in the simulated studies, which run unpaced.
+        solved: the training return an episode must reach to count as solved (Gymnasium's thresholds;
+            Pendulum has none, −300 is where the pendulum stays up).
+        margin: the equivalence margin of "similar" returns: about a tenth of the span between a random
+            policy's return and a good one's.
+        teacher_gamma: the teachers study's feedback rate γ (Cart-Pole learns from few corrections).
+        episode_cost: the relative cost of an episode, to start a sweep's longest runs first.
+    """
+
+    episodes: int
+    tune_episodes: int
+    person_pace: float
+    frame_rate: float
+    solved: float
+    margin: float
+    teacher_gamma: float
+    episode_cost: float = 1.0
+
+
+TASKS: dict[str, TaskConstants] = {
+    "pendulum": TaskConstants(episodes=30, tune_episodes=30, person_pace=20.0, frame_rate=30.0, solved=-300.0,
+                              margin=100.0, teacher_gamma=0.2, episode_cost=2.0),
+    "cartpole": TaskConstants(episodes=20, tune_episodes=10, person_pace=12.0, frame_rate=50.0, solved=195.0,
+                              margin=20.0, teacher_gamma=0.05),
+    "lunarlander": TaskConstants(episodes=50, tune_episodes=50, person_pace=15.0, frame_rate=50.0, solved=200.0,
+                                 margin=40.0, teacher_gamma=0.2, episode_cost=10.0),
+}
+
+
+def person_pace(name: str, frame_rate: float | None = None) -> float:
+    """Steps per second for a person teaching ``name``: the task's pace, else the env's frame rate (or 30)."""
+    if name in TASKS:
+        return TASKS[name].person_pace
+    return float(frame_rate or 30.0)
 
 
 def resolve(name: str) -> EnvSpec:

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from gpc.app import studies as ex
+from gpc.envs import TASKS
 from gpc.stats import walking_mean
 
 
@@ -159,13 +160,13 @@ def test_the_teachers_study_plans_every_model_with_credit_where_there_is_a_delay
         assert len(cells) == 3 * len(names) + 6
     for env in ex.ENVS:  # a delay in seconds becomes steps at the task's own frame rate
         made = gpc.make_env(env)
-        assert ex.TEACHER_FPS[env] == made.metadata["render_fps"]
+        assert TASKS[env].frame_rate == made.metadata["render_fps"]
         made.close()
         credit = next(r for r in runs if r.env == env and r.case == "delay+credit" and r.learner == "gpc")
-        assert dict(credit.overrides) == {"credit_delay": round(0.3 * ex.TEACHER_FPS[env])}
+        assert dict(credit.overrides) == {"credit_delay": round(0.3 * TASKS[env].frame_rate)}
         coach = next(r for r in runs if r.env == env and r.case == "delay+credit" and r.learner == "coach")
-        assert dict(coach.overrides) == {"credit_delay": round(0.3 * ex.TEACHER_FPS[env]), "credit_assignment": 1}
-        assert credit.teacher_model == "delay=0.3" and credit.feedback_rate == ex.TEACHER_GAMMA[env]
+        assert dict(coach.overrides) == {"credit_delay": round(0.3 * TASKS[env].frame_rate), "credit_assignment": 1}
+        assert credit.teacher_model == "delay=0.3" and credit.feedback_rate == TASKS[env].teacher_gamma
     assert ex.teacher_delay("human") == 0.4 and ex.teacher_delay("lapse=0.3") == 0.0
     # runs of the other studies keep the names they had before the teacher_model field existed
     old = ex.plan("robustness", seeds=1)[0]

@@ -33,16 +33,14 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-__all__ = ["ALPHA", "CLAIMS", "MIN_SEEDS", "TEACHER_CLAIMS", "TEACHER_GAMMA", "Claim", "Comparison", "Verdict",
+from gpc.envs import TASKS
+
+__all__ = ["ALPHA", "CLAIMS", "MIN_SEEDS", "TEACHER_CLAIMS", "Claim", "Comparison", "Verdict",
            "judge", "judge_all"]
 
 ALPHA = 0.05
 MIN_SEEDS = 3
 BOOTSTRAP = 2000
-# "Solved" returns (Gymnasium's thresholds; Pendulum has none, -300 is where the pendulum stays up).
-SOLVED = {"pendulum": -300.0, "cartpole": 195.0, "lunarlander": 200.0}
-# Margins for "similar": about a tenth of the span between a random policy's and a good policy's return.
-MARGINS = {"pendulum": 100.0, "cartpole": 20.0, "lunarlander": 40.0}
 
 CellKey = tuple[str, str, str, str, float, float]  # (study, env, learner, case, error rate, feedback rate)
 Results = Mapping[CellKey, Sequence[dict]]
@@ -58,14 +56,11 @@ def rate_cell(learner: str, error: float) -> CellKey:
     return ("learning-rate", "pendulum", learner, "", error, 0.05)
 
 
-# The teachers study's feedback rate per task (the prototype's: Cart-Pole learns from few corrections).
-TEACHER_GAMMA = {"pendulum": 0.2, "cartpole": 0.05, "lunarlander": 0.2}
-TASKS = ("pendulum", "cartpole", "lunarlander")
 
 
 def taught(env: str, learner: str, model: str) -> CellKey:
     """The teachers study's cell: ``learner`` on ``env`` under teacher model ``model`` (a case name)."""
-    return ("teachers", env, learner, model, 0.0, TEACHER_GAMMA[env])
+    return ("teachers", env, learner, model, 0.0, TASKS[env].teacher_gamma)
 
 
 def case(name: str) -> CellKey:
@@ -98,7 +93,7 @@ def episodes_to_solved(runs: Sequence[dict]) -> np.ndarray:
     out = []
     for r in runs:
         returns = np.array([e["return"] for e in r["episodes"]])
-        hit = np.flatnonzero(returns >= SOLVED[r["run"]["env"]])
+        hit = np.flatnonzero(returns >= TASKS[r["run"]["env"]].solved)
         out.append(hit[0] + 1 if hit.size else returns.size + 1)
     return np.array(out, dtype=np.float64)
 
@@ -216,12 +211,12 @@ CLAIMS: tuple[Claim, ...] = (
                            label="training return, first third of the episodes") for g in ("gpc", "gpc-ns"))),
     Claim("pendulum-final-similar", "The final performance is similar.", "V-A, Fig. 3", "similarity",
           (Comparison("similarity", robust("pendulum", "gpc", 0.0), robust("pendulum", "coach", 0.0), final_return,
-                      margin=MARGINS["pendulum"], label="final return"),)),
+                      margin=TASKS["pendulum"].margin, label="final return"),)),
     Claim("pendulum-gpc-ns-same",
           "GPC and GPC-NS show nearly the same performance [...] The GPC variants show similar convergence and "
           "robustness properties.", "V-A, Fig. 3", "similarity",
           _every_error("pendulum", "gpc", "gpc-ns", final_return, "similarity", "final return",
-                       margin=MARGINS["pendulum"])),
+                       margin=TASKS["pendulum"].margin)),
     Claim("lr-decays",
           "For GPC we see a more aggressive learning rate for the initial learning phase, which diminishes upon "
           "convergence. [...] the learning rates of the GPC implementations diminish over time",
@@ -261,12 +256,12 @@ CLAIMS: tuple[Claim, ...] = (
           + _every_error("lunarlander", "gpc-ns", "coach", final_return, label="final return")),
     Claim("lunar-coach-fails", "COACH was unable to achieve any performance", "V-A, Fig. 6", "threshold",
           tuple(Comparison("threshold", robust("lunarlander", "coach", e), None, final_return,
-                           margin=SOLVED["lunarlander"], below=True, label="final return below the solved 200")
+                           margin=TASKS["lunarlander"].solved, below=True, label="final return below the solved 200")
                 for e in (0.0, 0.1, 0.2))),
     Claim("lunar-gpc-good", "Both GPC implementations achieve good performance either for ideal or erroneous "
           "feedback.", "V-A, Fig. 6", "threshold",
-          tuple(Comparison("threshold", robust("lunarlander", g, e), None, final_return, margin=SOLVED["lunarlander"],
-                           label="final return above the solved 200")
+          tuple(Comparison("threshold", robust("lunarlander", g, e), None, final_return,
+                           margin=TASKS["lunarlander"].solved, label="final return above the solved 200")
                 for g in ("gpc", "gpc-ns") for e in (0.0, 0.1, 0.2))),
     Claim("ablation-i-best", "AL combined with ALR has superior performance.", "V-B, Fig. 7", "superiority",
           tuple(Comparison("superiority", case("i"), case(o), training_return, label="mean training return")
@@ -317,7 +312,7 @@ _HYPOTHESES = (
 TEACHER_CLAIMS: tuple[Claim, ...] = tuple(
     Claim(f"{name}-{env}", statement, f"teachers, {env}", kind,
           (Comparison(kind, taught(env, *a), taught(env, *b), final_return, label="final return",
-                      margin=MARGINS[env] if kind == "similarity" else 0.0),))
+                      margin=TASKS[env].margin if kind == "similarity" else 0.0),))
     for name, statement, kind, a, b in _HYPOTHESES for env in TASKS
 )
 

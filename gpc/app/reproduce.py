@@ -15,6 +15,7 @@ from typing import Any
 from gpc.app import studies as ex
 from gpc.app.backends import BACKENDS, make_backend
 from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, count, plural
+from gpc.envs import TASKS
 from gpc.presets import PresetFileError, load_preset_file
 
 __all__ = ["add_reproduce", "cmd_reproduce"]
@@ -31,7 +32,8 @@ def add_reproduce(sub: Any) -> None:
     parser.add_argument("--seeds", type=count, default=10,
                         help="training seeds per cell (default 10; the claim tests need at least 3)")
     parser.add_argument("--episodes", type=count, default=None,
-                     help="episodes per run (default: pendulum 30, cartpole 20, lunarlander 50)")
+                     help="episodes per run (default: "
+                          + ", ".join(f"{name} {task.episodes}" for name, task in TASKS.items()) + ")")
     parser.add_argument("--envs", default="pendulum,cartpole,lunarlander",
                      help="comma-separated environments for the robustness and teachers studies (default: all three)")
     parser.add_argument("--teacher-models", dest="teacher_models", default=None, metavar="NAMES",

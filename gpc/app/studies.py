@@ -36,7 +36,7 @@ import numpy as np
 
 from gpc.app import claims as claim_table
 from gpc.app.backends import Backend, LocalBackend
-from gpc.envs import make_env
+from gpc.envs import TASKS, make_env
 from gpc.loop import EpisodeRecord, History, Observer, SessionInfo, StepEvent, evaluate, teach
 from gpc.protocols import Action, Feedback, Learner, Teacher
 from gpc.registry import make_learner
@@ -52,12 +52,9 @@ __all__ = ["ALL_STUDIES", "REQUIRED", "STUDIES", "TEACHER_CASES", "Run", "Sessio
 class SweepError(RuntimeError):
     """Some runs of a sweep failed; the others finished and are stored."""
 
-ENVS = ("pendulum", "cartpole", "lunarlander")
+ENVS = tuple(TASKS)
 LEARNERS = ("gpc", "gpc-ns", "coach")
 ERRORS = (0.0, 0.1, 0.2)
-EPISODES = {"pendulum": 30, "cartpole": 20, "lunarlander": 50}
-# "Solved" for convergence: the training return an episode must reach.
-THRESHOLDS = claim_table.SOLVED
 EVAL_EPISODES = 5
 
 
@@ -130,9 +127,6 @@ TEACHER_CASES = {
     "repeat": "repeat=0.3",
     "human": "human",
 }
-TEACHER_GAMMA = claim_table.TEACHER_GAMMA
-# The tasks' frame rates (their ``render_fps``): the pacing at which a delay in seconds becomes steps.
-TEACHER_FPS = {"pendulum": 30.0, "cartpole": 50.0, "lunarlander": 50.0}
 CREDIT = "+credit"  # the case suffix of credit-assigned GPC runs
 
 
@@ -150,9 +144,9 @@ def _teacher_runs(env: str, seeds: int, episodes: int | None) -> list[Run]:
     delay in steps at the env's frame rate) under every model with a delay; ``onedim`` only where there is more
     than one action dimension.
     """
-    n = episodes or EPISODES[env]
-    gamma = TEACHER_GAMMA[env]
-    fps = TEACHER_FPS[env]
+    n = episodes or TASKS[env].episodes
+    gamma = TASKS[env].teacher_gamma
+    fps = TASKS[env].frame_rate
     runs = []
     for name, spec in TEACHER_CASES.items():
         if name == "onedim" and env != "lunarlander":
@@ -185,17 +179,17 @@ def plan(study: str, seeds: int, episodes: int | None = None, envs: Iterable[str
             for learner in LEARNERS:
                 for error in ERRORS:
                     for rate in (0.05, 0.2):
-                        runs += [Run(study, env, learner, error, rate, s, episodes or EPISODES[env])
+                        runs += [Run(study, env, learner, error, rate, s, episodes or TASKS[env].episodes)
                                  for s in range(seeds)]
     elif study == "learning-rate":
         for learner in LEARNERS:
             for error in (0.0, 0.2):
-                runs += [Run(study, "pendulum", learner, error, 0.05, s, episodes or EPISODES["pendulum"])
+                runs += [Run(study, "pendulum", learner, error, 0.05, s, episodes or TASKS["pendulum"].episodes)
                          for s in range(seeds)]
     elif study == "active-learning":
         # Table II's Cart-Pole values, as in the paper's ablation: the tuned preset solves Cart-Pole within an
         # episode or two in every case, which leaves nothing for the four cases to tell apart.
-        n = episodes or EPISODES["cartpole"]
+        n = episodes or TASKS["cartpole"].episodes
         runs += [Run(study, "cartpole", "gpc", 0.1, 0.0, s, n, case="i", active_learning=True,
                      overrides=tuple(sorted(_AL_SETTINGS.items())), preset="paper") for s in range(seeds)]
         runs += [Run(study, "cartpole", "gpc", 0.1, 0.0, s, n, case="ii", active_learning=True,
@@ -584,7 +578,7 @@ def run_sweep(
     if not todo:
         return results
     # Long runs first, so that the last minutes are not spent waiting on one Lunar Lander run.
-    todo.sort(key=lambda r: -(r.episodes * {"lunarlander": 10, "pendulum": 2}.get(r.env, 1)))
+    todo.sort(key=lambda r: -(r.episodes * (TASKS[r.env].episode_cost if r.env in TASKS else 1.0)))
     failures: list[str] = []
     outcomes = (backend or LocalBackend(jobs)).map_unordered(execute, todo)
     try:
@@ -804,7 +798,7 @@ def write_summary(path: Path, cells: list[Cell], seconds: float | None = None) -
             mean, sd = c.final()
             lr = walking_mean(np.nanmean(c.instance_rates(), axis=0)) if c.instance_rates().size else np.array([])
             fb = np.mean(c.curve("feedback_rate"))
-            solved = _ep(c.episodes_to(THRESHOLDS[c.env]))
+            solved = _ep(c.episodes_to(TASKS[c.env].solved))
             lr_text = f"{_f(lr[0], 3)} → {_f(lr[-1], 3)}" if lr.size else "–"
             lines.append(f"| {c.label} | {len(c.results)} | {mean:.1f} ± {_f(sd)} | {c.area():.1f} | {solved} | "
                          f"{c.corrections():.1f} | {fb:.3f} | {lr_text} |")

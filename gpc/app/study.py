@@ -31,7 +31,6 @@ import numpy as np
 from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, plural
 
 __all__ = [
-    "DEFAULT_PACING",
     "TLX_SCALES",
     "Condition",
     "Protocol",
@@ -47,10 +46,6 @@ __all__ = [
     "plan",
     "report",
 ]
-
-# Steps per second for a first-time teacher (docs/study.md says why): an untaught learner's episode should
-# last about five seconds, ten or more reaction times, and the pendulum runs in its own real time (dt = 0.05 s).
-DEFAULT_PACING = {"pendulum": 20.0, "cartpole": 12.0, "lunarlander": 15.0}
 
 # NASA-TLX raw scales (Hart & Staveland 1988; "raw TLX": the unweighted mean of the six), 0–100.
 TLX_SCALES = (
@@ -105,7 +100,7 @@ class Protocol:
         practice_runs: practice runs per condition, before its recorded ones (the paper: 2).
         recorded_runs: recorded runs per condition (the paper: 2).
         episodes: episodes per run.
-        pacing: steps per second per environment when a person teaches (``DEFAULT_PACING`` elsewhere).
+        pacing: steps per second per environment when a person teaches (elsewhere ``gpc.envs.person_pace``).
         max_steps: an optional cap on each episode's length.
         active_learning: the learner asks for feedback: the terminal shows a cue when its query probability
             is at least ``cue_threshold``, and a simulated participant corrects with that probability.
@@ -151,9 +146,11 @@ class Protocol:
         """The condition of ``env`` × ``learner``."""
         return next(c for c in self.conditions if c.env == env and c.learner == learner)
 
-    def pace(self, env: str) -> float:
-        """Steps per second for a person on ``env``."""
-        return float(self.pacing.get(env, DEFAULT_PACING.get(env, 15.0)))
+    def pace(self, env: str, frame_rate: float | None = None) -> float:
+        """Steps per second for a person on ``env``: ``[pacing]``, else the task's (``gpc.envs.person_pace``)."""
+        from gpc.envs import person_pace
+
+        return float(self.pacing[env]) if env in self.pacing else person_pace(env, frame_rate)
 
 
 _STUDY_KEYS = {"name", "seed", "practice_runs", "recorded_runs", "episodes", "max_steps", "active_learning",
@@ -498,7 +495,8 @@ def _run_one(protocol: Protocol, run: StudyRun, total: int, participant: str, fo
 
     spec = resolve(run.env)
     env = make_env(spec)
-    fps = protocol.pace(run.env) if person is not None else None
+    frame_rate = env.metadata.get("render_fps")
+    fps = protocol.pace(run.env, frame_rate) if person is not None else None
     ns = _namespace(protocol, run, "keyboard" if person is not None else "oracle", args.keys, fps)
     try:
         learner = _learner(protocol, run, env, ns)
@@ -545,7 +543,7 @@ def _run_one(protocol: Protocol, run: StudyRun, total: int, participant: str, fo
     finally:
         env.close()
     # Time taught is what the run takes a person: steps at the protocol's pace, also for an unpaced pilot.
-    pace = fps or protocol.pace(run.env)
+    pace = fps or protocol.pace(run.env, frame_rate)
     episodes = [{
         "episode": e.episode, "return": e.ret, "steps": e.steps, "corrections": int(e.corrections.sum()),
         "person_corrections": sum(src == "person" for c in history.corrections if c.episode == e.episode
@@ -745,7 +743,8 @@ def _person(args: Any, protocol: Protocol, first: StudyRun) -> Any:
     env = make_env(spec)
     try:
         start = EpisodeStart(protocol.start, countdown=protocol.countdown, first="paused")
-        ns = _namespace(protocol, first, args.teacher, args.keys, protocol.pace(first.env))
+        ns = _namespace(protocol, first, args.teacher, args.keys,
+                        protocol.pace(first.env, env.metadata.get("render_fps")))
         person = teacher_for(ns, env, spec, start=start)
     finally:
         env.close()

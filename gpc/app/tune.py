@@ -53,14 +53,13 @@ import numpy as np
 from gpc import presets as preset_table
 from gpc.app.backends import BACKENDS, RayBackend, require_ray
 from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, plural, positive, probability
+from gpc.envs import TASKS
 
 __all__ = ["EVAL_SEED", "NOISE_RATIO", "RANGES", "TUNED", "Dimension", "Task", "add_tune", "cmd_tune",
            "read_trials", "run_trial", "search_space"]
 
 EVAL_SEED = 2_000_000
 """Evaluation episodes of training seed s start at seed EVAL_SEED + s: held out from every training session."""
-
-EPISODES = {"pendulum": 30, "cartpole": 10, "lunarlander": 50}
 
 NOISE_RATIO = "policy_noise_ratio"
 """The searched form of ``policy_noise``: σ_n/√c_p (a trial's ``policy_noise`` is this times √ of its c_p)."""
@@ -756,7 +755,8 @@ def add_tune(sub: Any) -> None:
                         "its return over the target, so that ≥ 0 meets them all; e.g. --condition 0.2,0,20,-150 "
                         "--condition 0.05,0.2,30,-300")
     p.add_argument("--episodes", type=positive, default=None,
-                   help="episodes per session (default: pendulum 30, cartpole 10, lunarlander 50, else 30)")
+                   help="episodes per session (default: "
+                        + ", ".join(f"{name} {task.tune_episodes}" for name, task in TASKS.items()) + ", else 30)")
     p.add_argument("--seeds", type=positive, default=3, help="training sessions per trial, seeds 0…K−1 (default 3)")
     p.add_argument("--objective", choices=("mean", "worst"), default="mean",
                    help="what a trial scores: the mean evaluation return over the seeds (default), or the worst "
@@ -803,7 +803,7 @@ def _task(args: argparse.Namespace) -> Task:
     else:
         rate = 0.05 if args.feedback_rate is None else args.feedback_rate
         error = 0.0 if args.error_rate is None else args.error_rate
-        episodes = args.episodes or EPISODES.get(env, 30)
+        episodes = args.episodes or (TASKS[env].tune_episodes if env in TASKS else 30)
     base, start = "tuned", {}
     if args.start in preset_table.VARIANTS:
         base = args.start
