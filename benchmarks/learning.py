@@ -104,7 +104,7 @@ def delay_rows(cells: list, seeds: range, setting, jobs: int) -> list[dict]:
 def run_one(args: tuple) -> dict:
     """Teach one seed of one cell and evaluate the result."""
     env_name, learner_name, rate, error, episodes, seed, variant, overrides = args
-    from gpc.app.studies import oracle_session
+    from teachers.session import oracle_session
 
     result = oracle_session(env_name, learner_name, feedback_rate=rate, error_rate=error, seed=seed,
                             episodes=episodes, eval_episodes=10, eval_seed=1_000 + seed, variant=variant,

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from gpc.app.teacher_options import add_teacher_options, credit_overrides, parse_teacher_model
+from gpc.app.teacher_options import add_teacher_options, credit_overrides
 from gpc.protocols import Action
 from teachers import (
     Bias,
@@ -20,6 +20,7 @@ from teachers import (
     Threshold,
 )
 from teachers.models import psychometric_wrong_sign
+from teachers.spec import parse_teacher_model
 
 NAN = np.array([np.nan])
 

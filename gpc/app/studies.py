@@ -15,8 +15,8 @@ Every run is one seeded teaching session followed by a no-feedback evaluation of
 stored as JSON under ``OUT/runs/`` as soon as it finishes, so an interrupted sweep resumes where it stopped.
 ``write_outputs`` turns the runs into ``episodes.csv``, ``summary.md`` and ``summary.json`` (the verdicts on
 the paper's claims, from ``gpc.app.claims``);
-``viz.curves`` writes ``curves.rrd``. ``oracle_session`` (one seeded session with the oracle, then a no-feedback
-evaluation) is what every run, and the learning benchmark, does.
+``viz.curves`` writes ``curves.rrd``. Every run is ``teachers.session.oracle_session`` (one seeded session with the
+oracle, then a no-feedback evaluation), as the learning benchmark's are.
 """
 
 from __future__ import annotations
@@ -26,7 +26,6 @@ import dataclasses
 import hashlib
 import json
 import os
-import time
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -36,17 +35,16 @@ import numpy as np
 
 from gpc.app import claims as claim_table
 from gpc.app.backends import Backend, LocalBackend
-from gpc.envs import TASKS, make_env
-from gpc.loop import EpisodeRecord, History, Observer, SessionInfo, StepEvent, evaluate, teach
-from gpc.protocols import Action, Feedback, Learner, Teacher
+from gpc.envs import TASKS
+from gpc.loop import EpisodeRecord, Observer, SessionInfo, StepEvent
 from gpc.registry import make_learner
 from gpc.stats import walking_mean
-from teachers import FeedbackSchedule, OracleTeacher
+from teachers.oracle import OracleTeacher
+from teachers.session import oracle_session
+from teachers.spec import mean_delay, parse_teacher_model
 
-__all__ = ["ALL_STUDIES", "REQUIRED", "STUDIES", "TEACHER_CASES", "Run", "SessionResult", "SweepError",
-           "load_result", "load_results", "oracle_session",
-           "plan", "run_sweep", "summarize_runs", "verdicts", "with_preset",
-           "write_outputs"]
+__all__ = ["ALL_STUDIES", "REQUIRED", "STUDIES", "TEACHER_CASES", "Run", "SweepError", "load_result", "load_results",
+           "plan", "run_sweep", "summarize_runs", "verdicts", "with_preset", "write_outputs"]
 
 
 class SweepError(RuntimeError):
@@ -132,8 +130,6 @@ CREDIT = "+credit"  # the case suffix of credit-assigned GPC runs
 
 def teacher_delay(spec: str) -> float:
     """The mean reaction delay (s) of a ``--teacher-model`` spec, 0 without one."""
-    from gpc.app.teacher_options import mean_delay, parse_teacher_model
-
     return (mean_delay(parse_teacher_model(spec)) if spec else None) or 0.0
 
 
@@ -247,80 +243,6 @@ def with_preset(runs: list[Run], presets: Any) -> list[Run]:
         frozen = tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in merged.items()))
         out.append(dataclasses.replace(run, overrides=frozen, preset=presets.base))
     return out
-
-
-@dataclass(frozen=True)
-class SessionResult:
-    """What one oracle session produced: the taught learner, its history and its evaluation."""
-
-    learner: Learner
-    history: History
-    eval_returns: np.ndarray
-    seconds: float
-
-
-def oracle_session(
-    env_name: str,
-    learner_name: str,
-    *,
-    feedback_rate: float,
-    error_rate: float,
-    seed: int,
-    episodes: int,
-    eval_episodes: int,
-    eval_seed: int,
-    variant: str = "tuned",
-    overrides: dict[str, Any] | None = None,
-    active_learning: bool = False,
-    feedback_rates: tuple[float, ...] = (),
-    observers: Callable[[Teacher], list[Observer]] | None = None,
-    correction_budget: tuple[int, ...] = (),
-    teacher_model: str = "",
-) -> SessionResult:
-    """Teach one seeded session with the oracle, then evaluate the final policy without feedback.
-
-    Args:
-        env_name: the environment.
-        learner_name: a registered learner.
-        feedback_rate: γ.
-        error_rate: e.
-        seed: seeds the session (env, teacher).
-        episodes: how many episodes to teach.
-        eval_episodes: how many no-feedback episodes to evaluate on.
-        eval_seed: the evaluation episodes' seed.
-        variant: "tuned" or "paper" presets.
-        overrides: learner settings on top of the preset.
-        active_learning: the oracle asks with the learner's query probability.
-        feedback_rates: a feedback rate per episode instead of γ (the ablation's iii and iv).
-        observers: given the oracle, the observers to attach.
-        correction_budget: corrections to give per episode, cumulatively (the ablation's iii and iv); the
-            first episode starts at ``feedback_rates[0]``.
-        teacher_model: teacher models on top of the oracle (a ``--teacher-model`` spec), at the env's frame
-            rate, seeded with ``seed``.
-    """
-    env = make_env(env_name)
-    try:
-        learner = make_learner(learner_name, env, variant=variant, **(overrides or {}))
-        oracle = OracleTeacher.for_env(env_name, env, feedback_rate=feedback_rate, error_rate=error_rate, seed=seed,
-                                       active_learning=active_learning)
-        teacher: Teacher = oracle
-        if correction_budget:
-            teacher = _MatchedFeedback(oracle, correction_budget, feedback_rates[0] if feedback_rates else 0.05)
-        elif feedback_rates:
-            teacher = _PerEpisodeRate(oracle, feedback_rates)
-        if teacher_model:
-            from gpc.app.teacher_options import parse_teacher_model
-            from teachers.models import ModelledTeacher
-
-            fps = float(env.metadata.get("render_fps") or 30)
-            teacher = ModelledTeacher(teacher, parse_teacher_model(teacher_model), fps=fps, seed=seed)
-        started = time.perf_counter()
-        history = teach(env, learner, teacher, episodes, seed=seed,
-                        observers=observers(oracle) if observers else ())
-        returns = evaluate(env, learner, eval_episodes, seed=eval_seed)
-        return SessionResult(learner, history, returns, time.perf_counter() - started)
-    finally:
-        env.close()
 
 
 class _Rates(Observer):
@@ -439,63 +361,6 @@ def execute(run: Run) -> dict:
             for i, e in enumerate(result.history.episodes)
         ],
     }
-
-
-class _PerEpisodeRate:
-    """An oracle whose feedback rate follows a list, one value per episode (the ablation's iii and iv)."""
-
-    def __init__(self, oracle: OracleTeacher, rates: tuple[float, ...]) -> None:
-        self.oracle = oracle
-        self.rates = rates
-        self.control = oracle.control
-
-    def reset(self, seed: int | None = None) -> None:
-        self.oracle.reset(seed)
-        episode = min(max(self.oracle.episode, 0), len(self.rates) - 1)
-        self.oracle.schedule = FeedbackSchedule("constant", min(max(self.rates[episode], 0.0), 1.0))
-
-    def advise(self, state: np.ndarray, action: Action) -> Feedback:
-        return self.oracle.advise(state, action)
-
-    def close(self) -> None:
-        self.oracle.close()
-
-
-class _MatchedFeedback:
-    """An oracle that gives, per episode, the corrections it owes: a budget per episode, cumulatively.
-
-    The ablation's iii and iv (see ``follow_up``): a shortfall carries over, nothing beyond what is owed is
-    given. Each episode's γ is what is owed over the wrong actions of the last episode (the first episode's is
-    the paired case's effective γ), so that the corrections spread over the episode instead of its first steps.
-    """
-
-    def __init__(self, oracle: OracleTeacher, budget: tuple[int, ...], first_rate: float) -> None:
-        self.oracle = oracle
-        self.budget = budget
-        self.control = oracle.control
-        self._first_rate = first_rate
-        self._owed = 0
-        self._wrong_last = 0
-
-    def reset(self, seed: int | None = None) -> None:
-        started = self.oracle.episode >= 0
-        self._wrong_last = self.oracle.wrong_actions
-        self.oracle.reset(seed)
-        episode = min(max(self.oracle.episode, 0), len(self.budget) - 1)
-        self._owed += self.budget[episode]
-        rate = self._first_rate if not started else (self._owed / self._wrong_last if self._wrong_last else 1.0)
-        self.oracle.schedule = FeedbackSchedule("constant", min(max(rate, 0.0), 1.0))
-
-    def advise(self, state: np.ndarray, action: Action) -> Feedback:
-        feedback = self.oracle.advise(state, action)
-        given = int(np.count_nonzero(feedback.h))
-        if given > self._owed:
-            return Feedback(np.zeros_like(feedback.h), feedback.sources)
-        self._owed -= given
-        return feedback
-
-    def close(self) -> None:
-        self.oracle.close()
 
 
 REQUIRED = ("run", "key", "eval_return", "eval_returns", "episodes", "rate_range")

@@ -11,89 +11,18 @@ import argparse
 import math
 from typing import Any
 
+from teachers.spec import HUMAN, MODEL_KEYS, mean_delay, parse_teacher_model
+
 __all__ = [
-    "HUMAN",
-    "MODEL_KEYS",
     "PERSON_CREDIT_DELAY",
     "add_teacher_options",
     "credit_overrides",
-    "mean_delay",
     "pacing",
-    "parse_teacher_model",
     "wrap_teacher",
 ]
 
-# Key → (meaning, the value it takes): the vocabulary of --teacher-model.
-MODEL_KEYS: dict[str, str] = {
-    "delay": "mean reaction delay in seconds",
-    "jitter": "the delay's standard deviation in seconds (needs delay)",
-    "lapse": "probability of missing a moment to correct",
-    "fatigue": "corrections after which the feedback rate has halved",
-    "threshold": "perception noise: sd of the perceived error as a fraction of the action's range",
-    "bias": "the reference shifted by this fraction of the action's range (negative: the other way)",
-    "onedim": "1: correct one action dimension at a time (the most wrong one)",
-    "repeat": "press again where the error exceeds this fraction of the action's range",
-    "presses": "how many presses in all when the error is large (default 2; needs repeat)",
-}
-
-# A documented human-like combination: TAMER's 0.2–0.6 s window centred, and modest everything else.
-HUMAN = "delay=0.4,jitter=0.15,lapse=0.1,fatigue=300,threshold=0.05,onedim=1,repeat=0.3,presses=2"
-
 # The reaction delay credit assignment assumes for a person (keyboard, mixed) when --credit-delay is not given.
 PERSON_CREDIT_DELAY = 0.3
-
-
-def parse_teacher_model(text: str) -> list[Any]:
-    """The models of ``--teacher-model`` (``KEY=VALUE,...`` or ``human``), or a ``ValueError`` in one line."""
-    from teachers.models import Bias, Delay, Fatigue, Lapse, OneDimension, Repeat, Threshold
-
-    text = text.strip()
-    if text == "human":
-        text = HUMAN
-    values: dict[str, float] = {}
-    for item in filter(None, (part.strip() for part in text.split(","))):
-        key, sep, raw = item.partition("=")
-        key = key.strip()
-        if not sep:
-            raise ValueError(f"--teacher-model: expected KEY=VALUE, got {item!r} (keys: {', '.join(MODEL_KEYS)})")
-        if key not in MODEL_KEYS:
-            raise ValueError(f"--teacher-model: unknown key {key!r} (keys: {', '.join(MODEL_KEYS)}, or 'human')")
-        if key in values:
-            raise ValueError(f"--teacher-model: {key} given twice")
-        try:
-            value = float(raw)
-        except ValueError:
-            raise ValueError(f"--teacher-model: {key} must be a number, got {raw.strip()!r}") from None
-        if not math.isfinite(value):
-            raise ValueError(f"--teacher-model: {key} must be finite, got {raw.strip()!r}")
-        values[key] = value
-    if "jitter" in values and "delay" not in values:
-        raise ValueError("--teacher-model: jitter is the spread of a delay; give delay=SECONDS too")
-    if "presses" in values and "repeat" not in values:
-        raise ValueError("--teacher-model: presses needs repeat=SIZE (the error beyond which a person presses again)")
-    if "onedim" in values and values["onedim"] not in (0.0, 1.0):
-        raise ValueError(f"--teacher-model: onedim must be 0 or 1, got {values['onedim']:g}")
-    models: list[Any] = []
-    try:
-        if "delay" in values:
-            models.append(Delay(values["delay"], values.get("jitter", 0.0)))
-        if "lapse" in values:
-            models.append(Lapse(values["lapse"]))
-        if "fatigue" in values:
-            models.append(Fatigue(values["fatigue"]))
-        if "threshold" in values:
-            models.append(Threshold(values["threshold"]))
-        if "bias" in values:
-            models.append(Bias(values["bias"]))
-        if values.get("onedim"):
-            models.append(OneDimension())
-        if "repeat" in values:
-            models.append(Repeat(values["repeat"], values.get("presses", 2)))
-    except ValueError as exc:
-        raise ValueError(f"--teacher-model: {exc}") from None
-    if not models and text:
-        raise ValueError("--teacher-model: no model given")
-    return models
 
 
 def _model_spec(text: str) -> list[Any]:
@@ -136,13 +65,6 @@ def pacing(args: argparse.Namespace, env: Any) -> float:
 
 def _models(args: argparse.Namespace) -> list[Any]:
     return list(getattr(args, "teacher_model", None) or [])
-
-
-def mean_delay(models: list[Any]) -> float | None:
-    """The mean reaction delay in seconds of teacher models (their ``Delay``'s), None without one."""
-    from teachers.models import Delay
-
-    return next((m.mean for m in models if isinstance(m, Delay)), None)
 
 
 def credit_on(args: argparse.Namespace) -> bool:

@@ -314,7 +314,7 @@ def run_trial(task: Task, params: dict[str, float], report: Callable[[list[float
     Returns:
         ``{"per_seed": [...], "objective": the task's score of them, "pruned": bool}``.
     """
-    from gpc.app.studies import oracle_session
+    from teachers.session import oracle_session
 
     settings = task.settings(params)
     per_seed: list = []
