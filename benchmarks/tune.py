@@ -47,7 +47,7 @@ def gpc(*args: str, cwd: Path | None = None) -> tuple[float, subprocess.Complete
 
 def sweep_part(out: Path, repeats: int, jobs: int) -> dict:
     """(a): the same 36-run sweep on the pool and on a local Ray, alternating, from empty folders."""
-    from gpc.app.studies import load_results
+    from gpc.app.experiments import load_results
 
     args = ["reproduce", "robustness", "--envs", "pendulum", "--seeds", "2", "--jobs", str(jobs)]
     times: dict[str, list[float]] = {"local": [], "ray": []}

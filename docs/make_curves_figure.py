@@ -16,7 +16,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from gpc.app import studies as ex
+from gpc.app import experiments as ex
 from viz.curves import write_curves
 from viz.screenshots import capture
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gpc.app.studies import TEACHER_CASES
+from gpc.app.experiments import TEACHER_CASES
 
 TASKS = ("pendulum", "cartpole", "lunarlander")
 COLUMNS = (("gpc", ""), ("gpc", "+credit"), ("gpc-ns", ""), ("coach", ""), ("coach", "+credit"))

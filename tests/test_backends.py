@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from gpc.app import studies as ex
+from gpc.app import experiments as ex
 from gpc.app.backends import INSTALL_RAY, LocalBackend, RayBackend, make_backend, require_ray
 from gpc.app.cli import main
 from gpc.app.common import CLIError

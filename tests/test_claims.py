@@ -1,9 +1,9 @@
-"""The verdict logic of ``gpc.app.claims`` on constructed per-seed results."""
+"""The verdict logic of ``gpc.app.experiments.claims`` on constructed per-seed results."""
 
 import numpy as np
 import pytest
 
-from gpc.app import claims as cl
+from gpc.app.experiments import claims as cl
 
 
 def runs(env: str, finals, returns=None, rates=None, corrections=1):

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from gpc.app import studies as ex
+from gpc.app import experiments as ex
 from gpc.envs import TASKS
 from gpc.stats import walking_mean
 

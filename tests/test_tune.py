@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from gpc.agent import GPCConfig
-from gpc.app import studies as ex
+from gpc.app import experiments as ex
 from gpc.app import tune
 from gpc.app.cli import main
 from gpc.presets import PAPER_PRESETS, PresetFile, PresetFileError, load_preset_file, preset, write_preset_file

@@ -43,7 +43,7 @@ def write_curves(path: Path, cells: list, quantities: tuple[str, ...] | None = N
 
     Args:
         path: where to write.
-        cells: ``gpc.app.studies.Cell`` objects.
+        cells: ``gpc.app.experiments.Cell`` objects.
         quantities: which per-episode quantities to plot (default all; "instance_rate" only for the
             learning-rate study).
         bands: draw the ±1 sd (ddof = 1) band.

@@ -1,7 +1,7 @@
 """Where the runs of a sweep execute: a local process pool (the default) or Ray (a local Ray, or a cluster).
 
 A backend maps a function over items and yields each (item, result, error) as it finishes, in any order;
-the driver (``gpc.app.studies.run_sweep``) stores every result itself, so the files a sweep leaves do not
+the driver (``gpc.app.experiments.sweep.run_sweep``) stores every result itself, so the files a sweep leaves do not
 depend on the backend. The runs are seeded, so a run's result is the same whichever backend ran it.
 
 - ``LocalBackend``: a spawned ``ProcessPoolExecutor``. Its workers watch their parent and exit when it is

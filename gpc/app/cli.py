@@ -38,9 +38,9 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
     import gpc
+    from gpc.app.experiments.command import add_reproduce
     from gpc.app.recordings import add_inspect, add_screenshot
     from gpc.app.replay import add_replay
-    from gpc.app.reproduce import add_reproduce
     from gpc.app.study import add_study
     from gpc.app.tune import add_tune
 
@@ -107,7 +107,7 @@ def _command(name: str) -> Callable[[argparse.Namespace], int]:
 
         return cmd_replay
     if name == "reproduce":
-        from gpc.app.reproduce import cmd_reproduce
+        from gpc.app.experiments.command import cmd_reproduce
 
         return cmd_reproduce
     if name == "tune":

@@ -1,6 +1,6 @@
 """``gpc reproduce``: the paper's studies with simulated teachers, run in parallel, with verdicts on its claims.
 
-The verdicts and their statistics come from ``gpc.app.claims``.
+The runs come from ``sweep``, the tables from ``report``, the verdicts and their statistics from ``claims``.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from gpc.app import studies as ex
+from gpc.app import experiments as ex
 from gpc.app.backends import BACKENDS, make_backend
 from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, count, plural
 from gpc.envs import TASKS
