@@ -225,15 +225,13 @@ def test_evaluate_can_record_a_saved_policy_flying(tmp_path):
 
 def test_sessions_started_in_the_same_second_claim_different_recordings(tmp_path, monkeypatch):
     """The default name is claimed by creating the file; a session that fails before recording leaves none."""
-    import argparse
     from types import SimpleNamespace
 
     from gpc.app.teach import _recording_path
 
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr("time.strftime", lambda fmt: "20260101-000000")
-    args = argparse.Namespace(save=None, teacher="oracle")
-    first, second = (_recording_path(args, SimpleNamespace(name="pendulum"), SimpleNamespace(name="gpc"))
+    first, second = (_recording_path(None, SimpleNamespace(name="pendulum"), SimpleNamespace(name="gpc"), "oracle")
                      for _ in range(2))
     assert first[1] and second[1] and first[0] != second[0]
     assert first[0].exists() and second[0].name == "pendulum-gpc-oracle-20260101-000000-2.rrd"

@@ -1,7 +1,5 @@
 """Credit assignment in GPC: a correction applies to the state acted on ``credit_delay`` steps earlier."""
 
-import argparse
-
 import numpy as np
 import pytest
 
@@ -118,36 +116,29 @@ def test_credit_repairs_a_delayed_teacher_on_pendulum():
     assert results[6] > results[0] + 200
 
 
-def _teach_parser():
-    from gpc.app.cli import build_parser
-    from gpc.app.teacher_options import add_teacher_options
-
-    parser = build_parser()
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    teach = sub.choices["teach"]
-    if not any(a.dest == "teacher_model" for a in teach._actions):
-        add_teacher_options(teach)
-    return parser
-
-
 def test_the_cli_builds_a_delayed_teacher_and_a_credit_assigned_learner(env):
-    from gpc.app.common import CLIError, learner_for, teacher_for
+    from gpc.app.cli import build_parser
+    from gpc.app.common import CLIError
+    from gpc.app.teach import TeachOptions, session_learner, session_teacher
     from gpc.envs import resolve
     from teachers import ModelledTeacher
 
-    parser = _teach_parser()
+    parser = build_parser()
     spec = resolve("pendulum")
-    args = parser.parse_args(["teach", "pendulum", "--teacher-model", "delay=0.2,lapse=0.1", "--credit", "on"])
-    learner, teacher = learner_for(args, env, spec), teacher_for(args, env, spec)
+
+    def options(*argv):
+        return TeachOptions.from_args(parser.parse_args(["teach", "pendulum", *argv]))
+
+    args = options("--teacher-model", "delay=0.2,lapse=0.1", "--credit", "on")
+    learner, teacher = session_learner(args, env, spec), session_teacher(args, env, spec)
     assert learner.config.credit_delay == 6  # 0.2 s at the env's 30 frames per second
     assert isinstance(teacher, ModelledTeacher) and len(teacher.models) == 2
-    plain = parser.parse_args(["teach", "pendulum"])
-    assert learner_for(plain, env, spec).config.credit_delay == 0
-    assert not isinstance(teacher_for(plain, env, spec), ModelledTeacher)
-    fps = parser.parse_args(["teach", "pendulum", "--credit-delay", "0.5", "--fps", "10"])
-    assert learner_for(fps, env, spec).config.credit_delay == 5
-    coach = parser.parse_args(["teach", "pendulum", "--learner", "coach", "--credit", "on"])
-    assert learner_for(coach, env, spec).config.credit_delay == 9  # the person default 0.3 s
+    plain = options()
+    assert session_learner(plain, env, spec).config.credit_delay == 0
+    assert not isinstance(session_teacher(plain, env, spec), ModelledTeacher)
+    fps = options("--credit-delay", "0.5", "--fps", "10")
+    assert session_learner(fps, env, spec).config.credit_delay == 5
+    coach = options("--learner", "coach", "--credit", "on")
+    assert session_learner(coach, env, spec).config.credit_delay == 9  # the person default 0.3 s
     with pytest.raises(CLIError, match="--teacher-model"):
-        teacher_for(parser.parse_args(["teach", "pendulum", "--teacher", "keyboard", "--teacher-model", "lapse=0.1"]),
-                    env, spec)
+        options("--teacher", "keyboard", "--teacher-model", "lapse=0.1")

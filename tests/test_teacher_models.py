@@ -6,7 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from gpc.app.teacher_options import add_teacher_options, credit_overrides
+from gpc.app.options import TeacherOptions
+from gpc.app.registry import credit_overrides, session_clock
 from gpc.protocols import Action
 from teachers import (
     Bias,
@@ -175,18 +176,21 @@ def test_the_cli_options_parse_and_set_the_credit_delay_in_steps():
     from gpc.coach import CoachConfig
 
     parser = argparse.ArgumentParser()
-    parser.add_argument("--teacher", default="oracle")
     parser.add_argument("--fps", type=float, default=None)
-    add_teacher_options(parser)
+    TeacherOptions.add_to(parser)
 
     class Env:
         metadata = {"render_fps": 50}
 
+    def overrides(args, config):  # an env without a task of ours: a person's pace is its frame rate
+        teacher = TeacherOptions.from_args(args)
+        return credit_overrides(teacher, config, session_clock(teacher.teacher, args.fps, "", Env()))
+
     args = parser.parse_args(["--teacher-model", "delay=0.3", "--credit", "on"])
-    assert credit_overrides(args, Env(), GPCConfig) == {"credit_delay": 15}
-    assert credit_overrides(parser.parse_args([]), Env(), GPCConfig) == {}  # the oracle: off
-    assert credit_overrides(parser.parse_args(["--teacher", "keyboard"]), Env(), GPCConfig) == {"credit_delay": 15}
+    assert overrides(args, GPCConfig) == {"credit_delay": 15}
+    assert overrides(parser.parse_args([]), GPCConfig) == {}  # the oracle: off
+    assert overrides(parser.parse_args(["--teacher", "keyboard"]), GPCConfig) == {"credit_delay": 15}
     args = parser.parse_args(["--credit-delay", "0.2", "--fps", "20"])
-    assert credit_overrides(args, Env(), CoachConfig) == {"credit_delay": 4, "credit_assignment": 1}
+    assert overrides(args, CoachConfig) == {"credit_delay": 4, "credit_assignment": 1}
     with pytest.raises(SystemExit):
         parser.parse_args(["--teacher-model", "nonsense=1"])

@@ -1,13 +1,17 @@
-"""The ``gpc`` command: teach, evaluate, inspect, screenshot, reproduce and envs.
+"""The ``gpc`` command: teach, evaluate, inspect, screenshot, replay, reproduce, study, tune and envs.
 
-gpc teach ENV [--learner gpc|gpc-ns|coach] [--teacher oracle|keyboard|mixed] [--episodes N] ...
+gpc teach ENV [--learner gpc|gpc-ns|coach] [--teacher oracle|keyboard|terminal|mixed] [--episodes N] ...
 gpc evaluate POLICY.npz [--episodes N] [--seed S] [--json]
 gpc inspect RECORDING.rrd [--json]
 gpc replay RECORDING.rrd --policy-out POLICY.npz [--learner gpc|gpc-ns|coach]
 gpc screenshot RECORDING.rrd [--out DIR]
-gpc reproduce robustness|learning-rate|active-learning|all [--seeds N] ...
+gpc reproduce robustness|learning-rate|active-learning|teachers|all [--seeds N] ...
 gpc study plan|run|report PROTOCOL.toml|DIR ...
+gpc tune ENV [--learner gpc|gpc-ns|coach] [--trials N] ...
 gpc envs [--json]
+
+Every command reads its options once into typed groups (``gpc.app.options``) and raises a ``CLIError`` for bad
+input; ``main`` is the one place that turns errors into a line on stderr and an exit code.
 """
 
 from __future__ import annotations
@@ -23,7 +27,8 @@ import numpy as np  # noqa: E402
 
 import gpc.app  # noqa: F401  (one BLAS thread, before numpy loads)
 from gpc.app.common import EXIT_INTERRUPTED, EXIT_USAGE, CLIError  # noqa: E402
-from gpc.app.teach import add_evaluate, add_teach, cmd_evaluate, cmd_teach  # noqa: E402
+from gpc.app.evaluate import add_evaluate, cmd_evaluate  # noqa: E402
+from gpc.app.teach import add_teach, cmd_teach  # noqa: E402
 from gpc.envs import ENVS, make_env  # noqa: E402
 from gpc.presets import preset  # noqa: E402
 
@@ -96,28 +101,23 @@ def cmd_envs(args: argparse.Namespace) -> int:
     return 0
 
 
+# Commands that need Rerun's readers or the studies load them only when they run: (module, function).
+_LATER = {
+    "inspect": ("gpc.app.recordings", "cmd_inspect"),
+    "screenshot": ("gpc.app.recordings", "cmd_screenshot"),
+    "replay": ("gpc.app.replay", "cmd_replay"),
+    "reproduce": ("gpc.app.experiments.command", "cmd_reproduce"),
+    "tune": ("gpc.app.tune.command", "cmd_tune"),
+    "study": ("gpc.app.study.command", "cmd_study"),
+}
+
+
 def _command(name: str) -> Callable[[argparse.Namespace], int]:
-    # Commands that need Rerun's readers or the studies load them only when they run.
-    if name in ("inspect", "screenshot"):
-        from gpc.app import recordings
+    if name in _LATER:
+        import importlib
 
-        return getattr(recordings, f"cmd_{name}")
-    if name == "replay":
-        from gpc.app.replay import cmd_replay
-
-        return cmd_replay
-    if name == "reproduce":
-        from gpc.app.experiments.command import cmd_reproduce
-
-        return cmd_reproduce
-    if name == "tune":
-        from gpc.app.tune import cmd_tune
-
-        return cmd_tune
-    if name == "study":
-        from gpc.app.study import cmd_study
-
-        return cmd_study
+        module, function = _LATER[name]
+        return getattr(importlib.import_module(module), function)
     return COMMANDS[name]
 
 
@@ -171,9 +171,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         return _command(args.command)(args)
-    except CLIError as exc:
+    except CLIError as exc:  # bad input (2), or an output that could not be written after the session (74)
         print(f"gpc: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+        return exc.exit_code
     except KeyboardInterrupt:
         print("gpc: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -1,6 +1,6 @@
-"""What the commands share: argument types, errors, exit codes, signals, and the env, learner and teacher.
+"""What the commands share: argument types, errors, exit codes, signals, the env and the learner.
 
-Each is built from the command line here, once for every command.
+The teachers are built by their kinds (``gpc.app.registry``), from typed options (``gpc.app.options``).
 """
 
 from __future__ import annotations
@@ -10,43 +10,58 @@ import math
 import os
 import signal
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from gpc.envs import EnvSpec, UnknownEnvironment, UnsupportedEnvironment, make_env, resolve
 from gpc.learner import PolicyFileError
 from gpc.presets import VARIANTS
-from gpc.protocols import Learner, Teacher
+from gpc.protocols import Learner
 from gpc.registry import LEARNERS, load_learner, make_learner
-from gpc.settings import SettingError, parse_setting
+from gpc.settings import parse_setting
+
+if TYPE_CHECKING:
+    from gpc.app.options import LearnerOptions
 
 __all__ = [
     "EXIT_INTERRUPTED",
     "EXIT_USAGE",
+    "EXIT_WRITE_FAILED",
     "CLIError",
     "StopFlag",
+    "WriteFailed",
     "count",
     "has_display",
     "learner_for",
-    "oracle_for",
     "plural",
+    "positive",
+    "preset_learner",
     "probability",
     "ranged",
     "resolve_env",
     "setting_pair",
-    "teacher_for",
     "terminal_is_there",
 ]
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
+EXIT_WRITE_FAILED = 74
+"""The exit code when an output could not be written during or after a session (sysexits' EX_IOERR)."""
 
 
 class CLIError(Exception):
-    """A problem with the user's input: printed as one line, exit code 2."""
+    """A problem with the user's input: printed as one line by ``main``, which exits with ``exit_code`` (2)."""
+
+    exit_code = EXIT_USAGE
+
+
+class WriteFailed(CLIError):
+    """An output that could not be written after the session ran (a full disk): one line, exit code 74."""
+
+    exit_code = EXIT_WRITE_FAILED
 
 
 def probability(text: str) -> float:
@@ -178,43 +193,56 @@ def resolve_env(name: str, render_mode: str | None = None) -> tuple[EnvSpec, Any
         raise CLIError(str(exc)) from exc
 
 
-def learner_for(args: argparse.Namespace, env: Any, spec: EnvSpec) -> Learner:
-    """A new learner from ``--learner``, ``--preset``, ``--set``, ``--no-alr`` and ``--credit``, or ``--policy-in``.
+def learner_for(options: LearnerOptions, env: Any, spec: EnvSpec,
+                credit: Callable[[type], dict[str, Any]] | None = None, credit_flags: Sequence[str] = ()) -> Learner:
+    """A new learner from ``--learner``, ``--preset``, ``--set`` and ``--no-alr``, or the one of ``--policy-in``.
 
-    ``--credit`` and ``--credit-delay`` are read by ``gpc.app.teacher_options.credit_overrides``.
+    Args:
+        options: the learner's options.
+        env: the session's env.
+        spec: its spec.
+        credit: given the learner's config type, the credit-assignment settings the teacher asks for
+            (``gpc.app.registry.credit_overrides``); ``--set`` wins over them.
+        credit_flags: the credit flags given, which ``--policy-in`` refuses with the others.
     """
-    from gpc.app.teacher_options import credit_overrides
-
-    if args.policy_in is not None:
+    if options.policy_in is not None:
         # A saved learner continues with the settings it was taught with; silently ignoring new ones would
         # make a session do something other than what its command line says.
-        given = [name for name, value in (("--set", args.settings), ("--no-alr", args.no_alr),
-                                          ("--preset", args.preset), ("--learner", args.learner),
-                                          ("--credit", getattr(args, "credit", None)),
-                                          ("--credit-delay", getattr(args, "credit_delay", None)))
-                 if value is not None and value is not False and value != []]
+        given = [*options.given(), *credit_flags]
         if given:
             raise CLIError(f"--policy-in continues a saved learner with its own settings; drop {', '.join(given)}")
         try:
-            learner = load_learner(args.policy_in)
+            learner = load_learner(options.policy_in)
         except PolicyFileError as exc:
             raise CLIError(str(exc)) from exc
         if getattr(learner, "env_id", spec.name) != spec.name:
             raise CLIError(
-                f"{args.policy_in} was taught on {learner.env_id!r}, not {spec.name!r}: "
-                f"use `gpc teach {learner.env_id} --policy-in {args.policy_in}`"
+                f"{options.policy_in} was taught on {learner.env_id!r}, not {spec.name!r}: "
+                f"use `gpc teach {learner.env_id} --policy-in {options.policy_in}`"
             )
         return learner
-    name = args.learner or "gpc"
+    name = options.learner or "gpc"
     try:
         config_type = LEARNERS[name].config_type
-        overrides = credit_overrides(args, env, config_type)
+        overrides = dict(credit(config_type)) if credit is not None else {}
         # --set comes last: an explicit setting wins over what --credit implies.
-        overrides.update({key: parse_setting(config_type, key, raw) for key, raw in args.settings})
-        if args.no_alr:
+        overrides.update({key: parse_setting(config_type, key, raw) for key, raw in options.settings})
+        if options.no_alr:
             overrides["adaptive_rate"] = False
-        variant = args.preset or "tuned"
-        if variant not in VARIANTS:  # a preset file, as `gpc tune` writes it: its settings, then --set
+    except (ValueError, TypeError) as exc:
+        raise CLIError(str(exc)) from exc
+    return preset_learner(name, env, spec, options.preset, overrides)
+
+
+def preset_learner(name: str, env: Any, spec: EnvSpec, preset: str | None, overrides: dict[str, Any]) -> Learner:
+    """A new ``name`` learner from a preset, with ``overrides`` on top; a ``CLIError`` in one line if it cannot be.
+
+    ``preset`` is a built-in one ("tuned", the default, or "paper") or a preset file (TOML, as ``gpc tune``
+    writes it), which must have settings for this env and learner if it has any.
+    """
+    variant = preset or "tuned"
+    try:
+        if variant not in VARIANTS:  # a preset file: its settings, then the overrides
             from gpc.presets import PresetFileError, load_preset_file
 
             try:
@@ -230,74 +258,6 @@ def learner_for(args: argparse.Namespace, env: Any, spec: EnvSpec) -> Learner:
         return make_learner(name, env, variant=variant, **overrides)
     except (ValueError, TypeError) as exc:
         raise CLIError(str(exc)) from exc
-
-
-def oracle_for(args: argparse.Namespace, env: Any, spec: EnvSpec) -> Teacher:
-    """The oracle of ``--feedback-rate``, ``--error-rate``, ``--delta``, ``--feedback-schedule`` and AL.
-
-    The teacher models of ``--teacher-model`` go on top (``gpc.app.teacher_options.wrap_teacher``).
-    """
-    from gpc.app.teacher_options import wrap_teacher
-    from teachers import OracleTeacher, parse_schedule
-
-    try:
-        schedule = parse_schedule(args.feedback_schedule, args.feedback_rate)
-        oracle = OracleTeacher.for_env(spec.name, env, feedback_rate=schedule, error_rate=args.error_rate,
-                                       delta=args.delta, seed=args.seed, active_learning=args.active_learning)
-        return wrap_teacher(oracle, args, env, seed=args.seed)
-    except (ValueError, SettingError) as exc:
-        raise CLIError(str(exc)) from exc
-
-
-def teacher_for(args: argparse.Namespace, env: Any, spec: EnvSpec, start: Any = None) -> Teacher:
-    """The teacher of ``--teacher``: the oracle, a person on the keyboard or in the terminal, or oracle and person.
-
-    Where a person is to teach on the keyboard but there is no display and the program runs in a terminal
-    (over SSH, on a console), the terminal teacher takes over with a one-line notice. ``start`` says how a
-    person's episodes begin (``teachers.keyboard.EpisodeStart``; default: the first at once, the others after
-    Space, so that there is a pause between episodes).
-    """
-    if args.teacher == "oracle":
-        return oracle_for(args, env, spec)
-    if args.teacher in ("keyboard", "terminal") and getattr(args, "teacher_model", None):
-        raise CLIError(f"--teacher-model simulates a person's errors on the oracle; use it with --teacher oracle or "
-                       f"mixed, not {args.teacher}")
-    from teachers.keyboard import (
-        EpisodeStart,
-        KeyboardTeacher,
-        KeyboardUnavailable,
-        MixedTeacher,
-        default_keymap,
-        load_keymap,
-    )
-    from teachers.terminal import TerminalTeacher, TerminalUnavailable
-
-    k = int(env.action_space.shape[0])
-    terminal = args.teacher == "terminal"
-    if args.teacher in ("keyboard", "mixed") and not has_display() and terminal_is_there():
-        instead = "the oracle teaches, and you may override it from this terminal" if args.teacher == "mixed" \
-            else "reading your keys from this terminal instead (as --teacher terminal does)"
-        print(f"gpc: no X display here: {instead}", file=sys.stderr)
-        terminal = True
-    if start is None:
-        # A first-time teacher needs a moment before the agent moves: the first episode starts as --start says
-        # (a countdown by default), every later one waits for Space.
-        start = EpisodeStart("paused", first=getattr(args, "start", None) or "countdown")
-    try:
-        keymap = load_keymap(args.keys, k) if args.keys is not None else default_keymap(spec.name, k)
-        oracle = oracle_for(args, env, spec) if args.teacher == "mixed" else None
-        if terminal:
-            person: Any = TerminalTeacher(keymap, start=start)
-        else:
-            person = KeyboardTeacher(keymap, correction_hz=args.correction_hz, start=start)
-    except KeyboardUnavailable as exc:
-        raise CLIError(f"{exc}, or --teacher terminal to type the keys in a terminal") from exc
-    except (ValueError, TerminalUnavailable) as exc:
-        raise CLIError(str(exc)) from exc
-    if args.teacher == "terminal" and getattr(args, "fps", None) is None:
-        # A person teaches: pace the session at the env's own frame rate, as for the keyboard.
-        args.fps = float(env.metadata.get("render_fps") or 30)
-    return person if oracle is None else MixedTeacher(oracle, person)
 
 
 def terminal_is_there() -> bool:

@@ -32,7 +32,7 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
-from gpc.app.common import CLIError
+from gpc.app.common import EXIT_WRITE_FAILED, CLIError
 from gpc.loop import EpisodeRecord, History, Observer, StepEvent
 
 __all__ = [
@@ -44,10 +44,6 @@ __all__ = [
     "policy_bytes_bound",
     "same_file",
 ]
-
-EXIT_WRITE_FAILED = 74
-"""The exit code when an output could not be written during or after a session (sysexits' EX_IOERR)."""
-
 
 def ignore_file_size_signal() -> None:
     """Turn SIGXFSZ (a write past ``ulimit -f``) from a silent kill into an ``OSError`` (EFBIG) we can report."""

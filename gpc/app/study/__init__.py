@@ -20,13 +20,14 @@ from gpc.app.study.design import (
 )
 from gpc.app.study.protocol import TLX_SCALES, Condition, Protocol, load_protocol, parse_protocol
 from gpc.app.study.report import paired_test, report
-from gpc.app.study.session import run_study
+from gpc.app.study.session import StudyRunOptions, run_study
 
 __all__ = [
     "TLX_SCALES",
     "Condition",
     "Protocol",
     "StudyRun",
+    "StudyRunOptions",
     "add_study",
     "balanced_latin_square",
     "blind_labels",

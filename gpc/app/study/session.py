@@ -3,28 +3,69 @@
 Each run is a teaching session stored under ``OUT/<participant>/<run>/`` (``run.json``, ``episodes.csv``,
 ``policy.npz``, ``recording.rrd``); a run is finished only when its ``run.json`` says so, and the next call
 starts at the first unfinished run. After every recorded run a person answers the NASA-TLX raw scales and a
-preference in the terminal.
+preference in the terminal. One person's teacher and one viewer serve the whole session, under one
+``contextlib.ExitStack``.
 """
 
 from __future__ import annotations
 
-import argparse
+import contextlib
 import csv
 import json
 import sys
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, ClassVar, TextIO
 
 import numpy as np
 
-from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, plural
+from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, count, has_display, plural
+from gpc.app.options import OptionGroup, TeacherOptions, ViewOptions, option
+from gpc.app.registry import Teaching, credit_overrides, session_clock
 from gpc.app.study.design import StudyRun, participant_index, plan
 from gpc.app.study.protocol import PREFERENCE, TLX_SCALES, Protocol
+from gpc.app.watch import dashboard_for, open_viewer
 
-__all__ = ["ask_questionnaire", "finished", "run_study"]
+__all__ = ["StudyRunOptions", "ask_questionnaire", "finished", "run_study"]
+
+
+@dataclass(frozen=True)
+class StudyRunOptions(OptionGroup):
+    """What ``gpc study run`` runs: whose plan, from which protocol, into which folder, and what it keeps."""
+
+    title: ClassVar[str] = "the study"
+
+    protocol: Path = option(Path(), "the study's protocol (docs/study-example.toml documents every key)",
+                            positional=True, type=Path, metavar="PROTOCOL.toml")
+    participant: str = option("", "the participant's ID (letters, digits, '_', '-', '.'): its number, or its place "
+                                  "in the protocol's participants, picks their row of the Latin square (P1 the "
+                                  "first)", metavar="ID", required=True)
+    out: Path = option(Path(), "where the runs are stored", type=Path, metavar="DIR", required=True)
+    no_record: bool = option(False, "write no recordings (rows and policies only)", action="store_true")
+    no_questionnaire: bool = option(False, "skip the questions after the recorded runs", action="store_true")
+    max_runs: int | None = option(None, "stop after N runs this time (run the command again to continue)",
+                                  type=count, metavar="N")
+
+
+@dataclass
+class _Study:
+    """One session of a participant's plan: what every run of it shares."""
+
+    protocol: Protocol
+    options: StudyRunOptions
+    teacher: TeacherOptions
+    view: ViewOptions
+    runs: list[StudyRun]
+    stream: TextIO
+    person: Any = None
+    viewer: tuple[str, Any] = ("none", None)
+
+    @property
+    def base(self) -> Path:
+        """The participant's folder."""
+        return self.options.out / self.options.participant
 
 
 class _Blinded:
@@ -41,21 +82,11 @@ class _Blinded:
         setattr(self.__dict__["_learner"], attr, value)
 
 
-def _namespace(protocol: Protocol, run: StudyRun, teacher: str, keys: Path | None, fps: float | None) -> Any:
-    """The arguments ``gpc.app.common`` reads to build this run's learner and teacher."""
-    return argparse.Namespace(
-        teacher=teacher, keys=keys, correction_hz=10.0, teacher_model=None, credit=None, credit_delay=None,
-        fps=fps, seed=run.seed, feedback_rate=protocol.feedback_rate, error_rate=protocol.error_rate,
-        delta=0.05, feedback_schedule="constant", active_learning=protocol.active_learning,
-    )
-
-
-def _learner(protocol: Protocol, run: StudyRun, env: Any, ns: Any) -> Any:
-    from gpc.app.teacher_options import credit_overrides
+def _learner(study: _Study, run: StudyRun, env: Any, teacher: TeacherOptions, clock: float) -> Any:
     from gpc.registry import LEARNERS, make_learner
 
-    condition = protocol.condition(run.env, run.learner)
-    overrides = credit_overrides(ns, env, LEARNERS[run.learner].config_type)
+    condition = study.protocol.condition(run.env, run.learner)
+    overrides = credit_overrides(teacher, LEARNERS[run.learner].config_type, clock)
     overrides.update(condition.settings)
     return make_learner(run.learner, env, variant=condition.preset, **overrides)
 
@@ -109,52 +140,31 @@ def ask_questionnaire(label: str, read: Callable[[str], str], stream: TextIO) ->
     return answers
 
 
-def _run_one(protocol: Protocol, run: StudyRun, total: int, participant: str, folder: Path, args: Any,
-             person: Any, stream: TextIO, stop: Any) -> dict[str, Any]:
+def _run_one(study: _Study, run: StudyRun, stop: StopFlag) -> dict[str, Any]:
     """Teach one run and store it; returns its row."""
-    from gpc.app.common import oracle_for
     from gpc.envs import make_env, resolve
     from gpc.loop import teach
 
+    protocol, person, folder = study.protocol, study.person, study.base / run.run_id
     spec = resolve(run.env)
-    env = make_env(spec)
-    frame_rate = env.metadata.get("render_fps")
-    fps = protocol.pace(run.env, frame_rate) if person is not None else None
-    ns = _namespace(protocol, run, "keyboard" if person is not None else "oracle", args.keys, fps)
-    try:
-        learner = _learner(protocol, run, env, ns)
-        teacher = person if person is not None else oracle_for(ns, env, spec)
-        observers: list = []
+    with contextlib.ExitStack() as stack:
+        env = make_env(spec)
+        stack.callback(env.close)
+        frame_rate = env.metadata.get("render_fps")
+        fps = protocol.pace(run.env, frame_rate) if person is not None else None
+        # The simulated participant is the oracle of the protocol's γ and e; a person's learner credits as for
+        # a person in gpc teach.
+        teacher_options = TeacherOptions(
+            teacher=study.teacher.teacher if person is not None else "oracle", keys=study.teacher.keys,
+            feedback_rate=protocol.feedback_rate, error_rate=protocol.error_rate,
+            active_learning=protocol.active_learning)
+        clock = session_clock(teacher_options.teacher, fps, run.env, env)
+        learner = _learner(study, run, env, teacher_options, clock)
+        teacher = person if person is not None else Teaching.choose(teacher_options).build(env, spec, run.seed, clock)
         folder.mkdir(parents=True, exist_ok=True)
-        recording = folder / "recording.rrd"
-        keys_text = ""
+        observers, dashboard = _observers(study, run, spec, env, fps, folder)
         if person is not None:
-            from teachers.keyboard import describe_keymap
-
-            person.keymap = _keymap(args.keys, run.env, env)
-            keys_text = describe_keymap(person.keymap)
-            if protocol.active_learning:
-                from teachers.terminal import QueryCue
-
-                observers.append(QueryCue(protocol.cue_threshold, stream=stream))
-        dashboard = None
-        if not args.no_record:
-            from viz.worker import BackgroundDashboard, DashboardOptions
-
-            viewer = args.viewer if run.kind == "recorded" else "none"
-            dashboard = BackgroundDashboard(spec, DashboardOptions(
-                save=recording, viewer=viewer, map_size=args.map_size, map_every=1 if person else 5,
-                frame_every=1 if person else max(1, round(float(env.metadata.get("render_fps") or 30) / 5)),
-                teacher_label="person" if person is not None else "simulated teacher (oracle)",
-                keys_text=keys_text, live=fps is not None, blind=True,
-                cue_threshold=protocol.cue_threshold if protocol.active_learning and person is not None else None,
-                # What the run was, for whoever opens it later; the learner stays behind its label.
-                session={"study": protocol.name, "participant": participant, "run": run.index + 1,
-                         "label": run.label, "kind": run.kind, "env": run.env, "seed": run.seed,
-                         "teacher": "person" if person is not None else "oracle"}))
-            observers.append(dashboard)
-        if person is not None:
-            person.start.new_run(f"run {run.index + 1} of {total} · ", protocol.episodes)
+            person.start.new_run(f"run {run.index + 1} of {len(study.runs)} · ", protocol.episodes)
         started = time.time()
         try:
             history = teach(env, _Blinded(learner, run.label), teacher, protocol.episodes, seed=run.seed,
@@ -163,10 +173,53 @@ def _run_one(protocol: Protocol, run: StudyRun, total: int, participant: str, fo
             if dashboard is not None:
                 dashboard.close()
             learner.save(folder / "policy.npz")
-    finally:
-        env.close()
-    # Time taught is what the run takes a person: steps at the protocol's pace, also for an unpaced pilot.
-    pace = fps or protocol.pace(run.env, frame_rate)
+    row = _row(study, run, history, fps, protocol.pace(run.env, frame_rate), started)
+    _write_json(folder / "run.json", row)
+    _write_episodes_csv(folder / "episodes.csv", row)
+    return row
+
+
+def _observers(study: _Study, run: StudyRun, spec: Any, env: Any, fps: float | None,
+               folder: Path) -> tuple[list, Any]:
+    """The run's observers, and its dashboard alone (None without a recording).
+
+    A person's feedback cue and the dashboard recording the run, shown live if the run is recorded; a person's key
+    map is set for the run's env.
+    """
+    protocol, person = study.protocol, study.person
+    observers: list = []
+    keys_text = ""
+    if person is not None:
+        from teachers.keyboard import describe_keymap
+
+        person.keymap = _keymap(study.teacher, run.env, env)
+        keys_text = describe_keymap(person.keymap)
+        if protocol.active_learning:
+            from teachers.terminal import QueryCue
+
+            observers.append(QueryCue(protocol.cue_threshold, stream=study.stream))
+    dashboard = None
+    if not study.options.no_record:
+        mode, process = study.viewer if run.kind == "recorded" else ("none", None)
+        dashboard = dashboard_for(
+            spec, env, folder / "recording.rrd", mode, process, study.view, person=person is not None,
+            paced=fps is not None, label="person" if person is not None else "simulated teacher (oracle)",
+            keys_text=keys_text, blind=True,
+            cue_threshold=protocol.cue_threshold if protocol.active_learning and person is not None else None,
+            # What the run was, for whoever opens it later; the learner stays behind its label.
+            session={"study": protocol.name, "participant": study.options.participant, "run": run.index + 1,
+                     "label": run.label, "kind": run.kind, "env": run.env, "seed": run.seed,
+                     "teacher": "person" if person is not None else "oracle"})
+        observers.append(dashboard)
+    return observers, dashboard
+
+
+def _row(study: _Study, run: StudyRun, history: Any, fps: float | None, pace: float, started: float) -> dict:
+    """The run as ``run.json`` stores it.
+
+    Time taught is what the run takes a person: steps at the protocol's pace, also for an unpaced pilot.
+    """
+    protocol = study.protocol
     episodes = [{
         "episode": e.episode, "return": e.ret, "steps": e.steps, "corrections": int(e.corrections.sum()),
         "person_corrections": sum(src == "person" for c in history.corrections if c.episode == e.episode
@@ -174,18 +227,16 @@ def _run_one(protocol: Protocol, run: StudyRun, total: int, participant: str, fo
         "seconds": e.steps / pace, "wall_seconds": e.wall_time, "interrupted": e.interrupted,
     } for e in history.episodes]
     complete = not history.interrupted and len(history.episodes) == protocol.episodes
-    row = {
-        "study": protocol.name, "participant": participant, "run": run.index + 1, "run_id": run.run_id,
-        "env": run.env, "learner": run.learner, "label": run.label, "kind": run.kind, "repeat": run.repeat,
-        "seed": run.seed, "teacher": "oracle" if person is None else "person", "fps": fps,
-        "condition": asdict(protocol.condition(run.env, run.learner)), "episodes": episodes,
+    return {
+        "study": protocol.name, "participant": study.options.participant, "run": run.index + 1,
+        "run_id": run.run_id, "env": run.env, "learner": run.learner, "label": run.label, "kind": run.kind,
+        "repeat": run.repeat, "seed": run.seed, "teacher": "oracle" if study.person is None else "person",
+        "fps": fps, "condition": asdict(protocol.condition(run.env, run.learner)), "episodes": episodes,
         "returns": [e["return"] for e in episodes], "corrections": sum(e["corrections"] for e in episodes),
         "time_taught": sum(e["seconds"] for e in episodes), "started": started, "complete": complete,
-        "recording": None if args.no_record else "recording.rrd", "policy": "policy.npz", "questionnaire": None,
+        "recording": None if study.options.no_record else "recording.rrd", "policy": "policy.npz",
+        "questionnaire": None,
     }
-    _write_json(folder / "run.json", row)
-    _write_episodes_csv(folder / "episodes.csv", row)
-    return row
 
 
 def _write_json(path: Path, data: Any) -> None:
@@ -215,80 +266,100 @@ def finished(folder: Path) -> bool:
         return False
 
 
-def run_study(protocol: Protocol, participant: str, out: Path, args: Any, stream: TextIO | None = None,
-              read: Callable[[str], str] | None = None) -> int:
-    """Walk a participant (or the oracle) through their plan from the first unfinished run; the exit code."""
+def run_study(protocol: Protocol, options: StudyRunOptions, teacher: TeacherOptions, view: ViewOptions,
+              stream: TextIO | None = None, read: Callable[[str], str] | None = None) -> int:
+    """Walk a participant (or the oracle) through their plan from the first unfinished run; the exit code.
+
+    Args:
+        protocol: the study.
+        options: whose plan, where it is stored, and what to keep.
+        teacher: the kind of teacher (``oracle`` pilots the study) and a person's key map.
+        view: the viewer of the recorded runs and the maps' size.
+        stream: where the participant reads (stderr by default).
+        read: how answers to the questionnaire are read (a line from stdin by default).
+    """
     stream = stream or sys.stderr
+    participant = options.participant
     runs = plan(protocol, participant)
-    base = out / participant
-    base.mkdir(parents=True, exist_ok=True)
+    study = _Study(protocol, options, teacher, view, runs, stream)
+    study.base.mkdir(parents=True, exist_ok=True)
     stored = {"study": protocol.name, "participant": participant, "row": participant_index(protocol, participant),
               "runs": [{**asdict(r), "run_id": r.run_id} for r in runs], "protocol": _protocol_record(protocol)}
-    _check_same_plan(base / "plan.json", stored)
-    _write_json(base / "plan.json", stored)
-    todo = [r for r in runs if not finished(base / r.run_id)]
+    _check_same_plan(study.base / "plan.json", stored)
+    _write_json(study.base / "plan.json", stored)
+    todo = [r for r in runs if not finished(study.base / r.run_id)]
     if not todo:
         _say(f"{participant} has finished all {plural(len(runs), 'run')} of {protocol.name}.", stream)
         return 0
-    person = None
-    if args.teacher != "oracle":
-        person = _person(args, protocol, todo[0])
-    done_now = 0
-    try:
-        if person is not None:
+    with contextlib.ExitStack() as stack:
+        if teacher.teacher != "oracle":
+            study.person = _person(study, todo[0])
+            stack.callback(study.person.close)
+        if not options.no_record and any(r.kind == "recorded" for r in todo):
+            study.viewer = open_viewer(view, "spawn" if has_display() and study.person is not None else "none",
+                                       stack)
+        if study.person is not None:
             first = todo[0].index == 0
             _say(f"\n{protocol.name}\n\n{protocol.instructions}\n" if first else
                  f"\nWelcome back: {plural(len(runs) - len(todo), 'run')} of {len(runs)} are done.", stream)
-            if not _wait_for_space(person, stream, "Press Space to begin."):
+            if not _wait_for_space(study.person, stream, "Press Space to begin."):
                 return _paused(stream, participant, todo[0])
         else:
             _say(f"piloting {protocol.name} for {participant} with the oracle: "
                  f"{plural(len(todo), 'run')} to go of {len(runs)}", stream)
-        with StopFlag() as stop:
-            for run in todo:
-                if args.max_runs is not None and done_now >= args.max_runs:
-                    _say(f"stopping after {plural(done_now, 'run')} as asked; run the same command to go on.",
-                         stream)
-                    return 0
-                screen = (f"\nRun {run.index + 1} of {len(runs)}: {run.kind} {run.repeat} with {run.label} on "
-                          f"{run.env}, {plural(protocol.episodes, 'episode')}.")
-                if person is not None:
-                    if run.index > 0:
-                        screen = "\nTake a break if you like." + screen
-                    from gpc.envs import make_env, resolve
-                    from teachers.keyboard import describe_keymap
-
-                    probe = make_env(resolve(run.env))
-                    screen += f"\nThe keys:\n{describe_keymap(_keymap(args.keys, run.env, probe))}"
-                    probe.close()
-                    if run.kind == "recorded":
-                        screen += "\nThis run is recorded."
-                _say(screen, stream)
-                if person is not None:
-                    person.control.end_session = False
-                row = _run_one(protocol, run, len(runs), participant, base / run.run_id, args, person, stream,
-                               stop)
-                if not row["complete"]:
-                    if stop.signal is not None:
-                        _say(f"\ninterrupted: run {run.index + 1} was not finished and starts over next time.",
-                             stream)
-                        return EXIT_INTERRUPTED
-                    return _paused(stream, participant, run)
-                done_now += 1
-                returns = row["returns"]
-                _say(f"run {run.index + 1} done: {plural(row['corrections'], 'correction')}, last return "
-                     f"{returns[-1]:.1f}" if returns else f"run {run.index + 1} done", stream)
-                if run.kind == "recorded" and protocol.questionnaire and not args.no_questionnaire \
-                        and person is not None:
-                    answers = _questionnaire(person, run.label, read, stream)
-                    row["questionnaire"] = answers
-                    _write_json(base / run.run_id / "questionnaire.json", answers)
-                    _write_json(base / run.run_id / "run.json", row)
-    finally:
-        if person is not None:
-            person.close()
+        stop = stack.enter_context(StopFlag())
+        code = _run_todo(study, todo, stop, read)
+        if code is not None:
+            return code
     _say(f"\nThank you: {participant} has finished {protocol.name}.", stream)
     return 0
+
+
+def _run_todo(study: _Study, todo: list[StudyRun], stop: StopFlag, read: Callable[[str], str] | None) -> int | None:
+    """The runs not finished yet, one after another; an exit code where the session ends early, else None."""
+    protocol, person, stream = study.protocol, study.person, study.stream
+    for done_now, run in enumerate(todo):
+        if study.options.max_runs is not None and done_now >= study.options.max_runs:
+            _say(f"stopping after {plural(done_now, 'run')} as asked; run the same command to go on.", stream)
+            return 0
+        _say(_run_screen(study, run), stream)
+        if person is not None:
+            person.control.end_session = False
+        row = _run_one(study, run, stop)
+        if not row["complete"]:
+            if stop.signal is not None:
+                _say(f"\ninterrupted: run {run.index + 1} was not finished and starts over next time.", stream)
+                return EXIT_INTERRUPTED
+            return _paused(stream, study.options.participant, run)
+        returns = row["returns"]
+        _say(f"run {run.index + 1} done: {plural(row['corrections'], 'correction')}, last return "
+             f"{returns[-1]:.1f}" if returns else f"run {run.index + 1} done", stream)
+        if run.kind == "recorded" and protocol.questionnaire and not study.options.no_questionnaire \
+                and person is not None:
+            answers = _questionnaire(person, run.label, read, stream)
+            row["questionnaire"] = answers
+            _write_json(study.base / run.run_id / "questionnaire.json", answers)
+            _write_json(study.base / run.run_id / "run.json", row)
+    return None
+
+
+def _run_screen(study: _Study, run: StudyRun) -> str:
+    """What the participant reads before a run: which run it is, a break, the keys, whether it is recorded."""
+    screen = (f"\nRun {run.index + 1} of {len(study.runs)}: {run.kind} {run.repeat} with {run.label} on "
+              f"{run.env}, {plural(study.protocol.episodes, 'episode')}.")
+    if study.person is None:
+        return screen
+    from gpc.envs import make_env, resolve
+    from teachers.keyboard import describe_keymap
+
+    if run.index > 0:
+        screen = "\nTake a break if you like." + screen
+    probe = make_env(resolve(run.env))
+    try:
+        screen += f"\nThe keys:\n{describe_keymap(_keymap(study.teacher, run.env, probe))}"
+    finally:
+        probe.close()
+    return screen + ("\nThis run is recorded." if run.kind == "recorded" else "")
 
 
 def _protocol_record(protocol: Protocol) -> dict[str, Any]:
@@ -353,33 +424,32 @@ def _questionnaire(person: Any, label: str, read: Callable[[str], str] | None, s
         return ask_questionnaire(label, read or from_stdin, stream)
 
 
-def _person(args: Any, protocol: Protocol, first: StudyRun) -> Any:
+def _person(study: _Study, first: StudyRun) -> Any:
     """The person's teacher for the whole session: keyboard (pynput) or terminal.
 
     Each run's first episode waits for Space; the others begin as the protocol says.
     """
-    from gpc.app.common import teacher_for
     from gpc.envs import make_env, resolve
     from teachers.keyboard import EpisodeStart
 
+    protocol = study.protocol
     spec = resolve(first.env)
     env = make_env(spec)
     try:
         start = EpisodeStart(protocol.start, countdown=protocol.countdown, first="paused")
-        ns = _namespace(protocol, first, args.teacher, args.keys,
-                        protocol.pace(first.env, env.metadata.get("render_fps")))
-        person = teacher_for(ns, env, spec, start=start)
+        clock = session_clock(study.teacher.teacher, protocol.pace(first.env, env.metadata.get("render_fps")),
+                              first.env, env)
+        return Teaching.choose(study.teacher).build(env, spec, first.seed, clock, start=start)
     finally:
         env.close()
-    return person
 
 
-def _keymap(keys: Path | None, env_name: str, env: Any) -> Any:
+def _keymap(teacher: TeacherOptions, env_name: str, env: Any) -> Any:
     """The key map of a run: ``--keys`` or the environment's default (one teacher serves every environment)."""
     from teachers.keyboard import default_keymap, load_keymap
 
     k = int(env.action_space.shape[0])
     try:
-        return load_keymap(keys, k) if keys is not None else default_keymap(env_name, k)
+        return load_keymap(teacher.keys, k) if teacher.keys is not None else default_keymap(env_name, k)
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
