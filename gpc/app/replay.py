@@ -11,23 +11,50 @@ original is never changed.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import shutil
 import subprocess
 import sys
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from gpc.app.common import CLIError, plural, resolve_env, setting_pair
+from gpc.app.common import CLIError, plural, preset_learner, resolve_env, setting_pair
+from gpc.app.options import OptionGroup, option
 from gpc.app.outputs import OutputLock, check_output, ignore_file_size_signal, policy_bytes_bound
 from gpc.learner import PolicyFileError
-from gpc.registry import LEARNERS, learner_names, load_learner, make_learner
+from gpc.registry import LEARNERS, learner_names, load_learner
 from gpc.settings import SettingError, parse_setting
 
-__all__ = ["add_replay", "cmd_replay", "replay_log"]
+__all__ = ["ReplayOptions", "add_replay", "cmd_replay", "replay_log"]
+
+
+@dataclass(frozen=True)
+class ReplayOptions(OptionGroup):
+    """Which recording, where its policy goes, and which learner learns from it."""
+
+    recording: Path = option(Path(), "a recording of `gpc teach`", positional=True, type=Path, metavar="RECORDING.rrd")
+    policy_out: Path = option(Path(), "where to save the policy", type=Path, metavar="PATH.npz", required=True)
+    learner: str | None = option(None, "feed the corrections to this learner instead of the session's own (its "
+                                       "preset for the environment; --set changes it)", choices=learner_names())
+    preset: str = option("tuned", "with --learner: the preset to start from: tuned (the default), paper, or a preset "
+                                  "file (TOML) as `gpc tune` writes it", metavar="tuned|paper|FILE")
+    settings: tuple[tuple[str, str], ...] = option(
+        (), "with --learner: override a setting of the other learner (repeatable)", flag="--set", type=setting_pair,
+        action="append", metavar="KEY=VALUE")
+    overwrite: bool = option(False, "replace an existing --policy-out file", action="store_true")
+    json: bool = option(False, "print what was replayed as JSON on stdout", action="store_true")
+
+    def check(self) -> None:
+        """The policy is a ``.npz``; ``--set`` and ``--preset`` change another learner."""
+        if self.policy_out.suffix != ".npz":
+            raise CLIError(f"--policy-out expects a path ending in .npz, got {self.policy_out}")
+        if self.learner is None and self.settings:
+            raise CLIError("--set changes another learner's settings: use it with --learner")
 
 
 def add_replay(sub: Any) -> None:
@@ -38,17 +65,7 @@ def add_replay(sub: Any) -> None:
                     "same order give the same policy. With --learner, feed the same corrections to another "
                     "learner offline. A recording cut short by a crash is read from a repaired copy (the "
                     "original is left as it is).")
-    parser.add_argument("recording", type=Path, metavar="RECORDING.rrd")
-    parser.add_argument("--policy-out", type=Path, required=True, metavar="PATH.npz", help="where to save the policy")
-    parser.add_argument("--learner", default=None, choices=learner_names(),
-                        help="feed the corrections to this learner instead of the session's own (its preset "
-                             "for the environment; --set changes it)")
-    parser.add_argument("--preset", default="tuned", choices=("tuned", "paper"),
-                        help="with --learner: the preset to start from (default tuned)")
-    parser.add_argument("--set", dest="settings", type=setting_pair, action="append", default=[], metavar="KEY=VALUE",
-                        help="with --learner: override a setting of the other learner (repeatable)")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing --policy-out file")
-    parser.add_argument("--json", action="store_true", help="print what was replayed as JSON on stdout")
+    ReplayOptions.add_to(parser)
 
 
 def _read(path: Path) -> tuple[Any, bool]:
@@ -132,46 +149,33 @@ def replay_log(log: Any, learner: Any, check_actions: bool = True) -> dict[str, 
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """``gpc replay``."""
+    options = ReplayOptions.from_args(args)
     ignore_file_size_signal()
-    if args.policy_out.suffix != ".npz":
-        raise CLIError(f"--policy-out expects a path ending in .npz, got {args.policy_out}")
-    if args.learner is None and args.settings:
-        raise CLIError("--set changes another learner's settings: use it with --learner")
-    log, repaired = _read(args.recording)
+    log, repaired = _read(options.recording)
     if log is None:
-        raise CLIError(f"{args.recording} holds no session log (not recorded by `gpc teach`, or by a version "
+        raise CLIError(f"{options.recording} holds no session log (not recorded by `gpc teach`, or by a version "
                        "before `gpc replay`): there is nothing to replay")
     header = log.header
-    _, env = resolve_env(header.get("gym_id") or header["env"])
-    try:
+    with contextlib.ExitStack() as stack:
+        spec, env = resolve_env(header.get("gym_id") or header["env"])
+        stack.callback(env.close)
         session_kind = header["learner"]
-        if args.learner is None or args.learner == session_kind and not args.settings:
-            learner = _session_learner(log, env)
-            same = True
-        else:
-            config_type = LEARNERS[args.learner].config_type
-            try:
-                overrides = {key: parse_setting(config_type, key, raw) for key, raw in args.settings}
-                learner = make_learner(args.learner, env, variant=args.preset, **overrides)
-            except (ValueError, TypeError, SettingError) as exc:
-                raise CLIError(str(exc)) from exc
-            same = False
-        with OutputLock([args.policy_out]):
-            check_output(args.policy_out, "the policy", overwrite=args.overwrite, flag="--policy-out",
-                         need_bytes=policy_bytes_bound(learner, log.corrections))
-            result = replay_log(log, learner, check_actions=same)
-            try:
-                path = learner.save(args.policy_out)
-            except OSError as exc:
-                raise CLIError(f"could not save the policy to {args.policy_out}: {exc.strerror or exc}") from exc
-    finally:
-        env.close()
+        same = options.learner is None or options.learner == session_kind and not options.settings
+        learner = _session_learner(log, env) if same else _other_learner(options, env, spec)
+        stack.enter_context(OutputLock([options.policy_out]))
+        check_output(options.policy_out, "the policy", overwrite=options.overwrite, flag="--policy-out",
+                     need_bytes=policy_bytes_bound(learner, log.corrections))
+        result = replay_log(log, learner, check_actions=same)
+        try:
+            path = learner.save(options.policy_out)
+        except OSError as exc:
+            raise CLIError(f"could not save the policy to {options.policy_out}: {exc.strerror or exc}") from exc
     planned = int(header.get("episodes") or 0)
     cut = result["episodes"] < planned
-    result.update({"recording": str(args.recording), "repaired": repaired, "policy": str(path),
+    result.update({"recording": str(options.recording), "repaired": repaired, "policy": str(path),
                    "learner": learner.name, "session_learner": session_kind, "same_learner": same,
                    "planned_episodes": planned})
-    if args.json:
+    if options.json:
         print(json.dumps(result))
     print(f"replayed {plural(result['corrections'], 'correction')} over {plural(result['steps'], 'step')} "
           f"({plural(result['episodes'], 'episode')}{f' of {planned}, cut short' if cut else ''}) into a "
@@ -184,3 +188,17 @@ def cmd_replay(args: argparse.Namespace) -> int:
         print(f"gpc: note: {learner.name} learned from corrections given to {session_kind}'s actions; it would have "
               "acted otherwise, and the teacher would have corrected otherwise (docs/guarantees.md)", file=sys.stderr)
     return 0
+
+
+def _other_learner(options: ReplayOptions, env: Any, spec: Any) -> Any:
+    """The learner of ``--learner``, from ``--preset`` and ``--set``.
+
+    The preset is a built-in one or a preset file, as ``gpc teach --preset`` takes it.
+    """
+    name = options.learner or "gpc"
+    config_type = LEARNERS[name].config_type
+    try:
+        overrides = {key: parse_setting(config_type, key, raw) for key, raw in options.settings}
+    except (ValueError, TypeError, SettingError) as exc:
+        raise CLIError(str(exc)) from exc
+    return preset_learner(name, env, spec, options.preset, overrides)

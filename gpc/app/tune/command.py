@@ -3,17 +3,20 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from gpc import presets as preset_table
 from gpc.app.backends import BACKENDS, require_ray
 from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, plural, positive, probability
+from gpc.app.options import OptionGroup, OrNone, option
 from gpc.app.tune.outputs import (
     best_trial,
     clipped_start,
@@ -29,8 +32,9 @@ from gpc.app.tune.ray import search_ray
 from gpc.app.tune.searchers import search_local
 from gpc.app.tune.space import TUNED, Task, search_space
 from gpc.envs import TASKS
+from gpc.settings import Real
 
-__all__ = ["add_tune", "cmd_tune", "condition"]
+__all__ = ["TuneOptions", "add_tune", "cmd_tune", "condition", "task_of"]
 
 
 def condition(text: str) -> tuple[float, float, int, float]:
@@ -49,87 +53,88 @@ def condition(text: str) -> tuple[float, float, int, float]:
     return rate, error, episodes, target
 
 
+@dataclass(frozen=True)
+class TuneOptions(OptionGroup):
+    """What ``gpc tune`` searches, for how long, on which backend, and where it keeps the trials."""
+
+    env: str = option("", "the environment (one with a reference controller: see gpc envs)", positional=True,
+                      metavar="ENV")
+    learner: str = option("gpc", "which learner (default gpc)", choices=tuple(TUNED))
+    feedback_rate: float | None = option(None, "γ of the oracle (default 0.05)", type=probability)
+    error_rate: float | None = option(None, "e, erroneous feedback (default 0)", type=probability)
+    conditions: tuple[tuple[float, float, int, float], ...] = option(
+        (), "tune for several teachers at once (repeat it; instead of --feedback-rate, --error-rate and "
+            "--episodes): a trial teaches each on every seed and scores the smallest margin of its return over the "
+            "target, so that ≥ 0 meets them all; e.g. --condition 0.2,0,20,-150 --condition 0.05,0.2,30,-300",
+        flag="--condition", type=condition, action="append", metavar="RATE,ERROR,EPISODES,TARGET")
+    episodes: int | None = option(
+        None, "episodes per session (default: "
+              + ", ".join(f"{name} {task.tune_episodes}" for name, task in TASKS.items()) + ", else 30)",
+        type=positive)
+    seeds: int = option(3, "training sessions per trial, seeds 0…K−1 (default 3)", type=positive)
+    objective: str = option("mean", "what a trial scores: the mean evaluation return over the seeds (default), or "
+                                    "the worst seed's (for a target every seed must meet)", choices=("mean", "worst"))
+    eval_episodes: int = option(5, "no-feedback evaluation episodes per session, on held-out seeds (default 5)",
+                                type=positive)
+    trials: int = option(60, "trials in all, counting those already in --out (default 60)", type=positive)
+    time_budget: float | None = option(None, "stop starting trials after this long (default: none)", type=float,
+                                       metavar="SECONDS", constraint=OrNone(Real(0.0, None, low_open=True)),
+                                       message="{flag} must be a positive number of seconds, got {value}")
+    start: str = option("tuned", "the starting point: the tuned preset (default), Table II's (paper), or a preset "
+                                 "file", flag="--from", metavar="paper|tuned|FILE")
+    backend: str = option("local", "local: one trial at a time in this process (default); ray: Ray Tune, several "
+                                   "at once", choices=BACKENDS)
+    address: str | None = option(None, "with --backend ray: the cluster (auto or ray://HOST:PORT)")
+    jobs: int | None = option(None, "with a local Ray: its CPUs (default: the cores)", type=positive)
+    search_seed: int = option(0, "seeds the sampler (default 0)", type=int)
+    out: Path | None = option(None, "output folder (default recordings/tune-ENV-<time>/); a folder with trials "
+                                    "resumes", type=Path)
+
+    def check(self) -> None:
+        """``--address`` is a Ray cluster's; ``--condition`` gives what the single teacher's flags would."""
+        if self.address and self.backend != "ray":
+            raise CLIError("--address needs --backend ray")
+        if self.conditions and (self.feedback_rate is not None or self.error_rate is not None
+                                or self.episodes is not None):
+            raise CLIError("--condition gives each teacher's rate, error rate and episodes: leave out "
+                           "--feedback-rate, --error-rate and --episodes")
+
+
 def add_tune(sub: Any) -> None:
     """The ``tune`` subcommand's arguments."""
     p = sub.add_parser("tune", help="search a learner's settings for a task with a simulated teacher",
                        description="Search a learner's settings: each trial teaches --seeds seeded sessions with "
                                    "the oracle and scores the mean no-feedback evaluation return; the best settings "
                                    "are written as a preset file.")
-    p.add_argument("env", help="the environment (one with a reference controller: see gpc envs)")
-    p.add_argument("--learner", default="gpc", choices=tuple(TUNED), help="which learner (default gpc)")
-    p.add_argument("--feedback-rate", type=probability, default=None, help="γ of the oracle (default 0.05)")
-    p.add_argument("--error-rate", type=probability, default=None, help="e, erroneous feedback (default 0)")
-    p.add_argument("--condition", dest="conditions", type=condition, action="append", default=None,
-                   metavar="RATE,ERROR,EPISODES,TARGET",
-                   help="tune for several teachers at once (repeat it; instead of --feedback-rate, --error-rate "
-                        "and --episodes): a trial teaches each on every seed and scores the smallest margin of "
-                        "its return over the target, so that ≥ 0 meets them all; e.g. --condition 0.2,0,20,-150 "
-                        "--condition 0.05,0.2,30,-300")
-    p.add_argument("--episodes", type=positive, default=None,
-                   help="episodes per session (default: "
-                        + ", ".join(f"{name} {task.tune_episodes}" for name, task in TASKS.items()) + ", else 30)")
-    p.add_argument("--seeds", type=positive, default=3, help="training sessions per trial, seeds 0…K−1 (default 3)")
-    p.add_argument("--objective", choices=("mean", "worst"), default="mean",
-                   help="what a trial scores: the mean evaluation return over the seeds (default), or the worst "
-                        "seed's (for a target every seed must meet)")
-    p.add_argument("--eval-episodes", type=positive, default=5,
-                   help="no-feedback evaluation episodes per session, on held-out seeds (default 5)")
-    p.add_argument("--trials", type=positive, default=60, help="trials in all, counting those already in --out "
-                                                            "(default 60)")
-    p.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
-                   help="stop starting trials after this long (default: none)")
-    p.add_argument("--from", dest="start", default="tuned", metavar="paper|tuned|FILE",
-                   help="the starting point: the tuned preset (default), Table II's (paper), or a preset file")
-    p.add_argument("--backend", choices=BACKENDS, default="local",
-                   help="local: one trial at a time in this process (default); ray: Ray Tune, several at once")
-    p.add_argument("--address", default=None, help="with --backend ray: the cluster (auto or ray://HOST:PORT)")
-    p.add_argument("--jobs", type=positive, default=None, help="with a local Ray: its CPUs (default: the cores)")
-    p.add_argument("--search-seed", type=int, default=0, help="seeds the sampler (default 0)")
-    p.add_argument("--out", type=Path, default=None,
-                   help="output folder (default recordings/tune-ENV-<time>/); a folder with trials resumes")
+    TuneOptions.add_to(p)
 
 
-def _task(args: argparse.Namespace) -> Task:
+def task_of(options: TuneOptions) -> Task:
+    """The task a search optimises, from its options.
+
+    A ``CLIError`` for an env without a reference controller, a starting point that cannot be read, or settings
+    the learner refuses.
+    """
     from gpc.envs import UnknownEnvironment, UnsupportedEnvironment, resolve
     from teachers.references import REFERENCES
 
     try:
-        spec = resolve(args.env)
+        env = resolve(options.env).name
     except (UnknownEnvironment, UnsupportedEnvironment) as exc:
         raise CLIError(str(exc)) from None
-    env = getattr(spec, "name", args.env)
     if env not in REFERENCES:
         raise CLIError(f"tuning needs the oracle's reference controller and {env} has none "
                        f"(have: {', '.join(REFERENCES)})")
-    if args.time_budget is not None and not (math.isfinite(args.time_budget) and args.time_budget > 0):
-        raise CLIError(f"--time-budget must be a positive number of seconds, got {args.time_budget}")
-    if args.address and args.backend != "ray":
-        raise CLIError("--address needs --backend ray")
-    conditions = [list(c) for c in args.conditions or []]
-    if conditions and (args.feedback_rate is not None or args.error_rate is not None or args.episodes is not None):
-        raise CLIError("--condition gives each teacher's rate, error rate and episodes: leave out --feedback-rate, "
-                       "--error-rate and --episodes")
+    conditions = [list(c) for c in options.conditions]
     if conditions:
         rate, error, episodes = conditions[0][0], conditions[0][1], int(conditions[0][2])
     else:
-        rate = 0.05 if args.feedback_rate is None else args.feedback_rate
-        error = 0.0 if args.error_rate is None else args.error_rate
-        episodes = args.episodes or (TASKS[env].tune_episodes if env in TASKS else 30)
-    base, start = "tuned", {}
-    if args.start in preset_table.VARIANTS:
-        base = args.start
-    else:
-        try:
-            presets = preset_table.load_preset_file(args.start)
-        except preset_table.PresetFileError as exc:
-            raise CLIError(f"--from takes paper, tuned or a preset file: {exc}") from None
-        if presets.settings and (env, args.learner) not in presets.settings:  # as gpc teach --preset refuses it
-            has = ", ".join(f"{e} {learner}" for e, learner in sorted(presets.settings))
-            raise CLIError(f"--from {args.start} has settings for {has}, not for {env} {args.learner}: start from a "
-                           f"preset file for {env} (or --from tuned|paper)")
-        base, start = presets.base, presets.overrides(env, args.learner)
-    task = Task(env, args.learner, rate, error, episodes, args.seeds, args.eval_episodes, base, start, args.objective,
-                conditions)
+        rate = 0.05 if options.feedback_rate is None else options.feedback_rate
+        error = 0.0 if options.error_rate is None else options.error_rate
+        episodes = options.episodes or (TASKS[env].tune_episodes if env in TASKS else 30)
+    base, start = _start(options, env)
+    task = Task(env, options.learner, rate, error, episodes, options.seeds, options.eval_episodes, base, start,
+                options.objective, conditions)
     try:
         task.start_config  # noqa: B018 - builds the learner once: a setting it refuses is exit 2 here
     except ValueError as exc:
@@ -137,48 +142,84 @@ def _task(args: argparse.Namespace) -> Task:
     return task
 
 
-def cmd_tune(args: argparse.Namespace) -> int:
-    """``gpc tune``."""
-    task = _task(args)
-    if args.backend == "ray":
-        require_ray()
-    out = args.out or Path("recordings") / f"tune-{task.env}-{time.strftime('%Y%m%d-%H%M%S')}"
+def _start(options: TuneOptions, env: str) -> tuple[str, dict]:
+    """Where the search starts: a built-in variant, or a preset file's base and its settings for the task."""
+    if options.start in preset_table.VARIANTS:
+        return options.start, {}
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        stored = out / "tune.json"
-        if stored.is_file():
-            try:
-                previous = Task.from_json(json.loads(stored.read_text()))
-            except (json.JSONDecodeError, TypeError) as exc:
-                raise CLIError(f"{stored} is not a task this command wrote ({exc}); use another --out") from None
-            if not previous.same_search(task):
-                def what(t: Task) -> str:
-                    return (f"{t.env} {t.learner}, {t.describe()}, {t.seeds} seeds, {t.eval_episodes} evaluation "
-                            f"episodes, objective {t.objective}")
+        presets = preset_table.load_preset_file(options.start)
+    except preset_table.PresetFileError as exc:
+        raise CLIError(f"--from takes paper, tuned or a preset file: {exc}") from None
+    if presets.settings and (env, options.learner) not in presets.settings:  # as gpc teach --preset refuses it
+        has = ", ".join(f"{e} {learner}" for e, learner in sorted(presets.settings))
+        raise CLIError(f"--from {options.start} has settings for {has}, not for {env} {options.learner}: start from "
+                       f"a preset file for {env} (or --from tuned|paper)")
+    return presets.base, presets.overrides(env, options.learner)
 
-                raise CLIError(f"{out} holds a search of another task ({what(previous)}; asked: {what(task)}); "
-                               f"use another --out")
-            if (previous.base, previous.start) != (task.base, task.start):
-                print(f"gpc tune: {out} resumes its search from where it started, {origin(previous)}; --from "
-                      f"{args.start} applies to a new --out", file=sys.stderr)
-            task = Task(**{**task.as_json(), "base": previous.base, "start": previous.start})
-        else:
-            stored.write_text(json.dumps(task.as_json(), indent=1))
-        log = (out / "trials.jsonl").open("a")
-    except OSError as exc:
-        raise CLIError(f"cannot write to {out}: {exc.strerror or exc}") from None
-    dims, start = search_space(task)
-    clipped = clipped_start(task)
-    if clipped:
-        print(f"gpc tune: the starting point lies outside the searched range in {', '.join(clipped)}: the first "
-              "trial starts at the nearest value inside it", file=sys.stderr)
+
+def _resume(task: Task, out: Path, options: TuneOptions) -> Task:
+    """The task of the folder ``out``.
+
+    A new folder gets ``tune.json``; one that holds a search resumes it from where it started, and refuses
+    another task.
+    """
+    stored = out / "tune.json"
+    if not stored.is_file():
+        stored.write_text(json.dumps(task.as_json(), indent=1))
+        return task
+    try:
+        previous = Task.from_json(json.loads(stored.read_text()))
+    except (json.JSONDecodeError, TypeError) as exc:
+        raise CLIError(f"{stored} is not a task this command wrote ({exc}); use another --out") from None
+    if not previous.same_search(task):
+        def what(t: Task) -> str:
+            return (f"{t.env} {t.learner}, {t.describe()}, {t.seeds} seeds, {t.eval_episodes} evaluation "
+                    f"episodes, objective {t.objective}")
+
+        raise CLIError(f"{out} holds a search of another task ({what(previous)}; asked: {what(task)}); use another "
+                       f"--out")
+    if (previous.base, previous.start) != (task.base, task.start):
+        print(f"gpc tune: {out} resumes its search from where it started, {origin(previous)}; --from "
+              f"{options.start} applies to a new --out", file=sys.stderr)
+    return Task(**{**task.as_json(), "base": previous.base, "start": previous.start})
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    """``gpc tune``: the task, its folder (resumed), the search under its stop flag, then the outputs."""
+    options = TuneOptions.from_args(args)
+    task = task_of(options)
+    if options.backend == "ray":
+        require_ray()
+    out = options.out or Path("recordings") / f"tune-{task.env}-{time.strftime('%Y%m%d-%H%M%S')}"
+    with contextlib.ExitStack() as stack:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            task = _resume(task, out, options)
+            log = stack.enter_context((out / "trials.jsonl").open("a"))
+        except OSError as exc:
+            raise CLIError(f"cannot write to {out}: {exc.strerror or exc}") from None
+        dims, start = search_space(task)
+        clipped = clipped_start(task)
+        if clipped:
+            print(f"gpc tune: the starting point lies outside the searched range in {', '.join(clipped)}: the "
+                  "first trial starts at the nearest value inside it", file=sys.stderr)
+        began = time.perf_counter()
+        interrupted, searcher = _search(task, options, out, log, dims, start, began)
+    if interrupted:
+        print("gpc tune: interrupted; finished trials are kept and the next call with this --out resumes",
+              file=sys.stderr)
+    _outputs(task, out, dims, start, searcher, began)
+    return EXIT_INTERRUPTED if interrupted else 0
+
+
+def _search(task: Task, options: TuneOptions, out: Path, log: IO[str], dims: list, start: dict,
+            began: float) -> tuple[bool, str]:
+    """The trials still to run, each stored as it finishes; (whether a signal cut it short, the searcher)."""
     prior = tied_noise(read_trials(out), start)
     records = list(prior)
     best = best_trial(records)
-    began = time.perf_counter()
-    jobs = args.jobs or os.cpu_count() or 1
-    done = (f"{len(prior)} of {args.trials} trials already in {out}" if len(prior) <= args.trials else
-            f"{len(prior)} trials already in {out}, more than --trials {args.trials}: none to run")
+    done = (f"{len(prior)} of {options.trials} trials already in {out}" if len(prior) <= options.trials else
+            f"{len(prior)} trials already in {out}, more than --trials {options.trials}: none to run")
     print(f"gpc tune: {task.env} {task.learner}, {task.describe()}; {plural(task.seeds, 'seed')} per trial,"
           f" {len(dims)} settings, from {origin(task)}; {done}", file=sys.stderr)
 
@@ -194,30 +235,29 @@ def cmd_tune(args: argparse.Namespace) -> int:
         what = "complete" if record["state"] == "complete" else f"pruned after {len(record['per_seed'])} seed(s)"
         best_text = f"best {best['objective']:8.1f} (#{best['number']})" if best else "best –"
         # Trials are numbered from 0, as in trials.csv and best.toml; "k of N" counts them.
-        print(f"  trial #{record['number']:<3d} ({record['number'] + 1:3d} of {args.trials}) {what:22s} "
+        print(f"  trial #{record['number']:<3d} ({record['number'] + 1:3d} of {options.trials}) {what:22s} "
               f"objective {record['objective']:8.1f}  "
               f"{best_text}  ({record.get('seconds', 0.0):.1f} s, {time.perf_counter() - began:5.0f} s so far)",
               file=sys.stderr)
 
-    interrupted = False
     searcher = "optuna-tpe"
     try:
         with StopFlag() as stop:
-            if args.backend == "ray":
-                searcher = search_ray(task, dims, start, prior, args.trials, args.time_budget, stop, on_trial, jobs,
-                                      args.address, out, args.search_seed)
+            if options.backend == "ray":
+                searcher = search_ray(task, dims, start, prior, options.trials, options.time_budget, stop, on_trial,
+                                      options.jobs or os.cpu_count() or 1, options.address, out,
+                                      options.search_seed)
             else:
-                deadline = time.monotonic() + (args.time_budget if args.time_budget else math.inf)
-                searcher = search_local(task, dims, start, prior, args.trials, deadline, stop, on_trial,
-                                        args.search_seed)
-        interrupted = stop.signal is not None
+                deadline = time.monotonic() + (options.time_budget if options.time_budget else math.inf)
+                searcher = search_local(task, dims, start, prior, options.trials, deadline, stop, on_trial,
+                                        options.search_seed)
+        return stop.signal is not None, searcher
     except KeyboardInterrupt:
-        interrupted = True
-    finally:
-        log.close()
-    if interrupted:
-        print("gpc tune: interrupted; finished trials are kept and the next call with this --out resumes",
-              file=sys.stderr)
+        return True, searcher
+
+
+def _outputs(task: Task, out: Path, dims: list, start: dict, searcher: str, began: float) -> None:
+    """``trials.csv``, ``tune.rrd`` and ``best.toml`` from every trial in the folder, and the best in words."""
     records = tied_noise(read_trials(out), start)
     best = best_trial(records)
     write_table(out / "trials.csv", records, dims)
@@ -234,4 +274,3 @@ def cmd_tune(args: argparse.Namespace) -> int:
     pruned = sum(r["state"] == "pruned" for r in records)
     print(f"wrote {', '.join(str(p) for p in outputs)} ({len(records)} trials, {pruned} pruned, "
           f"{(time.perf_counter() - began) / 60:.1f} min)", file=sys.stderr)
-    return EXIT_INTERRUPTED if interrupted else 0
