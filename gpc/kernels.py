@@ -100,7 +100,7 @@ class Kernel:
 
 @dataclass(frozen=True)
 class SquaredExponential(Kernel):
-    """Squared-exponential kernel, the paper's eq. (3) with ARD (Rasmussen & Williams eq. 4.9).
+    """Squared-exponential kernel, the paper's eq. (4) with ARD (Rasmussen & Williams eq. 4.9).
 
     k(x, x') = σ² · exp(−½ r²),  r² = Σ_i (x_i − x'_i)² / l_i².
     """
@@ -121,7 +121,7 @@ class Matern(Kernel):
 
     k(r) = σ² · 2^(1−ν)/Γ(ν) · (√(2ν) r)^ν · K_ν(√(2ν) r),  r = |(x − x') / l|,
 
-    with K_ν the modified Bessel function of the second kind. The paper's eq. (4) prints the factor
+    with K_ν the modified Bessel function of the second kind. The paper's eq. (5) prints the factor
     inside the power as √(2ν)·2/l; the standard form (used here) has √(2ν)·r/l, so that k(0) = σ².
     ν = 1/2, 3/2 and 5/2 use their closed forms; any other ν > 0 goes through ``scipy.special.kv``.
 

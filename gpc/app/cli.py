@@ -29,7 +29,7 @@ import gpc.app  # noqa: F401  (one BLAS thread, before numpy loads)
 from gpc.app.common import EXIT_INTERRUPTED, EXIT_USAGE, CLIError  # noqa: E402
 from gpc.app.evaluate import add_evaluate, cmd_evaluate  # noqa: E402
 from gpc.app.teach import add_teach, cmd_teach  # noqa: E402
-from gpc.envs import ENVS, make_env  # noqa: E402
+from gpc.envs import ENVS, make_env, person_pace  # noqa: E402
 from gpc.presets import preset  # noqa: E402
 
 __all__ = ["build_parser", "main"]
@@ -70,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_envs(args: argparse.Namespace) -> int:
-    """``gpc envs``."""
+    """``gpc envs``: the tasks, their presets and references; ``--json`` keeps every number in full."""
     rows = []
     for spec in ENVS.values():
         env = make_env(spec)
@@ -78,7 +78,7 @@ def cmd_envs(args: argparse.Namespace) -> int:
         rows.append({
             "name": spec.name, "gym_id": spec.gym_id, "description": spec.description,
             "states": int(np.prod(env.observation_space.shape)), "actions": int(env.action_space.shape[0]),
-            "reference": spec.reference_return,
+            "reference": spec.reference_return, "person_pace": person_pace(spec.name),
             "preset_gpc": {k: getattr(cfg, k) for k in (
                 "policy_variance", "policy_lengthscale", "policy_nu", "human_variance", "human_lengthscale",
                 "constant_rate", "policy_weights")},
@@ -89,16 +89,25 @@ def cmd_envs(args: argparse.Namespace) -> int:
         print(json.dumps(rows, indent=2))
         return 0
     for r in rows:
-        p = r["preset_gpc"]
+        p = {key: _short(value) for key, value in r["preset_gpc"].items()}
         print(f"{r['name']:12s} {r['gym_id']}: {r['description']}")
         print(f"{'':12s} {r['states']} states, {r['actions']} action(s); reference controller: {r['reference']}")
         print(f"{'':12s} gpc preset: c_p={p['policy_variance']} l_p={p['policy_lengthscale']} ν={p['policy_nu']} "
               f"c_h={p['human_variance']} l_h={p['human_lengthscale']} c_r={p['constant_rate']} "
               f"weights={p['policy_weights']}")
-        print(f"{'':12s} maps over: {' × '.join(r['map'])}\n")
+        print(f"{'':12s} a person teaches at {r['person_pace']:g} steps/s; maps over: {' × '.join(r['map'])}\n")
     print("Any other gymnasium id with a Box action space works too, taught by a person (--teacher keyboard or "
           "terminal; the oracle needs a reference controller), best with --learner gpc-ns (it needs no weights).")
     return 0
+
+
+def _short(value: Any) -> str:
+    """A preset's value at four significant digits (the searched presets keep theirs in full), lists as [a, b]."""
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_short(v) for v in value) + "]"
+    return str(value)
 
 
 # Commands that need Rerun's readers or the studies load them only when they run: (module, function).

@@ -22,6 +22,7 @@ from gpc.loop import evaluate, teach
 from gpc.protocols import Feedback, SessionControl
 from gpc.registry import load_learner
 from gpc.settings import Integer, Real
+from gpc.stats import sample_sd
 
 __all__ = ["EvaluateOptions", "add_evaluate", "cmd_evaluate"]
 
@@ -37,7 +38,8 @@ class EvaluateOptions(OptionGroup):
                            message="{flag} must be at least 1 to evaluate a policy, got {value}")
     seed: int = option(10_000, "seed of the evaluation episodes (default 10000)", type=count)
     env: str | None = option(None, "the environment (default: the one the policy was taught on)")
-    json: bool = option(False, 'print {"returns": [...], "mean": ..., "std": ...}', action="store_true")
+    json: bool = option(False, 'print {"returns": [...], "mean": ..., "std": ...} (std: the sample standard '
+                               'deviation, null for one episode)', action="store_true")
     fps: float | None = option(None, "with --save or --viewer, pace the episodes at this many steps per second",
                                type=float, constraint=OrNone(Real(0.0, None, low_open=True)),
                                message="{flag} must be a positive number of steps per second, got {value}")
@@ -100,10 +102,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             returns = evaluate(env, learner, options.episodes, seed=options.seed)
         else:
             returns = _evaluate_watched(options, view, output, spec, env, learner, stack)
+    sd = sample_sd(returns)  # over the episodes, as gpc reproduce gives it over seeds (None: a single episode)
     if options.json:
-        print(json.dumps({"returns": returns.tolist(), "mean": float(returns.mean()), "std": float(returns.std())}))
+        print(json.dumps({"returns": returns.tolist(), "mean": float(returns.mean()),
+                          "std": sd if np.isfinite(sd) else None}))
     else:
-        print(f"{spec.name}: {returns.mean():.1f} ± {returns.std():.1f} over {plural(len(returns), 'episode')} "
+        spread = f" ± {sd:.1f}" if np.isfinite(sd) else ""
+        print(f"{spec.name}: {returns.mean():.1f}{spread} over {plural(len(returns), 'episode')} "
               f"(min {returns.min():.1f}, max {returns.max():.1f})")
     if output.save is not None:
         print(f"recording saved to {output.save}: open it with `{viewer_hint(output.save)}`", file=sys.stderr)

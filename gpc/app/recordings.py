@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from gpc.app.common import EXIT_USAGE, CLIError, ranged
+from gpc.app.registry import describe_teacher
 from viz.inspect import RecordingError, summarize
 from viz.screenshots import ScreenshotError, capture
 
@@ -138,21 +139,8 @@ def describe_session(session: dict) -> str:
         parts.append(learner)
     if session.get("set"):
         parts.append("set " + ", ".join(f"{k}={v}" for k, v in session["set"].items()))
-    teacher = session.get("teacher")
-    if teacher:
-        if session.get("feedback_rate") is not None:
-            teacher += f" γ {session['feedback_rate']:g}, e {session.get('error_rate') or 0:g}"
-            if session.get("delta") is not None and session["delta"] != 0.05:
-                teacher += f", δ {session['delta']:g}"
-            if session.get("feedback_schedule") not in (None, "constant"):
-                teacher += f", schedule {session['feedback_schedule']}"
-            if session.get("active_learning"):
-                teacher += ", active learning"
-        if session.get("teacher_model"):
-            teacher += " with " + " + ".join(session["teacher_model"])
-        if session.get("credit_delay_steps"):
-            teacher += f", credit {session['credit_delay_steps']} steps back"
-        parts.append(teacher)
+    if session.get("teacher"):
+        parts.append(describe_teacher(session))
     if session.get("evaluation"):
         parts.append("an evaluation without feedback")
     parts.append(f"seed {session.get('seed')}")

@@ -250,7 +250,7 @@ def _ablation_lines(rows: list[Cell]) -> list[str]:
     """The feedback each ablation case got, and its mean learning rate beside the paper's."""
     lines = ["Feedback and learning rate per case (corrections: mean ± sd over seeds; iii and iv are matched to "
              "i and ii per seed and episode). The paper's mean ALR is the mean over the corrections; ours is given "
-             "that way, as the mean of eq. (7) over every visited step, and as eq. (7) with the variances "
+             "that way, as the mean of eq. (8) over every visited step, and as eq. (8) with the variances "
              "σ_p² + σ_h² in place of the deviations (over the corrections).", "",
              "| case | corrections | mean learning rate (corrections) | mean ALR (every step) | "
              "σ_p² + σ_h² + c_r (corrections) | the paper's |", "|---|---|---|---|---|---|"]

@@ -245,7 +245,7 @@ class _Rates(Observer):
     """What a run records about its learning rates and feedback.
 
     The learning rate of every correction (Fig. 4 is per feedback instance), per episode its mean normalised
-    value and the effective γ, and the ALR of eq. (7) averaged over every step.
+    value and the effective γ, and the ALR of eq. (8) averaged over every step.
     """
 
     def __init__(self, oracle: OracleTeacher, every_step: bool = False) -> None:
@@ -265,7 +265,7 @@ class _Rates(Observer):
         self._c_r = low if info.learner.has_gp_maps and high > low else None
 
     def on_step(self, event: StepEvent) -> None:
-        if self.every_step and self._c_r is not None:  # eq. (7): r = σ_p(s) + σ_h(z) + c_r at every visited state
+        if self.every_step and self._c_r is not None:  # eq. (8): r = σ_p(s) + σ_h(z) + c_r at every visited state
             r = event.action.policy_std + event.action.human_std + self._c_r
             self._alr_sum += float(np.nansum(r))
             self._alr_n += int(np.isfinite(r).sum())
@@ -275,7 +275,7 @@ class _Rates(Observer):
             self._sum += float(np.sum(r))
             self._n += r.size
             self.corrections += r.tolist()
-            if self._c_r is not None:  # σ_p² + σ_h² at the corrections: eq. (7) with variances for deviations
+            if self._c_r is not None:  # σ_p² + σ_h² at the corrections: eq. (8) with variances for deviations
                 var = event.action.policy_std[given] ** 2 + event.action.human_std[given] ** 2
                 self._var_sum += float(np.nansum(var))
 
