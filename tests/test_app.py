@@ -359,3 +359,21 @@ def test_one_numbering_of_the_paper_s_equations_everywhere():
     from gpc.app.teach import settings_help
 
     assert "(eq. 8)" in settings_help()
+
+
+def test_the_example_protocol_documents_every_declared_key():
+    import tomllib
+
+    from gpc.app.study.protocol import Protocol, load_protocol
+
+    text = (ROOT / "docs" / "study-example.toml").read_text()
+    declared = {f.name for f in dataclasses.fields(Protocol) if "constraint" in f.metadata}
+    given = set(tomllib.loads(text)["study"])
+    study = text.split("[study]", 1)[1].split("\n[", 1)[0]
+    commented = set(re.findall(r"^# (\w+) = ", study, re.M))  # the optional keys, shown commented out
+    assert given | commented == declared
+    protocol = load_protocol(ROOT / "docs" / "study-example.toml")
+    assert protocol.pace("pendulum") == 20 and protocol.pace("cartpole") == TASKS["cartpole"].person_pace
+    with pytest.raises(ValueError, match=r"\[study\] cue_threshold must be a number in \[0.01, 1\], got 2"):
+        gpc.app.study.parse_protocol({"study": {"name": "t", "cue_threshold": 2},
+                                      "condition": [{"env": "pendulum", "learner": "gpc"}]})

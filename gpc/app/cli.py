@@ -46,8 +46,8 @@ def build_parser() -> argparse.ArgumentParser:
     from gpc.app.experiments.command import add_reproduce
     from gpc.app.recordings import add_inspect, add_screenshot
     from gpc.app.replay import add_replay
-    from gpc.app.study import add_study
-    from gpc.app.tune import add_tune
+    from gpc.app.study.command import add_study
+    from gpc.app.tune.command import add_tune
 
     parser = _Parser(prog="gpc", description="Gaussian Process Coach: teach a controller with corrections.")
     parser.add_argument("--version", action="version", version=f"gpc {gpc.__version__}")
