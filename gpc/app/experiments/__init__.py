@@ -2,43 +2,58 @@
 
 ``sweep`` plans the runs and executes them (resumable, on a process pool or Ray), ``report`` turns them into
 tables, ``claims`` judges the paper's Sec. V claims (and the teachers study's hypotheses) with statistics,
-``command`` is the command line. The names below are the package's public face.
+``command`` is the command line. The names below are the package's public face, loaded on first use (PEP 562):
+the command's options need only the sweep's names, and the report's statistics (scipy) load when a sweep is
+summarised.
 """
 
-from gpc.app.experiments.report import (
-    CSV_FIELDS,
-    PAPER_MEAN_ALR,
-    Cell,
-    claim_lines,
-    summarize_runs,
-    verdicts,
-    write_csv,
-    write_json,
-    write_outputs,
-    write_summary,
-)
-from gpc.app.experiments.sweep import (
-    ALL_STUDIES,
-    CREDIT,
-    ENVS,
-    ERRORS,
-    EVAL_EPISODES,
-    LEARNERS,
-    REQUIRED,
-    STUDIES,
-    TEACHER_CASES,
-    Run,
-    SweepError,
-    execute,
-    follow_up,
-    load_result,
-    load_results,
-    plan,
-    run_settings,
-    run_sweep,
-    teacher_delay,
-    with_preset,
-)
+from __future__ import annotations
+
+from importlib import import_module
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from gpc.app.experiments.report import (
+        CSV_FIELDS,
+        PAPER_MEAN_ALR,
+        Cell,
+        claim_lines,
+        summarize_runs,
+        verdicts,
+        write_csv,
+        write_json,
+        write_outputs,
+        write_summary,
+    )
+    from gpc.app.experiments.sweep import (
+        ALL_STUDIES,
+        CREDIT,
+        ENVS,
+        ERRORS,
+        EVAL_EPISODES,
+        LEARNERS,
+        REQUIRED,
+        STUDIES,
+        TEACHER_CASES,
+        Run,
+        SweepError,
+        execute,
+        follow_up,
+        load_result,
+        load_results,
+        plan,
+        run_settings,
+        run_sweep,
+        teacher_delay,
+        with_preset,
+    )
+
+_REPORT = ("CSV_FIELDS", "PAPER_MEAN_ALR", "Cell", "claim_lines", "summarize_runs", "verdicts", "write_csv",
+           "write_json", "write_outputs", "write_summary")
+_SWEEP = ("ALL_STUDIES", "CREDIT", "ENVS", "ERRORS", "EVAL_EPISODES", "LEARNERS", "REQUIRED", "STUDIES",
+          "TEACHER_CASES", "Run", "SweepError", "execute", "follow_up", "load_result", "load_results", "plan",
+          "run_settings", "run_sweep", "teacher_delay", "with_preset")
+_HOMES = {**dict.fromkeys(_REPORT, "report"), **dict.fromkeys(_SWEEP, "sweep")}
 
 __all__ = [
     "ALL_STUDIES",
@@ -72,3 +87,9 @@ __all__ = [
     "write_outputs",
     "write_summary",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _HOMES:
+        return getattr(import_module(f"gpc.app.experiments.{_HOMES[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
