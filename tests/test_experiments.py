@@ -7,8 +7,9 @@ import sys
 import numpy as np
 import pytest
 
-from gpc.app import studies as ex
-from viz.curves import walking_mean
+from gpc.app import experiments as ex
+from gpc.envs import TASKS
+from gpc.stats import walking_mean
 
 
 def reproduce(*args, cwd):
@@ -159,13 +160,13 @@ def test_the_teachers_study_plans_every_model_with_credit_where_there_is_a_delay
         assert len(cells) == 3 * len(names) + 6
     for env in ex.ENVS:  # a delay in seconds becomes steps at the task's own frame rate
         made = gpc.make_env(env)
-        assert ex.TEACHER_FPS[env] == made.metadata["render_fps"]
+        assert TASKS[env].frame_rate == made.metadata["render_fps"]
         made.close()
         credit = next(r for r in runs if r.env == env and r.case == "delay+credit" and r.learner == "gpc")
-        assert dict(credit.overrides) == {"credit_delay": round(0.3 * ex.TEACHER_FPS[env])}
+        assert dict(credit.overrides) == {"credit_delay": round(0.3 * TASKS[env].frame_rate)}
         coach = next(r for r in runs if r.env == env and r.case == "delay+credit" and r.learner == "coach")
-        assert dict(coach.overrides) == {"credit_delay": round(0.3 * ex.TEACHER_FPS[env]), "credit_assignment": 1}
-        assert credit.teacher_model == "delay=0.3" and credit.feedback_rate == ex.TEACHER_GAMMA[env]
+        assert dict(coach.overrides) == {"credit_delay": round(0.3 * TASKS[env].frame_rate), "credit_assignment": 1}
+        assert credit.teacher_model == "delay=0.3" and credit.feedback_rate == TASKS[env].teacher_gamma
     assert ex.teacher_delay("human") == 0.4 and ex.teacher_delay("lapse=0.3") == 0.0
     # runs of the other studies keep the names they had before the teacher_model field existed
     old = ex.plan("robustness", seeds=1)[0]
@@ -193,3 +194,10 @@ def test_reproduce_teachers_end_to_end_judges_its_hypotheses(tmp_path):
     assert bad.returncode == 2 and "--teacher-models takes" in bad.stderr and "tired" in bad.stderr
     wrong = reproduce("robustness", "--teacher-models", "oracle", "--out", str(tmp_path / "y"), cwd=tmp_path)
     assert wrong.returncode == 2 and "option of the teachers study" in wrong.stderr
+
+
+def test_the_sample_sd_is_undefined_below_two_values():
+    from gpc.stats import sample_sd
+
+    assert sample_sd([1.0, 3.0]) == pytest.approx(np.std([1.0, 3.0], ddof=1))
+    assert np.isnan(sample_sd([2.0])) and np.isnan(sample_sd([]))

@@ -1,13 +1,17 @@
-"""The ``gpc`` command: teach, evaluate, inspect, screenshot, reproduce and envs.
+"""The ``gpc`` command: teach, evaluate, inspect, screenshot, replay, reproduce, study, tune and envs.
 
-gpc teach ENV [--learner gpc|gpc-ns|coach] [--teacher oracle|keyboard|mixed] [--episodes N] ...
+gpc teach ENV [--learner gpc|gpc-ns|coach] [--teacher oracle|keyboard|terminal|mixed] [--episodes N] ...
 gpc evaluate POLICY.npz [--episodes N] [--seed S] [--json]
 gpc inspect RECORDING.rrd [--json]
 gpc replay RECORDING.rrd --policy-out POLICY.npz [--learner gpc|gpc-ns|coach]
 gpc screenshot RECORDING.rrd [--out DIR]
-gpc reproduce robustness|learning-rate|active-learning|all [--seeds N] ...
+gpc reproduce robustness|learning-rate|active-learning|teachers|all [--seeds N] ...
 gpc study plan|run|report PROTOCOL.toml|DIR ...
+gpc tune ENV [--learner gpc|gpc-ns|coach] [--trials N] ...
 gpc envs [--json]
+
+Every command reads its options once into typed groups (``gpc.app.options``) and raises a ``CLIError`` for bad
+input; ``main`` is the one place that turns errors into a line on stderr and an exit code.
 """
 
 from __future__ import annotations
@@ -23,8 +27,9 @@ import numpy as np  # noqa: E402
 
 import gpc.app  # noqa: F401  (one BLAS thread, before numpy loads)
 from gpc.app.common import EXIT_INTERRUPTED, EXIT_USAGE, CLIError  # noqa: E402
-from gpc.app.teach import add_evaluate, add_teach, cmd_evaluate, cmd_teach  # noqa: E402
-from gpc.envs import ENVS, make_env  # noqa: E402
+from gpc.app.evaluate import add_evaluate, cmd_evaluate  # noqa: E402
+from gpc.app.teach import add_teach, cmd_teach  # noqa: E402
+from gpc.envs import ENVS, make_env, person_pace  # noqa: E402
 from gpc.presets import preset  # noqa: E402
 
 __all__ = ["build_parser", "main"]
@@ -38,11 +43,11 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
     import gpc
+    from gpc.app.experiments.command import add_reproduce
     from gpc.app.recordings import add_inspect, add_screenshot
     from gpc.app.replay import add_replay
-    from gpc.app.reproduce import add_reproduce
-    from gpc.app.study import add_study
-    from gpc.app.tune import add_tune
+    from gpc.app.study.command import add_study
+    from gpc.app.tune.command import add_tune
 
     parser = _Parser(prog="gpc", description="Gaussian Process Coach: teach a controller with corrections.")
     parser.add_argument("--version", action="version", version=f"gpc {gpc.__version__}")
@@ -65,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_envs(args: argparse.Namespace) -> int:
-    """``gpc envs``."""
+    """``gpc envs``: the tasks, their presets and references; ``--json`` keeps every number in full."""
     rows = []
     for spec in ENVS.values():
         env = make_env(spec)
@@ -73,7 +78,7 @@ def cmd_envs(args: argparse.Namespace) -> int:
         rows.append({
             "name": spec.name, "gym_id": spec.gym_id, "description": spec.description,
             "states": int(np.prod(env.observation_space.shape)), "actions": int(env.action_space.shape[0]),
-            "reference": spec.reference_return,
+            "reference": spec.reference_return, "person_pace": person_pace(spec.name),
             "preset_gpc": {k: getattr(cfg, k) for k in (
                 "policy_variance", "policy_lengthscale", "policy_nu", "human_variance", "human_lengthscale",
                 "constant_rate", "policy_weights")},
@@ -84,40 +89,44 @@ def cmd_envs(args: argparse.Namespace) -> int:
         print(json.dumps(rows, indent=2))
         return 0
     for r in rows:
-        p = r["preset_gpc"]
+        p = {key: _short(value) for key, value in r["preset_gpc"].items()}
         print(f"{r['name']:12s} {r['gym_id']}: {r['description']}")
         print(f"{'':12s} {r['states']} states, {r['actions']} action(s); reference controller: {r['reference']}")
         print(f"{'':12s} gpc preset: c_p={p['policy_variance']} l_p={p['policy_lengthscale']} ν={p['policy_nu']} "
               f"c_h={p['human_variance']} l_h={p['human_lengthscale']} c_r={p['constant_rate']} "
               f"weights={p['policy_weights']}")
-        print(f"{'':12s} maps over: {' × '.join(r['map'])}\n")
+        print(f"{'':12s} a person teaches at {r['person_pace']:g} steps/s; maps over: {' × '.join(r['map'])}\n")
     print("Any other gymnasium id with a Box action space works too, taught by a person (--teacher keyboard or "
           "terminal; the oracle needs a reference controller), best with --learner gpc-ns (it needs no weights).")
     return 0
 
 
+def _short(value: Any) -> str:
+    """A preset's value at four significant digits (the searched presets keep theirs in full), lists as [a, b]."""
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_short(v) for v in value) + "]"
+    return str(value)
+
+
+# Commands that need Rerun's readers or the studies load them only when they run: (module, function).
+_LATER = {
+    "inspect": ("gpc.app.recordings", "cmd_inspect"),
+    "screenshot": ("gpc.app.recordings", "cmd_screenshot"),
+    "replay": ("gpc.app.replay", "cmd_replay"),
+    "reproduce": ("gpc.app.experiments.command", "cmd_reproduce"),
+    "tune": ("gpc.app.tune.command", "cmd_tune"),
+    "study": ("gpc.app.study.command", "cmd_study"),
+}
+
+
 def _command(name: str) -> Callable[[argparse.Namespace], int]:
-    # Commands that need Rerun's readers or the studies load them only when they run.
-    if name in ("inspect", "screenshot"):
-        from gpc.app import recordings
+    if name in _LATER:
+        import importlib
 
-        return getattr(recordings, f"cmd_{name}")
-    if name == "replay":
-        from gpc.app.replay import cmd_replay
-
-        return cmd_replay
-    if name == "reproduce":
-        from gpc.app.reproduce import cmd_reproduce
-
-        return cmd_reproduce
-    if name == "tune":
-        from gpc.app.tune import cmd_tune
-
-        return cmd_tune
-    if name == "study":
-        from gpc.app.study import cmd_study
-
-        return cmd_study
+        module, function = _LATER[name]
+        return getattr(importlib.import_module(module), function)
     return COMMANDS[name]
 
 
@@ -171,9 +180,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         return _command(args.command)(args)
-    except CLIError as exc:
+    except CLIError as exc:  # bad input (2), or an output that could not be written after the session (74)
         print(f"gpc: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+        return exc.exit_code
     except KeyboardInterrupt:
         print("gpc: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -1,0 +1,464 @@
+"""The paper's studies as sweeps over (env, learner, error rate, seed), run in parallel processes.
+
+- ``robustness``: {pendulum, cartpole, lunarlander} × {gpc, gpc-ns, coach} × e ∈ {0, 0.1, 0.2}, with the
+  paper's static feedback rate γ = 5 % and again with 20 % (Sec. IV-A.1).
+- ``learning-rate``: the normalised learning rate per feedback instance, GPC, GPC-NS and COACH on Pendulum at
+  0 % and 20 % error (Fig. 4: the rate decaying as learning converges).
+- ``active-learning``: the four cases of Table I on Cart-Pole with 10 % error, γ_c = 0.01, c_r = 0.01:
+  (i) AL + ALR, (ii) AL with a constant rate r_c = 0.4, (iii) ALR and (iv) the constant rate, each without AL
+  and with as many corrections per episode as the same seed of (i), resp. (ii), received (see ``follow_up``).
+- ``teachers`` (ours, not the paper's): GPC and COACH with and without credit assignment and GPC-NS, taught by an
+  oracle that errs like a person (``teachers.models``), one model at a time and all together ("human"), on the
+  three tasks (``TEACHER_CASES``); its hypotheses are judged like the paper's claims (``claims.TEACHER_CLAIMS``).
+
+Every run is ``teachers.session.oracle_session``: one seeded teaching session with the oracle followed by a
+no-feedback evaluation of the final policy, as the learning benchmark's are. Each is stored as JSON under
+``OUT/runs/`` as soon as it finishes, so an interrupted sweep resumes where it stopped; ``report`` turns the
+runs into tables and verdicts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gpc.app.backends import Backend, LocalBackend
+from gpc.envs import TASKS
+from gpc.loop import EpisodeRecord, Observer, SessionInfo, StepEvent
+from gpc.registry import make_learner
+from teachers.oracle import OracleTeacher
+from teachers.session import oracle_session
+from teachers.spec import mean_delay, parse_teacher_model
+
+__all__ = ["ALL_STUDIES", "CREDIT", "ENVS", "ERRORS", "EVAL_EPISODES", "LEARNERS", "REQUIRED", "STUDIES",
+           "TEACHER_CASES", "Run", "SweepError", "execute", "follow_up", "load_result", "load_results", "plan",
+           "run_settings", "run_sweep", "teacher_delay", "with_preset"]
+
+
+class SweepError(RuntimeError):
+    """Some runs of a sweep failed; the others finished and are stored."""
+
+ENVS = tuple(TASKS)
+LEARNERS = ("gpc", "gpc-ns", "coach")
+ERRORS = (0.0, 0.1, 0.2)
+EVAL_EPISODES = 5
+
+
+@dataclass(frozen=True)
+class Run:
+    """One teaching session of a sweep.
+
+    Attributes:
+        study: which study it belongs to.
+        env: the environment.
+        learner: gpc, gpc-ns or coach.
+        error_rate: e.
+        feedback_rate: γ (ignored where ``feedback_rates`` or ``active_learning`` say otherwise).
+        seed: the training seed.
+        episodes: how many episodes.
+        case: a label within the study (the ablation's i–iv).
+        active_learning: the oracle asks with the learner's query probability.
+        overrides: learner settings (JSON-able) on top of the preset.
+        feedback_rates: a feedback rate per episode (the ablation's iii and iv), or empty.
+        preset: "tuned" or "paper" (Table II's values).
+        correction_budget: corrections per episode to give, no more (the ablation's iii and iv), or empty.
+    """
+
+    study: str
+    env: str
+    learner: str
+    error_rate: float
+    feedback_rate: float
+    seed: int
+    episodes: int
+    case: str = ""
+    active_learning: bool = False
+    overrides: tuple[tuple[str, object], ...] = ()
+    feedback_rates: tuple[float, ...] = ()
+    preset: str = "tuned"
+    correction_budget: tuple[int, ...] = ()
+    teacher_model: str = ""
+
+    @property
+    def key(self) -> str:
+        """A stable file name for this run's results."""
+        fields = asdict(self)
+        if not fields["teacher_model"]:  # the field came later: runs without it keep their names
+            del fields["teacher_model"]
+        text = json.dumps(fields, sort_keys=True)
+        digest = hashlib.sha1(text.encode()).hexdigest()[:10]
+        label = f"{self.study}-{self.env}-{self.learner}-{self.case or 'x'}-e{self.error_rate:g}"
+        return f"{label}-g{self.feedback_rate:.4g}-s{self.seed}-{digest}"
+
+    @property
+    def cell(self) -> tuple:
+        """What the run is a replicate of (everything but the seed)."""
+        return (self.study, self.env, self.learner, self.case, self.error_rate, self.feedback_rate)
+
+
+STUDIES = ("robustness", "learning-rate", "active-learning")  # the paper's ("all")
+ALL_STUDIES = (*STUDIES, "teachers")
+
+# The teachers study: each teacher model alone and the human-like combination (``--teacher-model`` specs,
+# teachers.models), and the plain oracle. Delays follow TAMER's 0.2–0.6 s window (Knox & Stone 2009).
+TEACHER_CASES = {
+    "oracle": "",
+    "delay": "delay=0.3",
+    "jitter": "delay=0.4,jitter=0.15",
+    "lapse": "lapse=0.3",
+    "fatigue": "fatigue=100",
+    "threshold": "threshold=0.1",
+    "bias": "bias=0.1",
+    "onedim": "onedim=1",
+    "repeat": "repeat=0.3",
+    "human": "human",
+}
+CREDIT = "+credit"  # the case suffix of credit-assigned GPC runs
+
+
+def teacher_delay(spec: str) -> float:
+    """The mean reaction delay (s) of a ``--teacher-model`` spec, 0 without one."""
+    return (mean_delay(parse_teacher_model(spec)) if spec else None) or 0.0
+
+
+def _teacher_runs(env: str, seeds: int, episodes: int | None) -> list[Run]:
+    """The teachers study's runs on one task.
+
+    Every model × {gpc, gpc-ns, coach}, and credit-assigned GPC and COACH (``credit_delay`` = the model's mean
+    delay in steps at the env's frame rate) under every model with a delay; ``onedim`` only where there is more
+    than one action dimension.
+    """
+    n = episodes or TASKS[env].episodes
+    gamma = TASKS[env].teacher_gamma
+    fps = TASKS[env].frame_rate
+    runs = []
+    for name, spec in TEACHER_CASES.items():
+        if name == "onedim" and env != "lunarlander":
+            continue
+        for learner in LEARNERS:
+            runs += [Run("teachers", env, learner, 0.0, gamma, s, n, case=name, teacher_model=spec)
+                     for s in range(seeds)]
+        delay = teacher_delay(spec)
+        if delay > 0:
+            steps = int(round(delay * fps))
+            # COACH's own credit assigner (Celemin & Ruiz-del-Solar 2019), as --credit sets it: a window of one
+            # step at the same delay.
+            for learner, credit in (("gpc", (("credit_delay", steps),)),
+                                    ("coach", (("credit_assignment", 1), ("credit_delay", steps)))):
+                runs += [Run("teachers", env, learner, 0.0, gamma, s, n, case=name + CREDIT, teacher_model=spec,
+                             overrides=credit) for s in range(seeds)]
+    return runs
+
+# Table I's settings: γ_c = 0.01, c_r = 0.01, r_c = 0.4, 10 % erroneous feedback, on Cart-Pole.
+_AL_GAIN = 1.0
+_AL_SETTINGS = {"query_floor": 0.01, "constant_rate": 0.01, "query_gain": _AL_GAIN}
+
+
+def plan(study: str, seeds: int, episodes: int | None = None, envs: Iterable[str] = ENVS) -> list[Run]:
+    """The runs of a study (for ``active-learning``: cases i and ii; iii and iv follow from their results)."""
+    envs = tuple(envs)
+    runs: list[Run] = []
+    if study == "robustness":
+        for env in envs:
+            for learner in LEARNERS:
+                for error in ERRORS:
+                    for rate in (0.05, 0.2):
+                        runs += [Run(study, env, learner, error, rate, s, episodes or TASKS[env].episodes)
+                                 for s in range(seeds)]
+    elif study == "learning-rate":
+        for learner in LEARNERS:
+            for error in (0.0, 0.2):
+                runs += [Run(study, "pendulum", learner, error, 0.05, s, episodes or TASKS["pendulum"].episodes)
+                         for s in range(seeds)]
+    elif study == "active-learning":
+        # Table II's Cart-Pole values, as in the paper's ablation: the tuned preset solves Cart-Pole within an
+        # episode or two in every case, which leaves nothing for the four cases to tell apart.
+        n = episodes or TASKS["cartpole"].episodes
+        runs += [Run(study, "cartpole", "gpc", 0.1, 0.0, s, n, case="i", active_learning=True,
+                     overrides=tuple(sorted(_AL_SETTINGS.items())), preset="paper") for s in range(seeds)]
+        runs += [Run(study, "cartpole", "gpc", 0.1, 0.0, s, n, case="ii", active_learning=True,
+                     overrides=tuple(sorted({**_AL_SETTINGS, "adaptive_rate": False, "fixed_rate": 0.4}.items())),
+                     preset="paper")
+                 for s in range(seeds)]
+    elif study == "teachers":
+        for env in envs:
+            runs += _teacher_runs(env, seeds, episodes)
+    else:
+        raise ValueError(f"unknown study {study!r}: use one of {', '.join(ALL_STUDIES)} or all")
+    return runs
+
+
+def follow_up(runs: list[Run], results: dict[str, dict]) -> list[Run]:
+    """The ablation's cases iii and iv, with the feedback that cases i and ii received.
+
+    Table I promises "the same feedback rate for fair comparison". Replaying i's (ii's) probability of
+    correcting a wrong action is not that: iii's (iv's) policy makes a different number of wrong actions, so it
+    got a different number of corrections (fewer, in our runs). We match the amount instead: seed s of iii
+    (iv) gets, per episode, as many corrections as seed s of i (ii) got, cumulatively (a shortfall in one
+    episode is owed in the next, a correction beyond what is owed is not given). The oracle still decides
+    *where* (at random among the wrong actions, without AL), which is what the ablation isolates. The first
+    episode starts at i's (ii's) effective γ; later ones at what is owed over the wrong actions of the last.
+    """
+    out = []
+    for source, target, adaptive in (("i", "iii", True), ("ii", "iv", False)):
+        base = [r for r in runs if r.study == "active-learning" and r.case == source]
+        if not base or not all(r.key in results for r in base):
+            continue
+        settings = {**_AL_SETTINGS, "adaptive_rate": adaptive, "fixed_rate": 0.4}
+        for r in base:
+            episodes = results[r.key]["episodes"]
+            gamma = np.nan_to_num(np.array([e["effective_gamma"] for e in episodes], dtype=np.float64), nan=0.0)
+            out.append(Run("active-learning", r.env, r.learner, r.error_rate, 0.0, r.seed, r.episodes, case=target,
+                           overrides=tuple(sorted(settings.items())),
+                           feedback_rates=tuple(round(float(x), 6) for x in gamma), preset=r.preset,
+                           correction_budget=tuple(int(e["corrections"]) for e in episodes)))
+    return out
+
+
+def with_preset(runs: list[Run], presets: Any) -> list[Run]:
+    """The runs with a preset file's settings (``gpc.presets.PresetFile``) for their env and learner.
+
+    A run the file has settings for uses the file's base variant, with the file's settings under the run's own
+    (a study's fixed settings, such as the ablation's, win); the others are unchanged.
+    """
+    out = []
+    for run in runs:
+        settings = presets.overrides(run.env, run.learner)
+        if not settings:
+            out.append(run)
+            continue
+        merged = {**settings, **dict(run.overrides)}
+        frozen = tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in merged.items()))
+        out.append(dataclasses.replace(run, overrides=frozen, preset=presets.base))
+    return out
+
+
+class _Rates(Observer):
+    """What a run records about its learning rates and feedback.
+
+    The learning rate of every correction (Fig. 4 is per feedback instance), per episode its mean normalised
+    value and the effective γ, and the ALR of eq. (8) averaged over every step.
+    """
+
+    def __init__(self, oracle: OracleTeacher, every_step: bool = False) -> None:
+        self.oracle = oracle
+        self.every_step = every_step
+        self.per_episode: list[float] = []
+        self.gamma: list[float] = []
+        self.corrections: list[float] = []
+        self._sum = self._n = 0.0
+        self._alr_sum = 0.0
+        self._alr_n = 0
+        self._var_sum = 0.0
+        self._c_r: float | None = None
+
+    def on_session_start(self, info: SessionInfo) -> None:
+        low, high = info.learner.learning_rate_range()
+        self._c_r = low if info.learner.has_gp_maps and high > low else None
+
+    def on_step(self, event: StepEvent) -> None:
+        if self.every_step and self._c_r is not None:  # eq. (8): r = σ_p(s) + σ_h(z) + c_r at every visited state
+            r = event.action.policy_std + event.action.human_std + self._c_r
+            self._alr_sum += float(np.nansum(r))
+            self._alr_n += int(np.isfinite(r).sum())
+        if event.update is not None:
+            given = np.isfinite(event.update.rate)
+            r = event.update.rate[given]
+            self._sum += float(np.sum(r))
+            self._n += r.size
+            self.corrections += r.tolist()
+            if self._c_r is not None:  # σ_p² + σ_h² at the corrections: eq. (8) with variances for deviations
+                var = event.action.policy_std[given] ** 2 + event.action.human_std[given] ** 2
+                self._var_sum += float(np.nansum(var))
+
+    @property
+    def correction_variance(self) -> float:
+        """The mean σ_p² + σ_h² over the corrections (NaN without an adaptive rate)."""
+        return self._var_sum / len(self.corrections) if self.corrections and self._c_r is not None else float("nan")
+
+    @property
+    def step_alr(self) -> float:
+        """The mean ALR over every step of the session (NaN without an adaptive rate)."""
+        return self._alr_sum / self._alr_n if self._alr_n else float("nan")
+
+    def on_episode_end(self, record: EpisodeRecord) -> None:
+        self.per_episode.append(self._sum / self._n if self._n else float("nan"))
+        self._sum = self._n = 0.0
+        wrong = self.oracle.wrong_actions
+        self.gamma.append(self.oracle.asked_probability / wrong if wrong else float("nan"))
+
+
+_SETTINGS: dict[str, dict] = {}
+
+
+def run_settings(run: Run) -> dict:
+    """The learner's settings the run starts from: its preset's values with its overrides, as JSON.
+
+    Stored with each run and compared when a sweep resumes: a run key names its preset ("tuned"), not the
+    preset's values, so a folder resumed after a preset changed would otherwise mix old and new results.
+    """
+    cell = json.dumps([run.env, run.learner, run.preset, run.overrides])  # overrides may hold lists
+    if cell not in _SETTINGS:
+        config = make_learner(run.learner, run.env, variant=run.preset, **dict(run.overrides)).config
+        _SETTINGS[cell] = json.loads(json.dumps(asdict(config)))
+    return _SETTINGS[cell]
+
+
+def _settings_or_none(run: Run) -> dict | None:
+    """``run_settings``, or None where the run cannot be set up (it then runs again and reports why)."""
+    try:
+        return run_settings(run)
+    except Exception:  # noqa: BLE001  (an unknown setting, a bad value: the run's own error says which)
+        return None
+
+
+def execute(run: Run) -> dict:
+    """Teach and evaluate one run (in a worker process)."""
+    rates: list[_Rates] = []
+
+    def observers(oracle: OracleTeacher) -> list[Observer]:
+        rates.append(_Rates(oracle, every_step=run.study == "active-learning"))  # only the ablation reports it
+        return rates
+
+    result = oracle_session(
+        run.env, run.learner, feedback_rate=run.feedback_rate, error_rate=run.error_rate, seed=run.seed,
+        episodes=run.episodes, eval_episodes=EVAL_EPISODES, eval_seed=100_000 + run.seed, variant=run.preset,
+        overrides=dict(run.overrides), active_learning=run.active_learning, feedback_rates=run.feedback_rates,
+        observers=observers, correction_budget=run.correction_budget, teacher_model=run.teacher_model,
+    )
+    r_max = result.learner.learning_rate_range()[1]
+    per_episode, gamma = rates[0].per_episode, rates[0].gamma
+    return {
+        "run": asdict(run),
+        "key": run.key,
+        "settings": run_settings(run),
+        "seconds": result.seconds,
+        "eval_return": float(np.mean(result.eval_returns)),
+        "eval_returns": result.eval_returns.tolist(),
+        "rate_range": list(result.learner.learning_rate_range()),
+        "correction_rates": [round(x, 6) for x in rates[0].corrections],
+        "step_alr": rates[0].step_alr,
+        "correction_variance": rates[0].correction_variance,
+        "episodes": [
+            {
+                "episode": e.episode, "return": e.ret, "corrections": int(e.corrections.sum()),
+                "feedback_rate": e.feedback_rate, "mean_learning_rate": e.mean_rate,
+                "normalised_learning_rate": per_episode[i] / r_max if r_max else float("nan"),
+                "dictionary_size": e.dictionary_size, "effective_gamma": gamma[i],
+            }
+            for i, e in enumerate(result.history.episodes)
+        ],
+    }
+
+
+REQUIRED = ("run", "key", "eval_return", "eval_returns", "episodes", "rate_range")
+"""The fields every stored run has; a file without them (e.g. ``{}``) is run again."""
+
+
+def load_result(path: Path, key: str | None = None) -> dict | None:
+    """A stored run's results, or None if the file is unreadable, half-written or malformed (or for another key)."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    if not isinstance(data, dict) or any(k not in data for k in REQUIRED):
+        return None
+    if not isinstance(data["run"], dict) or not isinstance(data["episodes"], list):
+        return None
+    if key is not None and data["key"] != key:
+        return None
+    return data
+
+
+def load_results(out: Path) -> dict[str, dict]:
+    """Every well-formed run stored under ``out/runs`` by key (the malformed ones are skipped)."""
+    results = {}
+    for path in sorted((out / "runs").glob("*.json")):
+        data = load_result(path, path.stem)
+        if data is not None:
+            results[path.stem] = data
+    return results
+
+
+def run_sweep(
+    runs: list[Run],
+    out: Path,
+    jobs: int,
+    progress: Callable[[int, int, dict | None], None] | None = None,
+    stop: Callable[[], bool] | None = None,
+    backend: Backend | None = None,
+    notice: Callable[[str], None] | None = None,
+) -> dict[str, dict]:
+    """Run what is not done yet in ``out/runs``, ``jobs`` at a time; returns every run's results by key.
+
+    A stored run is done if it is well formed and was made with the settings its preset gives now
+    (``run_settings``; a run stored without them is taken as it is); the others run again.
+
+    Args:
+        runs: the runs of the sweep.
+        out: the sweep's folder; each run's results are stored by this driver as ``out/runs/KEY.json``.
+        jobs: parallel processes of the default backend.
+        progress: called with (done, total, None) before the first run and (done, total, result) after each.
+        stop: checked after each run; True cancels what has not started.
+        backend: where the runs execute (default: a local process pool of ``jobs`` workers).
+        notice: told in one line how many stored runs had other settings (and run again).
+    """
+    store = out / "runs"
+    store.mkdir(parents=True, exist_ok=True)
+    results: dict[str, dict] = {}
+    todo = []
+    stale: dict[str, int] = {}
+    for run in runs:
+        path = store / f"{run.key}.json"
+        if path.is_file():
+            data = load_result(path, run.key)
+            if data is not None and "settings" in data and data["settings"] != _settings_or_none(run):
+                cell = f"{run.env} {run.learner} ({run.preset})"
+                stale[cell] = stale.get(cell, 0) + 1
+                data = None
+            if data is not None:
+                results[run.key] = data
+                continue
+            path.unlink()  # half-written, malformed (e.g. ``{}``) or made with other settings: run it again
+        todo.append(run)
+    if stale and notice:
+        cells = ", ".join(f"{n} of {cell}" for cell, n in stale.items())
+        notice(f"{sum(stale.values())} stored run(s) were made with other settings than the presets give now "
+               f"({cells}): running them again")
+    done = len(runs) - len(todo)
+    if progress:
+        progress(done, len(runs), None)
+    if not todo:
+        return results
+    # Long runs first, so that the last minutes are not spent waiting on one Lunar Lander run.
+    todo.sort(key=lambda r: -(r.episodes * (TASKS[r.env].episode_cost if r.env in TASKS else 1.0)))
+    failures: list[str] = []
+    outcomes = (backend or LocalBackend(jobs)).map_unordered(execute, todo)
+    try:
+        for run, result, error in outcomes:
+            if error is not None:  # one broken run must not lose the others: report, go on
+                failures.append(f"{run.key}: {type(error).__name__}: {error}")
+                continue
+            tmp = store / f"{run.key}.json.{os.getpid()}.tmp"
+            tmp.write_text(json.dumps(result))
+            tmp.replace(store / f"{run.key}.json")
+            results[run.key] = result
+            done += 1
+            if progress:
+                progress(done, len(runs), result)
+            if stop and stop():
+                break
+    finally:
+        outcomes.close()  # cancels what has not finished
+    if failures:
+        raise SweepError(f"{len(failures)} of {len(todo)} runs failed (the rest are stored in {store}): "
+                         + "; ".join(failures[:3]))
+    return results

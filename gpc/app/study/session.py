@@ -1,0 +1,455 @@
+"""Walking a participant (or, to pilot a study, the oracle) through their plan, resuming where it stopped.
+
+Each run is a teaching session stored under ``OUT/<participant>/<run>/`` (``run.json``, ``episodes.csv``,
+``policy.npz``, ``recording.rrd``); a run is finished only when its ``run.json`` says so, and the next call
+starts at the first unfinished run. After every recorded run a person answers the NASA-TLX raw scales and a
+preference in the terminal. One person's teacher and one viewer serve the whole session, under one
+``contextlib.ExitStack``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import sys
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, ClassVar, TextIO
+
+import numpy as np
+
+from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, count, has_display, plural
+from gpc.app.options import OptionGroup, TeacherOptions, ViewOptions, option
+from gpc.app.registry import Teaching, credit_overrides, session_clock
+from gpc.app.study.design import StudyRun, participant_index, plan
+from gpc.app.study.protocol import PREFERENCE, TLX_SCALES, Protocol
+from gpc.app.watch import dashboard_for, open_viewer
+
+__all__ = ["StudyRunOptions", "ask_questionnaire", "finished", "run_study"]
+
+
+@dataclass(frozen=True)
+class StudyRunOptions(OptionGroup):
+    """What ``gpc study run`` runs: whose plan, from which protocol, into which folder, and what it keeps."""
+
+    title: ClassVar[str] = "the study"
+
+    protocol: Path = option(Path(), "the study's protocol (docs/study-example.toml documents every key)",
+                            positional=True, type=Path, metavar="PROTOCOL.toml")
+    participant: str = option("", "the participant's ID (letters, digits, '_', '-', '.'): its number, or its place "
+                                  "in the protocol's participants, picks their row of the Latin square (P1 the "
+                                  "first)", metavar="ID", required=True)
+    out: Path = option(Path(), "where the runs are stored", type=Path, metavar="DIR", required=True)
+    no_record: bool = option(False, "write no recordings (rows and policies only)", action="store_true")
+    no_questionnaire: bool = option(False, "skip the questions after the recorded runs", action="store_true")
+    max_runs: int | None = option(None, "stop after N runs this time (run the command again to continue)",
+                                  type=count, metavar="N")
+
+
+@dataclass
+class _Study:
+    """One session of a participant's plan: what every run of it shares."""
+
+    protocol: Protocol
+    options: StudyRunOptions
+    teacher: TeacherOptions
+    view: ViewOptions
+    runs: list[StudyRun]
+    stream: TextIO
+    person: Any = None
+    viewer: tuple[str, Any] = ("none", None)
+
+    @property
+    def base(self) -> Path:
+        """The participant's folder."""
+        return self.options.out / self.options.participant
+
+
+class _Blinded:
+    """The learner under its neutral label: what the dashboard shows names "method A", never the learner."""
+
+    def __init__(self, learner: Any, label: str) -> None:
+        self.__dict__["_learner"] = learner
+        self.__dict__["name"] = label
+
+    def __getattr__(self, attr: str) -> Any:
+        return getattr(self.__dict__["_learner"], attr)
+
+    def __setattr__(self, attr: str, value: Any) -> None:
+        setattr(self.__dict__["_learner"], attr, value)
+
+
+def _learner(study: _Study, run: StudyRun, env: Any, teacher: TeacherOptions, clock: float) -> Any:
+    from gpc.registry import LEARNERS, make_learner
+
+    condition = study.protocol.condition(run.env, run.learner)
+    overrides = credit_overrides(teacher, LEARNERS[run.learner].config_type, clock)
+    overrides.update(condition.settings)
+    return make_learner(run.learner, env, variant=condition.preset, **overrides)
+
+
+def _say(text: str, stream: TextIO) -> None:
+    stream.write(text + "\n")
+    stream.flush()
+
+
+def _wait_for_space(person: Any, stream: TextIO, message: str) -> bool:
+    """Hold until the person presses Space; False if they pressed Escape instead."""
+    person.control.paused = True
+    _say(message, stream)
+    while person.control.paused:
+        if person.control.end_session:
+            return False
+        time.sleep(0.02)
+    return not person.control.end_session
+
+
+def ask_questionnaire(label: str, read: Callable[[str], str], stream: TextIO) -> dict[str, Any]:
+    """NASA-TLX raw (six scales, 0–100) and a 1–7 preference, asked in the terminal; Enter alone skips a scale.
+
+    Returns:
+        scale → answer (None where skipped) and ``tlx_raw``, the mean of the answered TLX scales.
+    """
+    _say(f"\nA few questions about the run you just taught with {label} (Enter alone skips a question).", stream)
+    answers: dict[str, Any] = {}
+    questions = [(key, text, lo, hi, 0, 100) for key, text, lo, hi in TLX_SCALES]
+    key, text, lo, hi = PREFERENCE
+    questions.append((key, text.format(label=label), lo, hi, 1, 7))
+    for key, text, lo, hi, low, high in questions:
+        while True:
+            try:
+                raw = read(f"  {text}\n  {low} = {lo}, {high} = {hi}: ").strip()
+            except EOFError:
+                raw = ""
+            if not raw:
+                answers[key] = None
+                break
+            try:
+                value = int(raw)
+            except ValueError:
+                value = None
+            if value is not None and low <= value <= high:
+                answers[key] = value
+                break
+            _say(f"  please answer with a whole number from {low} to {high}, or Enter to skip", stream)
+    given = [answers[k] for k, *_ in TLX_SCALES if answers[k] is not None]
+    answers["tlx_raw"] = float(np.mean(given)) if given else None
+    return answers
+
+
+def _run_one(study: _Study, run: StudyRun, stop: StopFlag) -> dict[str, Any]:
+    """Teach one run and store it; returns its row."""
+    from gpc.envs import make_env, resolve
+    from gpc.loop import teach
+
+    protocol, person, folder = study.protocol, study.person, study.base / run.run_id
+    spec = resolve(run.env)
+    with contextlib.ExitStack() as stack:
+        env = make_env(spec)
+        stack.callback(env.close)
+        frame_rate = env.metadata.get("render_fps")
+        fps = protocol.pace(run.env, frame_rate) if person is not None else None
+        # The simulated participant is the oracle of the protocol's γ and e; a person's learner credits as for
+        # a person in gpc teach.
+        teacher_options = TeacherOptions(
+            teacher=study.teacher.teacher if person is not None else "oracle", keys=study.teacher.keys,
+            feedback_rate=protocol.feedback_rate, error_rate=protocol.error_rate,
+            active_learning=protocol.active_learning)
+        clock = session_clock(teacher_options.teacher, fps, run.env, env)
+        learner = _learner(study, run, env, teacher_options, clock)
+        teacher = person if person is not None else Teaching.choose(teacher_options).build(env, spec, run.seed, clock)
+        folder.mkdir(parents=True, exist_ok=True)
+        observers, dashboard = _observers(study, run, spec, env, fps, folder)
+        if person is not None:
+            person.start.new_run(f"run {run.index + 1} of {len(study.runs)} · ", protocol.episodes)
+        started = time.time()
+        try:
+            history = teach(env, _Blinded(learner, run.label), teacher, protocol.episodes, seed=run.seed,
+                            observers=observers, stop=stop, max_steps=protocol.max_steps, fps=fps)
+        finally:
+            if dashboard is not None:
+                dashboard.close()
+            learner.save(folder / "policy.npz")
+    row = _row(study, run, history, fps, protocol.pace(run.env, frame_rate), started)
+    _write_json(folder / "run.json", row)
+    _write_episodes_csv(folder / "episodes.csv", row)
+    return row
+
+
+def _observers(study: _Study, run: StudyRun, spec: Any, env: Any, fps: float | None,
+               folder: Path) -> tuple[list, Any]:
+    """The run's observers, and its dashboard alone (None without a recording).
+
+    A person's feedback cue and the dashboard recording the run, shown live if the run is recorded; a person's key
+    map is set for the run's env.
+    """
+    protocol, person = study.protocol, study.person
+    observers: list = []
+    keys_text = ""
+    if person is not None:
+        from teachers.keyboard import describe_keymap
+
+        person.keymap = _keymap(study.teacher, run.env, env)
+        keys_text = describe_keymap(person.keymap)
+        if protocol.active_learning:
+            from teachers.terminal import QueryCue
+
+            observers.append(QueryCue(protocol.cue_threshold, stream=study.stream))
+    dashboard = None
+    if not study.options.no_record:
+        mode, process = study.viewer if run.kind == "recorded" else ("none", None)
+        dashboard = dashboard_for(
+            spec, env, folder / "recording.rrd", mode, process, study.view, person=person is not None,
+            paced=fps is not None, label="person" if person is not None else "simulated teacher (oracle)",
+            keys_text=keys_text, blind=True,
+            cue_threshold=protocol.cue_threshold if protocol.active_learning and person is not None else None,
+            # What the run was, for whoever opens it later; the learner stays behind its label.
+            session={"study": protocol.name, "participant": study.options.participant, "run": run.index + 1,
+                     "label": run.label, "kind": run.kind, "env": run.env, "seed": run.seed,
+                     "teacher": "person" if person is not None else "oracle"})
+        observers.append(dashboard)
+    return observers, dashboard
+
+
+def _row(study: _Study, run: StudyRun, history: Any, fps: float | None, pace: float, started: float) -> dict:
+    """The run as ``run.json`` stores it.
+
+    Time taught is what the run takes a person: steps at the protocol's pace, also for an unpaced pilot.
+    """
+    protocol = study.protocol
+    episodes = [{
+        "episode": e.episode, "return": e.ret, "steps": e.steps, "corrections": int(e.corrections.sum()),
+        "person_corrections": sum(src == "person" for c in history.corrections if c.episode == e.episode
+                                  for src in c.sources),
+        "seconds": e.steps / pace, "wall_seconds": e.wall_time, "interrupted": e.interrupted,
+    } for e in history.episodes]
+    complete = not history.interrupted and len(history.episodes) == protocol.episodes
+    return {
+        "study": protocol.name, "participant": study.options.participant, "run": run.index + 1,
+        "run_id": run.run_id, "env": run.env, "learner": run.learner, "label": run.label, "kind": run.kind,
+        "repeat": run.repeat, "seed": run.seed, "teacher": "oracle" if study.person is None else "person",
+        "fps": fps, "condition": asdict(protocol.condition(run.env, run.learner)), "episodes": episodes,
+        "returns": [e["return"] for e in episodes], "corrections": sum(e["corrections"] for e in episodes),
+        "time_taught": sum(e["seconds"] for e in episodes), "started": started, "complete": complete,
+        "recording": None if study.options.no_record else "recording.rrd", "policy": "policy.npz",
+        "questionnaire": None,
+    }
+
+
+def _write_json(path: Path, data: Any) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=float) + "\n", encoding="utf-8")
+    tmp.replace(path)  # a run is finished only when its whole file is there
+
+
+def _write_episodes_csv(path: Path, row: Mapping[str, Any]) -> None:
+    fields = ["participant", "run", "env", "learner", "label", "kind", "repeat", "episode", "return", "steps",
+              "corrections", "person_corrections", "seconds"]
+    with path.open("w", newline="", encoding="utf-8") as f:
+        writer = csv.DictWriter(f, fields, extrasaction="ignore")
+        writer.writeheader()
+        for e in row["episodes"]:
+            writer.writerow({**row, **e})
+
+
+def finished(folder: Path) -> bool:
+    """Whether the run stored in ``folder`` finished."""
+    path = folder / "run.json"
+    if not path.is_file():
+        return False
+    try:
+        return bool(json.loads(path.read_text(encoding="utf-8")).get("complete"))
+    except (json.JSONDecodeError, OSError):
+        return False
+
+
+def run_study(protocol: Protocol, options: StudyRunOptions, teacher: TeacherOptions, view: ViewOptions,
+              stream: TextIO | None = None, read: Callable[[str], str] | None = None) -> int:
+    """Walk a participant (or the oracle) through their plan from the first unfinished run; the exit code.
+
+    Args:
+        protocol: the study.
+        options: whose plan, where it is stored, and what to keep.
+        teacher: the kind of teacher (``oracle`` pilots the study) and a person's key map.
+        view: the viewer of the recorded runs and the maps' size.
+        stream: where the participant reads (stderr by default).
+        read: how answers to the questionnaire are read (a line from stdin by default).
+    """
+    stream = stream or sys.stderr
+    participant = options.participant
+    runs = plan(protocol, participant)
+    study = _Study(protocol, options, teacher, view, runs, stream)
+    study.base.mkdir(parents=True, exist_ok=True)
+    stored = {"study": protocol.name, "participant": participant, "row": participant_index(protocol, participant),
+              "runs": [{**asdict(r), "run_id": r.run_id} for r in runs], "protocol": _protocol_record(protocol)}
+    _check_same_plan(study.base / "plan.json", stored)
+    _write_json(study.base / "plan.json", stored)
+    todo = [r for r in runs if not finished(study.base / r.run_id)]
+    if not todo:
+        _say(f"{participant} has finished all {plural(len(runs), 'run')} of {protocol.name}.", stream)
+        return 0
+    with contextlib.ExitStack() as stack:
+        if teacher.teacher != "oracle":
+            study.person = _person(study, todo[0])
+            stack.callback(study.person.close)
+        if not options.no_record and any(r.kind == "recorded" for r in todo):
+            study.viewer = open_viewer(view, "spawn" if has_display() and study.person is not None else "none",
+                                       stack)
+        if study.person is not None:
+            first = todo[0].index == 0
+            _say(f"\n{protocol.name}\n\n{protocol.instructions}\n" if first else
+                 f"\nWelcome back: {plural(len(runs) - len(todo), 'run')} of {len(runs)} are done.", stream)
+            if not _wait_for_space(study.person, stream, "Press Space to begin."):
+                return _paused(stream, participant, todo[0])
+        else:
+            _say(f"piloting {protocol.name} for {participant} with the oracle: "
+                 f"{plural(len(todo), 'run')} to go of {len(runs)}", stream)
+        stop = stack.enter_context(StopFlag())
+        code = _run_todo(study, todo, stop, read)
+        if code is not None:
+            return code
+    _say(f"\nThank you: {participant} has finished {protocol.name}.", stream)
+    return 0
+
+
+def _run_todo(study: _Study, todo: list[StudyRun], stop: StopFlag, read: Callable[[str], str] | None) -> int | None:
+    """The runs not finished yet, one after another; an exit code where the session ends early, else None."""
+    protocol, person, stream = study.protocol, study.person, study.stream
+    for done_now, run in enumerate(todo):
+        if study.options.max_runs is not None and done_now >= study.options.max_runs:
+            _say(f"stopping after {plural(done_now, 'run')} as asked; run the same command to go on.", stream)
+            return 0
+        _say(_run_screen(study, run), stream)
+        if person is not None:
+            person.control.end_session = False
+        row = _run_one(study, run, stop)
+        if not row["complete"]:
+            if stop.signal is not None:
+                _say(f"\ninterrupted: run {run.index + 1} was not finished and starts over next time.", stream)
+                return EXIT_INTERRUPTED
+            return _paused(stream, study.options.participant, run)
+        returns = row["returns"]
+        _say(f"run {run.index + 1} done: {plural(row['corrections'], 'correction')}, last return "
+             f"{returns[-1]:.1f}" if returns else f"run {run.index + 1} done", stream)
+        if run.kind == "recorded" and protocol.questionnaire and not study.options.no_questionnaire \
+                and person is not None:
+            answers = _questionnaire(person, run.label, read, stream)
+            row["questionnaire"] = answers
+            _write_json(study.base / run.run_id / "questionnaire.json", answers)
+            _write_json(study.base / run.run_id / "run.json", row)
+    return None
+
+
+def _run_screen(study: _Study, run: StudyRun) -> str:
+    """What the participant reads before a run: which run it is, a break, the keys, whether it is recorded."""
+    screen = (f"\nRun {run.index + 1} of {len(study.runs)}: {run.kind} {run.repeat} with {run.label} on "
+              f"{run.env}, {plural(study.protocol.episodes, 'episode')}.")
+    if study.person is None:
+        return screen
+    from gpc.envs import make_env, resolve
+    from teachers.keyboard import describe_keymap
+
+    if run.index > 0:
+        screen = "\nTake a break if you like." + screen
+    probe = make_env(resolve(run.env))
+    try:
+        screen += f"\nThe keys:\n{describe_keymap(_keymap(study.teacher, run.env, probe))}"
+    finally:
+        probe.close()
+    return screen + ("\nThis run is recorded." if run.kind == "recorded" else "")
+
+
+def _protocol_record(protocol: Protocol) -> dict[str, Any]:
+    """What of the protocol decides the runs (all of it but the instructions' text), as JSON."""
+    record = json.loads(json.dumps(asdict(protocol), default=float))
+    record.pop("instructions", None)
+    return record
+
+
+def _check_same_plan(path: Path, now: Mapping[str, Any]) -> None:
+    """Refuse to go on with a participant whose stored plan came from another protocol.
+
+    Resuming after the protocol changed would mix runs of two plans in one folder (and in the report): the
+    runs a participant finished were made under the old one.
+    """
+    try:
+        before = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return  # a plan cut short before any run started: written anew
+    if not isinstance(before, dict):
+        return
+    changed = []
+    old_protocol = before.get("protocol")
+    if isinstance(old_protocol, dict):
+        changed = [k for k in sorted(set(old_protocol) | set(now["protocol"]))
+                   if old_protocol.get(k) != now["protocol"].get(k)]
+    old_runs = [r.get("run_id") for r in before.get("runs", []) if isinstance(r, dict)]
+    if not changed and old_runs == [r["run_id"] for r in now["runs"]] and before.get("row") == now["row"]:
+        return
+    what = f" ({', '.join(changed)} changed)" if changed else " (its runs differ)"
+    raise CLIError(f"{path} holds {now['participant']}'s plan from another version of the protocol{what}: the "
+                   "finished runs were made under it, so going on would mix two plans. Restore the protocol, "
+                   "or give this version its own --out")
+
+
+def _paused(stream: TextIO, participant: str, run: StudyRun) -> int:
+    _say(f"\nthe session ended at run {run.index + 1}; run the same command to continue ({participant} "
+         "resumes there).", stream)
+    return 0
+
+
+def _questionnaire(person: Any, label: str, read: Callable[[str], str] | None, stream: TextIO) -> dict[str, Any]:
+    def from_stdin(prompt: str) -> str:
+        stream.write(prompt)
+        stream.flush()
+        line = sys.stdin.readline()
+        if not line:
+            raise EOFError
+        return line
+
+    suspend = getattr(person, "suspend", None)
+    if suspend is None:
+        person.control.paused = True  # keys typed into the answers must not correct anything
+        try:
+            return ask_questionnaire(label, read or from_stdin, stream)
+        finally:
+            person.control.paused = False
+            person.clear()
+    with suspend():
+        return ask_questionnaire(label, read or from_stdin, stream)
+
+
+def _person(study: _Study, first: StudyRun) -> Any:
+    """The person's teacher for the whole session: keyboard (pynput) or terminal.
+
+    Each run's first episode waits for Space; the others begin as the protocol says.
+    """
+    from gpc.envs import make_env, resolve
+    from teachers.keyboard import EpisodeStart
+
+    protocol = study.protocol
+    spec = resolve(first.env)
+    env = make_env(spec)
+    try:
+        start = EpisodeStart(protocol.start, countdown=protocol.countdown, first="paused")
+        clock = session_clock(study.teacher.teacher, protocol.pace(first.env, env.metadata.get("render_fps")),
+                              first.env, env)
+        return Teaching.choose(study.teacher).build(env, spec, first.seed, clock, start=start)
+    finally:
+        env.close()
+
+
+def _keymap(teacher: TeacherOptions, env_name: str, env: Any) -> Any:
+    """The key map of a run: ``--keys`` or the environment's default (one teacher serves every environment)."""
+    from teachers.keyboard import default_keymap, load_keymap
+
+    k = int(env.action_space.shape[0])
+    try:
+        return load_keymap(teacher.keys, k) if teacher.keys is not None else default_keymap(env_name, k)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from exc
