@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from gpc.credit import DelayEstimate, DelayEstimator
 from gpc.gp import OnlineGP
 from gpc.kernels import Matern, SquaredExponential
 from gpc.learner import BoundedLearner, PolicyFileError
@@ -76,10 +77,19 @@ class GPCConfig(Settings):
     # correction reacts to what happened a moment ago, not to the state the agent is in when it arrives.
     credit_delay: int = setting(0, Integer(0, 1000), "credit assignment: a correction is applied to the state "
                                 "acted on this many steps earlier (the teacher's reaction delay in steps; 0: off, "
-                                "the paper's setting)")
-    credit_action: str = setting("capped", Options(("now", "then", "capped")), "with credit_delay > 0, the action "
-                                 "corrected at the earlier state: now (what the policy gives it now), then (the "
-                                 "action taken then), or capped (now, but never past then + r·h)")
+                                "the paper's setting, unless credit_auto)")
+    credit_auto: bool = setting(False, Boolean(), "credit assignment at a delay the learner estimates from the "
+                                "session (the step of each episode's first correction, gpc.credit); credit_delay "
+                                "is then not used")
+    credit_max_delay: int = setting(60, Integer(1, 1000), "with credit_auto, the largest delay (steps) the "
+                                    "estimate considers")
+    credit_lead: int = setting(0, Integer(0, 100), "with credit assignment, apply a correction this many steps "
+                               "further back than the delay")
+    credit_action: str = setting("soft", Options(("now", "then", "capped", "soft")), "with credit assignment, "
+                                 "the action corrected at the earlier state: now (what the policy gives it now, "
+                                 "moved by r·h), then (the action taken then), capped (now, but never past then + "
+                                 "r·h), or soft (now, moved by r·h shrunk by how far the policy has already moved "
+                                 "there the way h asks: r²/(r + moved))")
 
 
 
@@ -118,18 +128,35 @@ class GPC(BoundedLearner):
                                            max_size=config.max_human_points) for j in range(k))
         self.name = "gpc-ns" if config.scaling == "normalized" else "gpc"
         # The states act() was called with and the actions it gave, newest last (credit assignment only).
-        self._trace: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=config.credit_delay + 1)
+        reach = config.credit_max_delay if config.credit_auto else config.credit_delay
+        self._trace: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=reach + config.credit_lead + 1)
+        self.delays = DelayEstimator(config.credit_max_delay) if config.credit_auto else None
 
     has_gp_maps = True
 
     @property
     def remembers_acts(self) -> bool:
-        """With credit assignment a correction goes to a state ``act`` saw ``credit_delay`` steps before."""
-        return self.config.credit_delay > 0
+        """With credit assignment a correction goes to a state ``act`` saw some steps before."""
+        return self.config.credit_delay > 0 or self.config.credit_auto
 
     def new_episode(self) -> None:
         """Forget the steps credit assignment reaches back to: a correction never lands in the last episode."""
         self._trace.clear()
+        if self.delays is not None:
+            self.delays.new_episode()
+
+    @property
+    def delay_estimate(self) -> DelayEstimate | None:
+        """With ``credit_auto``, what the learner believes the teacher's delay is (None before it knows)."""
+        return None if self.delays is None else self.delays.estimate()
+
+    def credit_steps(self) -> int:
+        """How many steps back the next correction goes (0 without credit assignment)."""
+        cfg = self.config
+        if cfg.credit_auto:
+            found = self.delays.estimate()
+            return 0 if found is None else int(round(found.steps)) + cfg.credit_lead
+        return cfg.credit_delay + cfg.credit_lead if cfg.credit_delay else 0
 
     @property
     def threshold(self) -> float:
@@ -163,8 +190,10 @@ class GPC(BoundedLearner):
             policy_std.append(sigma_p)
             human_std.append(sigma_h)
             query.append(min(max(gain * sigma_h + floor, 0.0), 1.0))  # eq. 9
-        if self.config.credit_delay:
+        if self.remembers_acts:
             self._trace.append((s.copy(), np.array(action)))
+            if self.delays is not None:
+                self.delays.step()
         return Action(action=np.array(action), policy_std=np.array(policy_std), human_std=np.array(human_std),
                       query_probability=np.array(query))
 
@@ -173,8 +202,12 @@ class GPC(BoundedLearner):
         s, a, h = self._correction(state, action, h)
         cfg = self.config
         cap = None
-        if cfg.credit_delay:
-            s, a, cap = self._credited(s, a)
+        delay = float("nan")
+        if self.remembers_acts:
+            if self.delays is not None and h.any():
+                self.delays.correction()
+            delay = self.credit_steps()
+            s, a, cap = self._credited(s, a, delay)
         k = self.action_dim
         rate, target = np.full(k, np.nan), np.full(k, np.nan)
         replaced, index = np.zeros(k, dtype=bool), np.full(k, -1)
@@ -189,7 +222,12 @@ class GPC(BoundedLearner):
             sigma_h = human.predict_one(z)[1]  # line 7: only σ_h is used
             r = sigma_p + sigma_h + cfg.constant_rate if cfg.adaptive_rate else cfg.fixed_rate  # line 8
             a_new = a_j + r * h_j  # line 9
-            if cap is not None:  # credit_action "capped": not past what the teacher asked of the action then
+            if cap is not None and cfg.credit_action == "soft":
+                # The teacher judged the action taken then; where the policy has since moved the way h asks (the
+                # corrections of the delay, which the teacher had not seen), the step shrinks as it has moved.
+                moved = max(0.0, h_j * (a_j - cap[j]))
+                a_new = a_j + h_j * r * r / (r + moved)
+            elif cap is not None:  # credit_action "capped": not past what the teacher asked of the action then
                 a_new = min(a_new, cap[j] + r) if h_j > 0 else max(a_new, cap[j] - r)
                 a_new = max(a_new, a_j) if h_j > 0 else min(a_new, a_j)
             a_new = min(max(a_new, low), high)
@@ -210,7 +248,7 @@ class GPC(BoundedLearner):
         if corrected.size:
             self._update_scaling(s, a, corrected)  # line 12 (GPC-NS only)
             self.corrections += 1
-        update = Update(rate=rate, replaced=replaced, index=index, target=target)
+        update = Update(rate=rate, replaced=replaced, index=index, target=target, credit_delay=float(delay))
         self.last_update = update
         return update
 
@@ -295,6 +333,9 @@ class GPC(BoundedLearner):
             for name, value in self._human_scalings[j].state().items():
                 arrays[f"human{j}_scaling_{name}"] = np.asarray(value)
             arrays[f"human{j}_weights_used"] = self._human_weights_used[j]
+        if self.delays is not None:
+            for name, value in self.delays.state().items():
+                arrays[f"credit_delays_{name}"] = value
         return self._save_with(path, arrays)
 
     @classmethod
@@ -315,6 +356,9 @@ class GPC(BoundedLearner):
                                          config.max_policy_points))
                 humans.append(_gp_from(arrays, f"human{j}", learner._human_kernel(j), config.human_noise, d + 1,
                                        config.max_human_points))
+            delays = _prefixed(arrays, "credit_delays_")
+            if learner.delays is not None and delays:  # a file from before the estimate starts it afresh
+                learner.delays = DelayEstimator.from_state(delays)
         except (KeyError, TypeError, ValueError) as exc:
             raise PolicyFileError(f"{path}: the GPC policy is incomplete or inconsistent ({exc})") from exc
         for gp in policies:
@@ -325,8 +369,8 @@ class GPC(BoundedLearner):
         return learner
 
     # ------------------------------------------------------------------ internals
-    def _credited(self, s: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """The state and action a correction of (s, a) is credited to (those of credit_delay steps earlier).
+    def _credited(self, s: np.ndarray, a: np.ndarray, delay: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """The state and action a correction of (s, a) is credited to (those of ``delay`` steps earlier).
 
         The trace holds the states ``act`` was called with, newest last; a correction of a state that was not
         the latest acted one is taken as a new step. At the start of an episode, when the trace is shorter than
@@ -337,17 +381,20 @@ class GPC(BoundedLearner):
         - "now" corrects the policy's current action there (P(s) clipped, as ``act`` gives it): it can
           overshoot when the policy has already moved the way h asks;
         - "capped" corrects the current action but never past what the teacher asked then (a_then + r·h), and
-          never backwards: the third value returned is a_then, the cap's base (None for "now" and "then").
+          never backwards;
+        - "soft" corrects the current action by a step that shrinks with how far the policy has already moved
+          there the way h asks: most of the teacher's corrections of such a moved action would still point the
+          same way, but by less. The third value returned is a_then, for "capped" and "soft" (else None).
         """
         if not self._trace or not np.array_equal(self._trace[-1][0], s):
             self._trace.append((s.copy(), a.copy()))
         steps = self._trace
-        judged_s, judged_a = steps[max(0, len(steps) - 1 - self.config.credit_delay)]
+        judged_s, judged_a = steps[max(0, len(steps) - 1 - delay)]
         if self.config.credit_action == "then":
             return judged_s, judged_a, None
         now = np.array([min(max(self.policies[j].predict_one(judged_s)[0], low), high)
                         for j, (low, high) in enumerate(self._bounds)])
-        return judged_s, now, (judged_a if self.config.credit_action == "capped" else None)
+        return judged_s, now, (judged_a if self.config.credit_action in ("capped", "soft") else None)
 
     def _policy_kernel(self) -> Matern:
         cfg = self.config

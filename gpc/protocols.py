@@ -43,12 +43,15 @@ class Update:
         replaced: True where the new dictionary entry replaced the nearest one (Alg. 3), False where appended.
         index: the entry's index in the policy dictionary after the update.
         target: the corrected action a + r·h that entered the dictionary.
+        credit_delay: with credit assignment, how many steps back the correction was applied (the teacher's
+            delay as the learner believes it, and any lead); NaN without.
     """
 
     rate: np.ndarray
     replaced: np.ndarray
     index: np.ndarray
     target: np.ndarray
+    credit_delay: float = float("nan")
 
 
 @dataclass(frozen=True)

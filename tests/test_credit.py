@@ -84,7 +84,7 @@ def test_the_same_calls_build_the_same_learner_and_the_settings_save(env, tmp_pa
     probe = _states(20, 6)
     np.testing.assert_array_equal(replicas[0].predict_policy(probe)[0], replicas[1].predict_policy(probe)[0])
     loaded = load_learner(replicas[0].save(tmp_path / "p.npz"))
-    assert (loaded.config.credit_delay, loaded.config.credit_action) == (4, "capped")
+    assert (loaded.config.credit_delay, loaded.config.credit_action) == (4, "soft")
     np.testing.assert_array_equal(loaded.predict_policy(probe)[0], replicas[0].predict_policy(probe)[0])
 
 
@@ -142,3 +142,70 @@ def test_the_cli_builds_a_delayed_teacher_and_a_credit_assigned_learner(env):
     assert session_learner(coach, env, spec).config.credit_delay == 9  # the person default 0.3 s
     with pytest.raises(CLIError, match="--teacher-model"):
         options("--teacher", "keyboard", "--teacher-model", "lapse=0.1")
+
+
+def test_soft_credit_shrinks_the_step_by_how_far_the_policy_has_moved_already(env):
+    learner = _learner(env, credit_delay=3, credit_action="soft")
+    states = _states(6, 1)
+    taken = [learner.act(s).action for s in states]
+    judged, then = states[2], taken[2][0]
+    first = learner.correct(states[-1], taken[-1], np.array([1]))
+    assert first.target[0] == pytest.approx(then + first.rate[0])  # nothing moved yet: the full step
+    assert first.credit_delay == 3
+    now = float(learner.predict_policy(judged)[0][0, 0])
+    second = learner.correct(states[-1], taken[-1], np.array([1]))  # the same stale judgment again
+    r = second.rate[0]
+    assert second.target[0] == pytest.approx(now + r * r / (r + (now - then)))
+    assert now < second.target[0] < now + r
+
+
+def _arrivals(estimator, firsts, length=60):
+    """Feed episodes whose first correction arrives at the given steps (-1: none), with later ones after it."""
+    for first in firsts:
+        estimator.new_episode()
+        for t in range(length):
+            estimator.step()
+            if first >= 0 and t >= first and (t - first) % 4 == 0:
+                estimator.correction()
+    estimator.new_episode()
+
+
+def test_the_delay_estimate_is_the_first_corrections_lower_edge_for_a_fixed_delay():
+    from gpc.credit import DelayEstimator
+
+    estimator = DelayEstimator(40)
+    assert estimator.estimate() is None
+    rng = np.random.default_rng(0)
+    waits = rng.geometric(0.3, size=12) - 1  # the decision comes a few steps into the episode
+    _arrivals(estimator, (15 + waits).tolist() + [-1, -1])
+    found = estimator.estimate()
+    assert found.steps == 15 and found.spread == 0 and found.episodes == 12
+    again = DelayEstimator.from_state(estimator.state())
+    assert again.estimate() == found
+
+
+def test_the_delay_estimate_leaves_out_keys_pressed_before_the_episode_was_seen():
+    from gpc.credit import DelayEstimator
+
+    estimator = DelayEstimator(30)
+    _arrivals(estimator, [0, 0, 0, 10, 11, 10, 12])  # three keys held down as the episode began
+    assert estimator.estimate().steps == 10 and estimator.episodes == 4
+
+
+def test_a_learner_finds_the_delay_itself_and_credits_there(env):
+    learner = _learner(env, credit_auto=True, credit_max_delay=20, credit_lead=1, credit_action="then")
+    assert learner.delay_estimate is None and learner.remembers_acts
+    states = _states(30, 7)
+    for episode in range(3):
+        learner.new_episode()
+        for t, s in enumerate(states):
+            a = learner.act(s).action
+            if t in (8, 12 + episode):  # each episode's first correction 8 steps in, and a later one
+                update = learner.correct(s, a, np.array([1]))
+                assert update.credit_delay == learner.delay_estimate.steps + 1 == 9
+                entry = learner.policies[0].inputs.reshape(-1, 3)[update.index[0]]
+                np.testing.assert_array_equal(entry, states[max(0, t - 9)])
+    assert learner.delay_estimate.steps == 8
+    plain = _learner(env)
+    plain.act(states[0])
+    assert np.isnan(plain.correct(states[0], plain.act(states[0]).action, np.array([1])).credit_delay)
