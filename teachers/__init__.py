@@ -2,13 +2,15 @@
 
 Each follows ``gpc.Teacher``: ``advise(state, action)`` returns a ``gpc.Feedback``. ``teachers.models`` puts
 human-like errors (reaction delay, lapses, fatigue, a perception threshold, bias, one key at a time, repeated
-presses) on top of the oracle.
+presses, a key held while the error lasts, anticipation) on top of the oracle.
 """
 
 from teachers.models import (
+    Anticipate,
     Bias,
     Delay,
     Fatigue,
+    Hold,
     Lapse,
     ModelledTeacher,
     OneDimension,
@@ -21,10 +23,12 @@ from teachers.references import REFERENCES
 
 __all__ = [
     "REFERENCES",
+    "Anticipate",
     "Bias",
     "Delay",
     "Fatigue",
     "FeedbackSchedule",
+    "Hold",
     "Lapse",
     "ModelledTeacher",
     "OneDimension",

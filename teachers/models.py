@@ -3,20 +3,27 @@
 The paper's oracle (Sec. IV-A) is a perfect observer: it judges the state the agent is in now and errs only by a
 random sign flip. People react late (TAMER's credit assignment, Knox & Stone 2009, models a window of about
 0.2–0.6 s), miss moments, tire, cannot tell a small error from none, lean one way, correct one key at a time and
-press again when a correction seems too small (the paper, Sec. V-D). Each of these is a small frozen object here;
-``ModelledTeacher`` composes any of them on top of an ``OracleTeacher``:
+press again when a correction seems too small (the paper, Sec. V-D), hold a key down while an error lasts, and
+anticipate where the state is going (the paper, Sec. V-C: "humans anticipate to the consequences of the provided
+feedback"). Each of these is a small frozen object here; ``ModelledTeacher`` composes any of them on top of an
+``OracleTeacher``:
 
     teacher = ModelledTeacher(oracle, [Delay(0.3, sd=0.1), Lapse(0.1)], fps=50, seed=0)
 
 One step of ``ModelledTeacher.advise`` (per action dimension j, with the oracle's reference a* and range w_j):
 
-1. perceive: the error the teacher sees is e_j = a*_j + b_j·w_j − a_j (``Bias``), plus Gaussian noise of
-   standard deviation σ·w_j (``Threshold``); without a threshold model the oracle's dead-zone δ decides;
+1. perceive: the error the teacher sees is e_j = a*_j(ŝ) + b_j·w_j − a_j (``Bias``), plus Gaussian noise of
+   standard deviation σ·w_j (``Threshold``); without a threshold model the oracle's dead-zone δ decides. ŝ is
+   the state now, or with ``Anticipate`` where the state is heading: s + n·(s − s_prev), n the anticipation in
+   steps (the last step's change carried on for S seconds);
 2. decide: correct where |perceived e_j| > δ_j, with the oracle's γ (or active-learning q), times the fatigue
    factor 2^(−n/half-life) (``Fatigue``), unless the step is lapsed (``Lapse``); flip with the oracle's e;
+   with ``Hold``, a decided correction presses a key that stays down while the perceived error keeps its sign
+   beyond δ_j, and the held key corrects again every ``round(fps / rate)`` steps;
 3. ``OneDimension``: of the corrected dimensions keep the one with the largest |e_j|/w_j;
 4. ``Repeat``: where |e_j| > size·w_j the press is repeated on the next presses − 1 steps;
-5. ``Delay``: the feedback arrives d steps later, d = round(max(0, N(mean, sd²))·fps) drawn per correction;
+5. ``Delay``: the feedback arrives d steps later, d = round(max(0, N(mean, sd²))·fps) drawn per correction (per
+   press for a held key: its repeats and its release come as late as its press);
    what arrives at the same step is merged (the latest wins per dimension), and a reset drops what is pending.
 
 Every draw comes from one generator, reseeded by ``reset(seed)``; a fixed number of numbers is drawn every step,
@@ -36,9 +43,11 @@ from gpc.settings import Integer, Real, check
 from teachers.oracle import OracleTeacher
 
 __all__ = [
+    "Anticipate",
     "Bias",
     "Delay",
     "Fatigue",
+    "Hold",
     "Lapse",
     "ModelledTeacher",
     "OneDimension",
@@ -144,7 +153,37 @@ class Repeat:
         object.__setattr__(self, "presses", check("the number of presses", self.presses, Integer(1, 100)))
 
 
-TeacherModel = Delay | Lapse | Fatigue | Threshold | Bias | OneDimension | Repeat
+@dataclass(frozen=True)
+class Anticipate:
+    """A teacher who judges where the state is heading: ``seconds`` ahead along the last step's change.
+
+    People watching a controlled system correct for what is about to happen, not only for what is; a person who
+    reacts ``d`` seconds late and anticipates about as far ahead corrects, when the correction arrives, the state
+    the agent is then in (the paper's human teachers, Sec. V-C, taught plain GPC that way). The extrapolation is
+    the simplest predictor a person has: the motion of the last step carried on.
+    """
+
+    seconds: float = 0.3
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "seconds", check("the anticipation (seconds ahead)", self.seconds, _NONNEG))
+
+
+@dataclass(frozen=True)
+class Hold:
+    """A held key: a decided correction stays pressed while the error lasts, correcting ``rate`` times a second.
+
+    The keyboard teacher repeats a held key at ``--correction-hz`` (10 per second by default); a person releases it
+    once the action looks right (or wrong the other way), as late as they pressed it.
+    """
+
+    rate: float = 10.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "rate", check("the held key's repeat rate (per second)", self.rate, _POSITIVE))
+
+
+TeacherModel = Delay | Lapse | Fatigue | Threshold | Bias | OneDimension | Repeat | Anticipate | Hold
 
 
 def psychometric_wrong_sign(error: float, sigma: float, delta: float) -> tuple[float, float]:
@@ -188,7 +227,7 @@ class ModelledTeacher:
             if kinds.count(kind) > 1:
                 raise ValueError(f"at most one {kind.__name__} model, got {kinds.count(kind)}")
         for m in models:
-            if not isinstance(m, Delay | Lapse | Fatigue | Threshold | Bias | OneDimension | Repeat):
+            if not isinstance(m, TeacherModel):
                 raise TypeError(f"not a teacher model: {m!r}")
         self.models = models
         self.fps = check("the pacing (steps per second)", fps, _POSITIVE)
@@ -200,6 +239,10 @@ class ModelledTeacher:
         self._rng = np.random.default_rng(seed)
         self._pending: dict[int, np.ndarray] = {}
         self._step = 0
+        self._previous: np.ndarray | None = None  # the state of the step before (Anticipate)
+        self._held = np.zeros(self._width.size, dtype=int)  # the key held per dimension (Hold): ±1, 0 for none
+        self._held_since = np.zeros(self._width.size, dtype=int)
+        self._held_delay = np.zeros(self._width.size, dtype=int)
 
     def model(self, kind: type) -> TeacherModel | None:
         """The model of one kind (e.g. ``Delay``), or None."""
@@ -210,6 +253,8 @@ class ModelledTeacher:
         self.oracle.reset(seed)
         self._pending.clear()
         self._step = 0
+        self._previous = None
+        self._held[:] = 0
         if seed is not None:
             # A stream of its own (not the oracle's), derived from the episode's seed.
             self._rng = np.random.default_rng([seed, 16])
@@ -218,7 +263,7 @@ class ModelledTeacher:
         """The feedback that arrives at this step (judged on this step or, with a delay, an earlier one)."""
         oracle = self.oracle
         a = np.asarray(action.action, dtype=np.float64).reshape(-1)
-        target = np.asarray(oracle.reference(state), dtype=np.float64).reshape(-1)
+        target = np.asarray(oracle.reference(self._judged(state)), dtype=np.float64).reshape(-1)
         if target.shape != a.shape:
             raise ValueError(f"the reference returned an action of shape {target.shape}, expected {a.shape}")
         k = a.size
@@ -251,7 +296,10 @@ class ModelledTeacher:
         if self._by_kind.get(OneDimension) is not None and np.count_nonzero(h) > 1:
             keep = int(np.argmax(np.where(h != 0, np.abs(error) / width, -np.inf)))
             h = np.where(np.arange(k) == keep, h, 0)
-        if h.any():
+        hold = self._by_kind.get(Hold)
+        if hold is not None:
+            h = self._hold(h, perceived, hold, delay_draw)
+        elif h.any():
             self.given += 1
             self._schedule(h, error, width, delay_draw)
         arrived = self._pending.pop(self._step, None)
@@ -265,6 +313,41 @@ class ModelledTeacher:
         self.oracle.close()
 
     # ------------------------------------------------------------------ internals
+    def _judged(self, state: np.ndarray) -> np.ndarray:
+        """The state the teacher judges: the state now, or where it is heading (``Anticipate``)."""
+        anticipate = self._by_kind.get(Anticipate)
+        if anticipate is None:
+            return state
+        now = np.asarray(state, dtype=np.float64)
+        ahead = now if self._previous is None else now + anticipate.seconds * self.fps * (now - self._previous)
+        self._previous = now.copy()
+        return ahead
+
+    def _hold(self, pressed: np.ndarray, perceived: np.ndarray, hold: Hold, delay_draw: float) -> np.ndarray:
+        """Keys held down while the perceived error keeps their sign; a held key corrects at its repeat rate.
+
+        Returns the new presses (what fatigue counts); what the held keys correct is scheduled here.
+        """
+        delta = self.oracle.delta
+        interval = max(1, int(round(self.fps / hold.rate)))
+        # A held key is let go once the error no longer points its way beyond the dead-zone.
+        self._held[(self._held != 0) & (np.sign(perceived) * self._held * (np.abs(perceived) > delta) <= 0)] = 0
+        new = (self._held == 0) & (pressed != 0)
+        if new.any():
+            self.given += 1
+            delay = self._by_kind.get(Delay)
+            d = delay.steps(delay_draw, self.fps) if delay is not None else 0
+            self.delays.append(d)
+            self._held[new], self._held_since[new], self._held_delay[new] = pressed[new], self._step, d
+        due = (self._held != 0) & ((self._step - self._held_since) % interval == 0)
+        for j in np.flatnonzero(due):
+            press = np.zeros_like(pressed)
+            press[j] = self._held[j]
+            at = self._step + int(self._held_delay[j])
+            merged = self._pending.get(at)
+            self._pending[at] = press if merged is None else np.where(press != 0, press, merged)
+        return np.where(new, pressed, 0)
+
     def _schedule(self, h: np.ndarray, error: np.ndarray, width: np.ndarray, delay_draw: float) -> None:
         delay = self._by_kind.get(Delay)
         d = delay.steps(delay_draw, self.fps) if delay is not None else 0

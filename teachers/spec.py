@@ -12,7 +12,18 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
-from teachers.models import Bias, Delay, Fatigue, Lapse, OneDimension, Repeat, TeacherModel, Threshold
+from teachers.models import (
+    Anticipate,
+    Bias,
+    Delay,
+    Fatigue,
+    Hold,
+    Lapse,
+    OneDimension,
+    Repeat,
+    TeacherModel,
+    Threshold,
+)
 
 __all__ = ["HUMAN", "MODEL_KEYS", "ModelKey", "mean_delay", "parse_teacher_model"]
 
@@ -42,6 +53,10 @@ MODEL_KEYS: dict[str, ModelKey] = {
     "onedim": ModelKey("1: correct one action dimension at a time (the most wrong one)", choices=(0.0, 1.0)),
     "repeat": ModelKey("press again where the error exceeds this fraction of the action's range"),
     "presses": ModelKey("how many presses in all when the error is large (default 2; needs repeat)", needs="repeat"),
+    "anticipate": ModelKey("judge where the state will be this many seconds ahead (the last step's motion "
+                           "carried on)"),
+    "hold": ModelKey("hold a key down while the error lasts, correcting this many times a second (the keyboard's "
+                     "repeat: 10)"),
 }
 
 # The model each key makes, in the order the models act (teachers.models: perceive, decide, repeat, delay).
@@ -53,6 +68,8 @@ _BUILD: tuple[tuple[str, Callable[[Mapping[str, float]], TeacherModel | None]], 
     ("bias", lambda v: Bias(v["bias"])),
     ("onedim", lambda v: OneDimension() if v["onedim"] else None),
     ("repeat", lambda v: Repeat(v["repeat"], v.get("presses", 2))),
+    ("anticipate", lambda v: Anticipate(v["anticipate"])),
+    ("hold", lambda v: Hold(v["hold"])),
 )
 
 _WHY_NEEDED = {"jitter": "jitter is the spread of a delay; give delay=SECONDS too",

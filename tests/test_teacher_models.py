@@ -194,3 +194,31 @@ def test_the_cli_options_parse_and_set_the_credit_delay_in_steps():
     assert overrides(args, CoachConfig) == {"credit_delay": 4, "credit_assignment": 1}
     with pytest.raises(SystemExit):
         parser.parse_args(["--teacher-model", "nonsense=1"])
+
+
+def test_an_anticipating_teacher_judges_where_the_state_is_heading():
+    from teachers import Anticipate
+
+    teacher = ModelledTeacher(_oracle(), [Anticipate(0.1)], fps=30, seed=0)  # 3 steps ahead
+    teacher.reset(0)
+    # The state (the reference) climbs by 0.1 a step: at 0.2 with the action at 0.2, the teacher sees 0.5 coming.
+    h = _run(teacher, [0.0, 0.1, 0.2], [0.0, 0.1, 0.2])[:, 0]
+    assert h.tolist() == [0, 1, 1]
+    plain = ModelledTeacher(_oracle(), [], fps=30, seed=0)
+    plain.reset(0)
+    assert _run(plain, [0.0, 0.1, 0.2], [0.0, 0.1, 0.2])[:, 0].tolist() == [0, 0, 0]
+
+
+def test_a_held_key_corrects_at_its_rate_until_the_error_is_gone_as_late_as_it_was_pressed():
+    from teachers import Hold
+
+    teacher = ModelledTeacher(_oracle(), [Hold(10.0), Delay(0.1)], fps=50, seed=0)  # every 5 steps, 5 steps late
+    teacher.reset(0)
+    actions = np.r_[np.zeros(20), np.full(20, 0.5)]  # wrong for 20 steps, then right
+    h = _run(teacher, np.full(40, 0.5), actions)[:, 0]
+    assert np.flatnonzero(h).tolist() == [5, 10, 15, 20]  # pressed at 0, repeats every 5, arrives 5 late
+    assert teacher.given == 1 and teacher.delays == [5]
+    models = parse_teacher_model("delay=0.3,hold=8,anticipate=0.25")
+    assert {type(m).__name__ for m in models} == {"Delay", "Hold", "Anticipate"}
+    with pytest.raises(ValueError, match="held key"):
+        parse_teacher_model("hold=0")
