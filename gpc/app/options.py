@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
-from gpc.app.common import CLIError, count, probability, ranged, setting_pair
+from gpc.app.common import CLIError, count, plural, probability, ranged, setting_pair
 from gpc.app.registry import PERSON_CREDIT_DELAY, TEACHERS
 from gpc.registry import learner_names
 from gpc.settings import Constraint, Integer, Real, SettingError
@@ -242,6 +242,10 @@ def _seconds(text: str) -> float:
     return value
 
 
+def _seconds_or_auto(text: str) -> float | str:
+    return "auto" if text.strip() == "auto" else _seconds(text)
+
+
 def _models(text: str) -> tuple[Any, ...]:
     try:
         return tuple(parse_teacher_model(text))
@@ -257,8 +261,13 @@ class SessionOptions(OptionGroup):
 
     env: str = option("", "pendulum, cartpole, lunarlander, or any gymnasium id with a Box action space",
                       positional=True, metavar="ENV")
-    episodes: int = option(10, "episodes to teach, at least 1 (default 10)", type=count, constraint=Integer(1),
-                           message="{flag} must be at least 1 to teach, got {value}")
+    episodes: int | None = option(None, "episodes to teach, at least 1 (default 10; with --total-steps, as many as "
+                                        "the budget allows)", type=count, constraint=OrNone(Integer(1)),
+                                  message="{flag} must be at least 1 to teach, got {value}")
+    total_steps: int | None = option(
+        None, "stop teaching after this many steps in all, the episode under way ending there (ten minutes of a "
+              "person at 15 steps per second are 9000)", type=count, metavar="N", constraint=OrNone(Integer(1)),
+        message="{flag} is a budget of steps and must be at least 1, got {value}")
     seed: int = option(0, "seeds the env, the teacher and the learner (a whole number ≥ 0; default 0)", type=count)
     max_steps: int | None = option(
         None, "cap every episode at this many steps", type=count, constraint=OrNone(Integer(1)),
@@ -275,6 +284,17 @@ class SessionOptions(OptionGroup):
     json: bool = option(False, "print one JSON object with the session's results on stdout (the rest goes to "
                                "stderr)", action="store_true")
 
+    def check(self) -> None:
+        """Ten episodes unless told otherwise (a step budget alone runs as many as it allows)."""
+        if self.episodes is None and self.total_steps is None:
+            object.__setattr__(self, "episodes", 10)
+
+    def length(self) -> str:
+        """How long the session is, in words."""
+        if self.total_steps is None:
+            return plural(self.episodes, "episode")
+        budget = plural(self.total_steps, "step")
+        return budget if self.episodes is None else f"{plural(self.episodes, 'episode')} or {budget}"
 
 @dataclass(frozen=True)
 class LearnerOptions(OptionGroup):
@@ -338,9 +358,11 @@ class TeacherOptions(OptionGroup):
                                       "--credit-delay earlier (default: on when a person teaches, keyboard, "
                                       "terminal or mixed, off for the oracle, as in the paper's studies)",
                                 choices=("on", "off"))
-    credit_delay: float | None = option(None, "the reaction delay credit assignment assumes (default: the "
-                                              f"--teacher-model delay, else {PERSON_CREDIT_DELAY:g} s); implies "
-                                              "--credit on unless --credit off", type=_seconds, metavar="SECONDS")
+    credit_delay: float | str | None = option(
+        None, "the reaction delay credit assignment assumes, in seconds, or auto: the learner estimates it from the "
+              "session, from how soon the corrections of each episode begin (default: the --teacher-model delay, "
+              f"else {PERSON_CREDIT_DELAY} for a person); implies --credit on unless --credit off",
+        type=_seconds_or_auto, metavar="SECONDS|auto")
 
     def check(self) -> None:
         """The teacher models err on top of an oracle: a person alone has none."""
@@ -350,6 +372,9 @@ class TeacherOptions(OptionGroup):
         if self.teacher_model and not kind.oracle:
             raise CLIError(f"--teacher-model simulates a person's errors on the oracle; use it with --teacher oracle "
                            f"or mixed, not {self.teacher}")
+        if self.credit_delay == "auto" and self.credit == "off":
+            raise CLIError("--credit-delay auto estimates the teacher's delay for credit assignment, which --credit "
+                           "off turns off: drop one")
 
     def credit_flags(self) -> list[str]:
         """The credit flags given (``--policy-in`` refuses them: a saved learner keeps its own)."""

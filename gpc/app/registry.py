@@ -11,6 +11,7 @@ one new entry in ``TEACHERS``.
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -27,8 +28,12 @@ if TYPE_CHECKING:
 __all__ = ["PERSON_CREDIT_DELAY", "TEACHERS", "TeacherContext", "TeacherKind", "Teaching", "credit_overrides",
            "credit_seconds", "describe_teacher", "session_clock", "session_pace"]
 
-PERSON_CREDIT_DELAY = 0.3
-"""The reaction delay (s) credit assignment assumes when neither ``--credit-delay`` nor a teacher model gives one."""
+PERSON_CREDIT_DELAY: float | str = 0.3
+"""The reaction delay (s) credit assignment assumes when neither ``--credit-delay`` nor a teacher model gives one
+("auto": the learner estimates it)."""
+
+AUTO_MAX_DELAY = 1.5
+"""With ``--credit-delay auto``, the longest delay (s) the learner's estimate considers."""
 
 
 @dataclass(frozen=True)
@@ -169,8 +174,8 @@ def session_clock(kind: str, fps: float | None, env_name: str, env: Any) -> floa
     return session_pace(kind, fps, env_name, env) or float(env.metadata.get("render_fps") or 30)
 
 
-def credit_seconds(options: TeacherOptions) -> float | None:
-    """The reaction delay (s) credit assignment assumes, or None when it is off.
+def credit_seconds(options: TeacherOptions) -> float | str | None:
+    """The reaction delay (s) credit assignment assumes, "auto" where the learner estimates it, or None when off.
 
     Credit is on with ``--credit on``, with ``--credit-delay``, or for a kind that credits by default (a
     person). The delay is ``--credit-delay``, else the teacher models' mean delay, else
@@ -201,6 +206,11 @@ def credit_overrides(options: TeacherOptions, config_type: type, clock: float) -
     names = {f.name for f in dataclasses.fields(config_type)}
     if "credit_delay" not in names:
         raise CLIError(f"--credit: the {config_type.__name__} learner has no credit assignment")
+    if seconds == "auto":
+        if "credit_auto" not in names:
+            raise CLIError(f"--credit-delay auto: the {config_type.__name__} learner cannot estimate the teacher's "
+                           "delay; give it in seconds (--credit-delay 0.3)")
+        return {"credit_auto": True, "credit_max_delay": max(1, math.ceil(AUTO_MAX_DELAY * clock))}
     overrides: dict[str, Any] = {"credit_delay": int(round(seconds * clock))}
     if "credit_assignment" in names:  # COACH: a window of one step at the delay
         overrides["credit_assignment"] = 1
@@ -282,7 +292,9 @@ def describe_teacher(session: dict) -> str:
             teacher += ", active learning"
     if session.get("teacher_model"):
         teacher += " with " + " + ".join(session["teacher_model"])
-    if session.get("credit_delay_steps"):
+    if session.get("credit") == "auto":
+        teacher += ", credit at the delay the learner estimates"
+    elif session.get("credit_delay_steps"):
         seconds = session.get("credit_delay_seconds")
         teacher += (f", credit {session['credit_delay_steps']} steps"
                     + (f" ({seconds:g} s)" if seconds is not None else "") + " back")

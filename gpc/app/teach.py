@@ -182,7 +182,7 @@ def _lock_outputs(files: contextlib.ExitStack, output: OutputOptions, session: S
     files.enter_context(OutputLock([policy_out, recording]))
     if policy_out is not None:
         limit = getattr(getattr(env, "spec", None), "max_episode_steps", None) or 1000
-        steps = session.episodes * (session.max_steps or limit)
+        steps = session.total_steps or session.episodes * (session.max_steps or limit)
         check_output(policy_out, "the policy", overwrite=output.overwrite, flag="--policy-out",
                      need_bytes=policy_bytes_bound(learner, steps), replaces_own=same_file(policy_out, policy_in))
     if recording is not None:
@@ -336,7 +336,7 @@ def _watch(session: _Session, options: TeachOptions, stack: contextlib.ExitStack
         how = (f"continuing {o.learner.policy_in}" if o.learner.policy_in is not None
                else f"preset {o.learner.preset or 'tuned'}")
         print(f"teaching {session.spec.name} ({session.spec.gym_id}) with {session.learner.name} ({how}), "
-              f"{describe_teacher(session.settings)}, {plural(o.session.episodes, 'episode')}, seed "
+              f"{describe_teacher(session.settings)}, {o.session.length()}, seed "
               f"{o.session.seed}", file=sys.stderr)
     if session.process is not None and session.process.url:
         print(f"the web viewer is at {session.process.url}", file=sys.stderr)
@@ -350,7 +350,8 @@ def _teach(session: _Session, options: TeachOptions, stop: StopFlag) -> _Outcome
     s = session
     try:
         history = teach(s.env, s.learner, s.teacher, options.session.episodes, seed=options.session.seed,
-                        observers=s.observers, stop=stop, max_steps=options.session.max_steps, fps=s.fps)
+                        observers=s.observers, stop=stop, max_steps=options.session.max_steps, fps=s.fps,
+                        total_steps=options.session.total_steps)
     except KeyboardInterrupt:  # a second Ctrl-C: the loop stopped at once; save what there is
         history = s.checkpoints.history or History()
         history.interrupted = True
@@ -405,20 +406,35 @@ def _report(session: _Session, outcome: _Outcome, options: TeachOptions) -> None
     if options.session.eval_episodes and not history.interrupted:
         eval_returns = evaluate(s.env, s.learner, options.session.eval_episodes)
     late = sum(e.late_steps for e in history.episodes)
+    estimate = _delay_estimate(s.learner, session_clock(options.teacher.teacher, s.fps, s.spec.name, s.env))
     if options.session.json:
-        print(json.dumps(_session_json(history, eval_returns, late, s.fps,
-                                       s.recording if s.dashboard is not None else None,
-                                       options.output.policy_out and outcome.policy, s.settings)))
+        print(json.dumps({**_session_json(history, eval_returns, late, s.fps,
+                                          s.recording if s.dashboard is not None else None,
+                                          options.output.policy_out and outcome.policy, s.settings),
+                          "budget_spent": history.budget_spent, "credit_delay_estimate": estimate}))
         print(summary_table(history, eval_returns), file=sys.stderr)
     else:
         print(summary_table(history, eval_returns))
     if s.teaching.kind.person and s.teaching.kind.oracle:
         by = [sum(src == who for c in history.corrections for src in c.sources) for who in ("person", "oracle")]
         print(f"corrections: {plural(by[0], 'correction')} by you, {by[1]} by the oracle", file=sys.stderr)
+    if estimate is not None:
+        print(f"the learner estimates the teacher's reaction delay at {estimate['seconds']:.2f} s "
+              f"({plural(int(estimate['steps']), 'step')}, from the first corrections of "
+              f"{plural(estimate['episodes'], 'episode')})", file=sys.stderr)
     _warn_active_learning(options.teacher, history)
     if s.fps and late:
         print(f"gpc: {plural(late, 'step')} fell more than a frame behind {s.fps:g} steps/s and were not made up "
               "(try a lower --fps or a smaller --map-size)", file=sys.stderr)
+
+
+def _delay_estimate(learner: Any, clock: float) -> dict | None:
+    """What the learner believes the teacher's delay is (with ``--credit-delay auto``), or None."""
+    found = getattr(learner, "delay_estimate", None)
+    if found is None:
+        return None
+    return {"steps": found.steps, "seconds": found.steps / clock, "spread_steps": found.spread,
+            "episodes": found.episodes}
 
 
 def _warn_active_learning(teacher: TeacherOptions, history: History) -> None:
@@ -473,7 +489,9 @@ def _session_settings(options: TeachOptions, spec: Any, learner: Any, teaching: 
            "set": dict(options.learner.settings), "teacher": behaviour.pop("teacher"), "seed": options.session.seed,
            "gpc_version": gpc.__version__, **behaviour}
     credit_delay = getattr(learner.config, "credit_delay", None)
-    if credit_delay is not None:
+    if getattr(learner.config, "credit_auto", False):
+        out["credit"] = "auto"
+    elif credit_delay is not None:
         out["credit_delay_steps"] = int(credit_delay)
         seconds = credit_seconds(options.teacher) if policy_in is None else None
         if credit_delay and seconds is not None:
