@@ -60,6 +60,18 @@ __all__ = [
 
 SDL_LOCK = threading.RLock()
 """Held by a gamepad teacher whenever it calls SDL; hold it to call SDL yourself beside the teacher's thread."""
+
+
+def _release_in_child() -> None:
+    with contextlib.suppress(RuntimeError):  # the forking thread took it in ``before``: it is this thread now
+        SDL_LOCK.release()
+
+
+# A process forked while the teacher's thread is inside SDL (the dashboard's worker is forked at the session's
+# start) would inherit SDL_LOCK and SDL's own locks held by a thread it does not have, and hang in the first
+# pygame.quit() (a rendering env's close()): the fork waits for the thread to leave SDL.
+os.register_at_fork(before=SDL_LOCK.acquire, after_in_parent=SDL_LOCK.release, after_in_child=_release_in_child)
+
 SESSION_ROLES = {"pause": "pause / resume", "end_episode": "end the episode", "end_session": "end the session"}
 DEFAULT_DEAD_ZONE = 0.5
 _HYSTERESIS = 0.05  # a control past the dead-zone stays on until it falls this much below it: no flicker
@@ -707,8 +719,9 @@ class GamepadTeacher(PersonTeacher):
 
         sdl = f"SDL {'.'.join(map(str, pygame.version.SDL))} (through pygame-ce {pygame.version.ver})"
         if not devices:
-            return (f"the gamepad teacher found no gamepad: {sdl} sees no joystick{_input_devices()}; plug a pad "
-                    "in (or pair it), or teach with --teacher keyboard or --teacher terminal")
+            wanted = f" (looking for {self._wanted!r})" if self._wanted else ""
+            return (f"the gamepad teacher found no gamepad{wanted}: {sdl} sees no joystick{_input_devices()}; plug a "
+                    "pad in (or pair it), or teach with --teacher keyboard or --teacher terminal")
         seen = "; ".join(f"{name!r} (GUID {guid}, {'a game controller' if ctl else 'a raw joystick'})"
                          for _index, name, guid, ctl in devices)
         if not matching:

@@ -562,3 +562,33 @@ def test_pad_info_is_json_for_the_recording(pads):
     teacher = pads.teacher(default_padmap("pendulum", 1))
     assert json.loads(json.dumps(teacher.pad_info()))["name"] == "Pad “quoted” ü"
     assert isinstance(teacher.keymap, PadMap)
+
+
+def test_a_fork_waits_for_the_pads_thread_to_leave_sdl(pads):
+    """The dashboard's worker is forked beside the teacher's thread: a fork while that thread is inside SDL must not
+    leave the child with SDL held by a thread it does not have (the child's pygame.quit() would hang)."""
+    import multiprocessing
+
+    import pygame
+
+    pads()
+    pads.teacher(default_padmap("pendulum", 1))
+    inside, leave = threading.Event(), threading.Event()
+
+    def in_sdl():
+        with SDL_LOCK:  # as the teacher's thread holds it while it pumps SDL's events
+            inside.set()
+            leave.wait(5)
+
+    thread = threading.Thread(target=in_sdl)
+    thread.start()
+    inside.wait(5)
+    threading.Timer(0.2, leave.set).start()  # the fork below waits for this
+    child = multiprocessing.get_context("fork").Process(target=pygame.quit)  # a rendering env's close() in the worker
+    child.start()
+    child.join(10)
+    thread.join(5)
+    alive = child.is_alive()
+    if alive:
+        child.kill()
+    assert not alive and child.exitcode == 0
