@@ -24,6 +24,7 @@ from gpc.app.registry import (
     credit_overrides,
     credit_seconds,
     describe_teacher,
+    person_kind,
     session_clock,
     session_pace,
 )
@@ -68,6 +69,14 @@ def test_a_command_line_becomes_typed_groups_with_their_defaults():
     (["--correction-hz", "0"], "--correction-hz must be a positive number, got 0.0"),
     (["--save", "x.rrd", "--no-record"], "--save x.rrd and --no-record contradict each other"),
     (["--teacher", "terminal", "--teacher-model", "lapse=0.1"], "--teacher-model simulates a person's errors"),
+    (["--teacher", "keyboard", "--pad-map", "p.toml", "--pad", "8bitdo"], "--pad-map and --pad are for a gamepad, "
+                                                                          "and --teacher keyboard has none"),
+    (["--teacher", "mixed", "--pad", "8bitdo"], "--pad is for a gamepad, and --teacher mixed has none: use "
+                                                "--teacher gamepad (or --teacher mixed --person gamepad)"),
+    (["--teacher", "mixed", "--person", "gamepad", "--keys", "k.toml"], "--keys k.toml is a keyboard's map, and a "
+                                                                        "gamepad teaches here"),
+    (["--person", "gamepad"], "--person chooses who overrides the oracle with --teacher mixed; --teacher oracle has "
+                              "no one to override"),
 ])
 def test_each_constraint_is_one_line_naming_the_flag(argv, message):
     with pytest.raises(CLIError) as exc:
@@ -116,10 +125,14 @@ def test_no_command_below_its_function_reads_a_namespace():
 
 # ------------------------------------------------------------------------------------------ the teacher registry
 def test_every_kind_of_teacher_is_one_entry_with_its_facts():
-    assert list(TEACHERS) == ["oracle", "keyboard", "terminal", "mixed"]
+    assert list(TEACHERS) == ["oracle", "keyboard", "terminal", "gamepad", "mixed"]
     facts = {name: (k.person, k.oracle, k.paced, k.credit, k.keys) for name, k in TEACHERS.items()}
     assert facts == {"oracle": (False, True, False, False, ""), "keyboard": (True, False, True, True, "display"),
-                     "terminal": (True, False, True, True, "terminal"), "mixed": (True, True, True, True, "display")}
+                     "terminal": (True, False, True, True, "terminal"), "gamepad": (True, False, True, True, "pad"),
+                     "mixed": (True, True, True, True, "person")}
+    # The oracle with a person: the person's keys are those of --person, the keyboard unless it says otherwise.
+    assert [person_kind(TeacherOptions(teacher="mixed", person=p)).name for p in (None, "terminal", "gamepad")] == \
+        ["keyboard", "terminal", "gamepad"]
     # A person in the terminal is a person on the dashboard, not the oracle.
     assert TEACHERS["terminal"].label == "person" and TEACHERS["oracle"].label == "simulated teacher (oracle)"
     parser = build_parser()
@@ -135,7 +148,7 @@ def test_one_pace_per_task_for_a_person_in_teach_and_study(pendulum):
     protocol = Protocol(name="t")
     for name in TASKS:
         env = gpc.make_env(name)
-        for kind in ("keyboard", "terminal", "mixed"):
+        for kind in ("keyboard", "terminal", "gamepad", "mixed"):
             assert session_pace(kind, None, name, env) == protocol.pace(name) == TASKS[name].person_pace
         env.close()
     assert session_pace("mixed", None, "cartpole", pendulum) == 12.0  # not Cart-Pole's 50 frames per second

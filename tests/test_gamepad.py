@@ -564,6 +564,129 @@ def test_pad_info_is_json_for_the_recording(pads):
     assert isinstance(teacher.keymap, PadMap)
 
 
+# ------------------------------------------------------------------------------------ through the command line
+@pytest.fixture
+def built(monkeypatch):
+    """The gamepad teachers the command line builds, for a test that drives the pad while a command runs."""
+    import teachers.gamepad as gamepad
+
+    made = []
+
+    class Kept(gamepad.GamepadTeacher):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            made.append(self)
+
+    monkeypatch.setattr(gamepad, "GamepadTeacher", Kept)
+    return made
+
+
+def gpc_main(*argv):
+    from gpc.app.cli import main
+
+    return main([*argv, *(("--viewer", "none") if argv[0] in ("teach", "study") else ())])
+
+
+def pumped():
+    """SDL takes a virtual pad's new state at its next event pump: pump before a command opens the pad, so that what
+    is held counts as held from the first step."""
+    import pygame
+
+    with SDL_LOCK:
+        pygame.event.pump()
+
+
+FAST = ("--episodes", "1", "--fps", "100", "--correction-hz", "1e6", "--start", "now")  # a held control: every step
+
+
+def test_a_session_on_the_pad_is_named_recorded_and_inspected(pads, tmp_path, capsys):
+    """Lunar Lander's frames are rendered for the recording while the stick, pushed up and left, works both
+    engines at once: every step corrects both dimensions, and the pad is in the header, the JSON and `gpc inspect`."""
+    pad = pads(name="Lander Pad")
+    pad.axis("leftx", -0.9)
+    pad.axis("lefty", -0.9)  # SDL's y grows downwards: up
+    pumped()
+    save = tmp_path / "pad.rrd"
+    assert gpc_main("teach", "lunarlander", "--teacher", "gamepad", *FAST, "--max-steps", "12", "--save", str(save),
+                    "--json") == 0
+    out, err = capsys.readouterr()
+    session = json.loads(out)
+    assert session["teacher"] == "gamepad" and session["pad"]["name"] == "Lander Pad"
+    assert session["pad"]["api"] == "game controller" and len(session["pad"]["guid"]) == 32
+    assert session["pad_unplugged"] == 0 and session["steps"] == 12 and session["corrections"] == 24
+    assert f"the gamepad 'Lander Pad' (game controller, GUID {session['pad']['guid']}; 100 steps per second):" in err
+    assert "d-pad up / left stick up  more main engine" in err and "Start  pause / resume" in err
+    assert "with gpc (preset tuned), gamepad (pad 'Lander Pad', read as a game controller), credit" in err
+    assert "dashboard worker failed" not in err
+    from viz.inspect import read_session
+
+    h = read_session(save).rows[:, -2:]  # the recording's log: what the learner was told, step by step
+    assert h.shape == (12, 2) and (h == [1, -1]).all()  # more main engine, and left
+    assert gpc_main("inspect", str(save)) == 0
+    printed = capsys.readouterr().out
+    assert f"  pad          'Lander Pad' (game controller, GUID {session['pad']['guid']})" in printed
+    assert "gamepad (pad 'Lander Pad', read as a game controller)" in printed
+
+
+def test_an_unplugged_pad_pauses_the_session_and_is_counted(pads, built, capsys):
+    pad = pads()
+    pad.button("dpad_left", True)
+    replugged = threading.Event()
+
+    def unplug_and_replug():
+        assert wait_for(lambda: built and built[0]._last_given, timeout=20)  # it is teaching
+        pad.detach()
+        assert wait_for(lambda: built[0].control.paused, timeout=5)
+        pad.attach()
+        pad.button("dpad_left", True)
+        replugged.set()
+
+    driver = threading.Thread(target=unplug_and_replug, daemon=True)
+    driver.start()
+    assert gpc_main("teach", "pendulum", "--teacher", "gamepad", "--episodes", "1", "--fps", "50", "--start", "now",
+                    "--max-steps", "40", "--no-record", "--json") == 0
+    driver.join(5)
+    out, err = capsys.readouterr()
+    session = json.loads(out)
+    assert replugged.is_set() and session["pad_unplugged"] == 1 and session["steps"] == 40
+    assert "gpc: the gamepad 'gpc test pad' was disconnected: the session is paused until a pad is back" in err
+    assert "gpc: the gamepad 'gpc test pad' is connected: resuming" in err
+    assert session["corrections"] >= 2  # held before and after
+
+
+def test_the_oracle_with_a_person_on_the_pad(pads, capsys):
+    pads().button("dpad_left", True)
+    pumped()
+    assert gpc_main("teach", "pendulum", "--teacher", "mixed", "--person", "gamepad", *FAST, "--max-steps", "8",
+                    "--no-record", "--json") == 0
+    out, err = capsys.readouterr()
+    session = json.loads(out)
+    assert session["person"] == "gamepad" and session["pad"]["name"] == "gpc test pad"
+    assert session["corrections"] == 8 and "corrections: 8 corrections by you, 0 by the oracle" in err
+    assert "mixed (a person on the gamepad 'gpc test pad', read as a game controller) γ 0.05" in err
+
+
+@pytest.mark.parametrize("argv, plugged, message", [
+    ((), False, r"gpc: error: the gamepad teacher found no gamepad: SDL 2\.\d+\.\d+ \(through pygame-ce [^)]*\) sees "
+                r"no joystick.*; plug a pad in"),
+    (("--pad", "8bitdo"), False, r"gpc: error: the gamepad teacher found no gamepad \(looking for '8bitdo'\): SDL"),
+    (("--pad", "xbox"), True, r"gpc: error: no gamepad matches 'xbox': .* sees 'gpc test pad' \(GUID [0-9a-f]{32}"),
+    (("--pad-map", "{bad}"), True, r"gpc: error: .*bad\.toml: control 'dpad_left': dimension 3 does not exist \(the "
+                                   r"action has 1\)"),
+    (("--pad-map", "{missing}"), True, r"gpc: error: .*missing\.toml: no such pad-map file"),
+    (("--keys", "{bad}"), True, r"gpc: error: --keys .*bad\.toml is a keyboard's map, and a gamepad teaches here: give "
+                                r"the pad's map with --pad-map FILE"),
+])
+def test_what_the_pad_cannot_do_is_one_line_and_exit_2(pads, tmp_path, capsys, argv, plugged, message):
+    if plugged:
+        pads()
+    (tmp_path / "bad.toml").write_text("dpad_left = [3, 1]\n")
+    argv = [a.format(bad=tmp_path / "bad.toml", missing=tmp_path / "missing.toml") for a in argv]
+    assert gpc_main("teach", "pendulum", "--teacher", "gamepad", "--no-record", *argv) == 2
+    err = capsys.readouterr().err
+    assert re.match(message, err) and err.count("\n") == 1
+
+
 def test_a_fork_waits_for_the_pads_thread_to_leave_sdl(pads):
     """The dashboard's worker is forked beside the teacher's thread: a fork while that thread is inside SDL must not
     leave the child with SDL held by a thread it does not have (the child's pygame.quit() would hang)."""

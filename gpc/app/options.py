@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from gpc.app.common import CLIError, count, probability, ranged, setting_pair
-from gpc.app.registry import PERSON_CREDIT_DELAY, TEACHERS
+from gpc.app.registry import PERSON_CREDIT_DELAY, TEACHERS, person_kind
 from gpc.registry import learner_names
 from gpc.settings import Constraint, Integer, Real, SettingError
 from teachers.spec import HUMAN, MODEL_KEYS, parse_teacher_model
@@ -314,11 +314,19 @@ class TeacherOptions(OptionGroup):
                           choices=tuple(TEACHERS))
     keys: Path | None = option(None, "a key map (TOML or JSON: key = [action dimension, +1 or -1]) instead of the "
                                      "default", type=Path, metavar="FILE")
-    correction_hz: float = option(10.0, "how often a held key corrects, per second (default 10)", type=float,
-                                  constraint=_POSITIVE, message="{flag} must be a positive number, got {value}")
+    pad_map: Path | None = option(None, "a gamepad's map (TOML or JSON: control = [action dimension, +1 or -1], "
+                                        "dead_zone, [session]) instead of the default", type=Path, metavar="FILE")
+    pad: str | None = option(None, "which gamepad teaches when several are connected: part of its name or its GUID "
+                                   "(default: the first)", metavar="NAME")
+    person: str | None = option(None, "with --teacher mixed: who overrides the oracle, on the keyboard (the "
+                                      "default), in this terminal or on a gamepad",
+                                choices=tuple(n for n, k in TEACHERS.items() if k.person and not k.oracle))
+    correction_hz: float = option(10.0, "how often a held key or gamepad control corrects, per second (default 10)",
+                                  type=float, constraint=_POSITIVE,
+                                  message="{flag} must be a positive number, got {value}")
     start: str = option("countdown", "when a person teaches: how the first episode begins (a 3-second countdown, "
-                                     "waiting for Space, or at once); every later episode waits for Space (default "
-                                     "countdown)", choices=("countdown", "paused", "now"))
+                                     "waiting for Space, a gamepad's Start, or at once); every later episode waits "
+                                     "for it (default countdown)", choices=("countdown", "paused", "now"))
     feedback_rate: float = option(0.05, "γ: the oracle's probability of correcting a wrong action (default 0.05, "
                                         "the paper's)", type=probability)
     error_rate: float = option(0.0, "e: the probability that a correction points the wrong way (default 0)",
@@ -350,6 +358,17 @@ class TeacherOptions(OptionGroup):
         if self.teacher_model and not kind.oracle:
             raise CLIError(f"--teacher-model simulates a person's errors on the oracle; use it with --teacher oracle "
                            f"or mixed, not {self.teacher}")
+        if self.person is not None and not (kind.person and kind.oracle):
+            raise CLIError(f"--person chooses who overrides the oracle with --teacher mixed; --teacher {self.teacher} "
+                           "has no one to override")
+        pad = person_kind(self).keys == "pad" if kind.person else False
+        if self.keys is not None and pad:
+            raise CLIError(f"--keys {self.keys} is a keyboard's map, and a gamepad teaches here: give the pad's map "
+                           "with --pad-map FILE")
+        given = [flag for flag, value in (("--pad-map", self.pad_map), ("--pad", self.pad)) if value is not None]
+        if given and not pad:
+            raise CLIError(f"{' and '.join(given)} {'are' if len(given) > 1 else 'is'} for a gamepad, and --teacher "
+                           f"{self.teacher} has none: use --teacher gamepad (or --teacher mixed --person gamepad)")
 
     def credit_flags(self) -> list[str]:
         """The credit flags given (``--policy-in`` refuses them: a saved learner keeps its own)."""

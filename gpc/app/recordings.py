@@ -96,6 +96,9 @@ def _print_summary(summary: dict) -> None:
         session = summary.get("session") or {}
         if session:
             print(f"  session      {describe_session(session)}")
+        pad = session.get("pad")
+        if isinstance(pad, dict):
+            print(f"  pad          {pad.get('name')!r} ({pad.get('api')}, GUID {pad.get('guid')})")
         if session.get("settings"):
             text = ", ".join(f"{k}={_setting(v)}" for k, v in session["settings"].items())
             print(textwrap.fill(text, 116, initial_indent="  settings     ", subsequent_indent=" " * 15))

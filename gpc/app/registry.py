@@ -3,7 +3,8 @@
 A kind (``TeacherKind``) says what the dashboard calls it, whether a person teaches (then the session is paced
 at the task's pace for a person, the keys are shown and credit assignment is on by default), whether an oracle
 teaches (then it needs the task's reference controller, and the oracle's options and teacher models apply),
-where a person's keys come from, and how to build it. ``Teaching`` is a session's teacher as chosen from
+where a person's keys come from (the X display, this terminal or a gamepad; for the oracle with a person, the
+kind of ``--person``), and how to build it. ``Teaching`` is a session's teacher as chosen from
 ``TeacherOptions``: every command asks it, never a string compared with "keyboard". A new kind of teacher is
 one new entry in ``TEACHERS``.
 """
@@ -25,7 +26,8 @@ if TYPE_CHECKING:
     from gpc.app.options import TeacherOptions
 
 __all__ = ["PERSON_CREDIT_DELAY", "TEACHERS", "TeacherContext", "TeacherKind", "Teaching", "credit_overrides",
-           "credit_seconds", "describe_teacher", "session_clock", "session_pace"]
+           "credit_seconds", "describe_controls", "describe_teacher", "pad_info", "person_kind", "person_map",
+           "session_clock", "session_pace"]
 
 PERSON_CREDIT_DELAY = 0.3
 """The reaction delay (s) credit assignment assumes when neither ``--credit-delay`` nor a teacher model gives one."""
@@ -66,7 +68,8 @@ class TeacherKind:
         paced: the session runs at a person's pace on the task unless ``--fps`` says otherwise (else unpaced).
         credit: credit assignment is on unless ``--credit off``.
         keys: where a person's keys come from: "display" (the X display, or this terminal when there is none),
-            "terminal", or "" (no person).
+            "terminal", "pad" (a gamepad), "person" (those of the ``--person`` kind: the oracle with a person),
+            or "" (no person).
         build: the teacher from the options and the context.
     """
 
@@ -100,14 +103,36 @@ def _oracle(options: TeacherOptions, context: TeacherContext) -> Teacher:
         raise CLIError(str(exc)) from exc
 
 
-def _keymap(options: TeacherOptions, context: TeacherContext) -> Any:
-    from teachers.keyboard import default_keymap, load_keymap
+def person_kind(options: TeacherOptions) -> TeacherKind:
+    """The kind whose keys a person teaches with: the teacher's own, or with the oracle the one of ``--person``."""
+    kind = TEACHERS[options.teacher]
+    return TEACHERS[options.person or "keyboard"] if kind.keys == "person" else kind
 
-    k = int(context.env.action_space.shape[0])
+
+def person_map(options: TeacherOptions, env_name: str, action_dim: int) -> Any:
+    """A person's map on a task; a bad map is a ``CLIError``.
+
+    For a gamepad ``--pad-map``, else the task's default pad map; for keys ``--keys``, else the task's default key
+    map.
+    """
+    if person_kind(options).keys == "pad":
+        from teachers.gamepad import default_padmap as default
+        from teachers.gamepad import load_padmap as load
+
+        given = options.pad_map
+    else:
+        from teachers.keyboard import default_keymap as default
+        from teachers.keyboard import load_keymap as load
+
+        given = options.keys
     try:
-        return load_keymap(options.keys, k) if options.keys is not None else default_keymap(context.spec.name, k)
+        return load(given, action_dim) if given is not None else default(env_name, action_dim)
     except ValueError as exc:
         raise CLIError(str(exc)) from exc
+
+
+def _keymap(options: TeacherOptions, context: TeacherContext) -> Any:
+    return person_map(options, context.spec.name, int(context.env.action_space.shape[0]))
 
 
 def _person(options: TeacherOptions, context: TeacherContext) -> Teacher:
@@ -126,13 +151,24 @@ def _person(options: TeacherOptions, context: TeacherContext) -> Teacher:
         raise CLIError(str(exc)) from exc
 
 
+def _gamepad(options: TeacherOptions, context: TeacherContext) -> Teacher:
+    """A person on a gamepad (SDL's game controllers through pygame-ce; no display needed)."""
+    from teachers.gamepad import GamepadTeacher, GamepadUnavailable
+
+    padmap = _keymap(options, context)
+    try:
+        return GamepadTeacher(padmap, correction_hz=options.correction_hz, pad=options.pad, start=context.start)
+    except GamepadUnavailable as exc:
+        raise CLIError(str(exc)) from exc
+
+
 def _mixed(options: TeacherOptions, context: TeacherContext) -> Teacher:
-    """The oracle, and a person who may override it."""
+    """The oracle, and a person who may override it (on the keys of ``--person``)."""
     from teachers.keyboard import MixedTeacher
 
-    _keymap(options, context)  # a bad key map is refused before the oracle is made, as for a person alone
+    _keymap(options, context)  # a bad map is refused before the oracle is made, as for a person alone
     oracle = _oracle(options, context)
-    return MixedTeacher(oracle, _person(options, context))
+    return MixedTeacher(oracle, person_kind(options).build(options, context))
 
 
 TEACHERS: dict[str, TeacherKind] = {
@@ -147,8 +183,13 @@ TEACHERS: dict[str, TeacherKind] = {
                             "you, typing the keys in this terminal (over SSH or on Wayland; each press one "
                             "correction)",
                             person=True, oracle=False, paced=True, credit=True, keys="terminal", build=_person),
-    "mixed": TeacherKind("mixed", "oracle (and a person)", "the oracle teaches and you may override",
-                         person=True, oracle=True, paced=True, credit=True, keys="display", build=_mixed),
+    "gamepad": TeacherKind("gamepad", "person (gamepad)",
+                           "you, with a gamepad's d-pad or left stick (SDL through pygame-ce: no display needed; "
+                           "--pad-map, --pad)",
+                           person=True, oracle=False, paced=True, credit=True, keys="pad", build=_gamepad),
+    "mixed": TeacherKind("mixed", "oracle (and a person)", "the oracle teaches and you may override (on the keys "
+                         "of --person)", person=True, oracle=True, paced=True, credit=True, keys="person",
+                         build=_mixed),
 }
 
 
@@ -227,9 +268,9 @@ class Teaching:
     @classmethod
     def choose(cls, options: TeacherOptions) -> Teaching:
         """The teacher of ``options``, with the terminal for the X display where there is none."""
-        kind = TEACHERS[options.teacher]
-        fallback = kind.keys == "display" and not has_display() and terminal_is_there()
-        return cls(kind, options, terminal=kind.keys == "terminal" or fallback, fallback=fallback)
+        kind, keys = TEACHERS[options.teacher], person_kind(options).keys
+        fallback = keys == "display" and not has_display() and terminal_is_there()
+        return cls(kind, options, terminal=keys == "terminal" or fallback, fallback=fallback)
 
     def build(self, env: Any, spec: EnvSpec, seed: int, clock: float, start: Any = None) -> Teacher:
         """The teacher itself.
@@ -248,18 +289,54 @@ class Teaching:
         context = TeacherContext(env, spec, seed, clock, start, self.terminal)
         return self.kind.build(self.options, context)
 
-    def session(self) -> dict[str, Any]:
-        """How the teacher behaves, for the recording's header and ``--json`` (``describe_teacher`` reads it)."""
+    def session(self, teacher: Any = None) -> dict[str, Any]:
+        """How the teacher behaves, for the recording's header and ``--json`` (``describe_teacher`` reads it).
+
+        With the ``teacher`` built: the gamepad a person teaches with (its name, GUID and how SDL reads it).
+        """
         o = self.options
         out: dict[str, Any] = {"teacher": self.kind.name}
+        if o.person is not None:
+            out["person"] = o.person
         if self.fallback:
             out["keys"] = "terminal"
+        pad = pad_info(teacher)
+        if pad is not None:
+            out["pad"] = pad
         if self.kind.oracle:
             out.update(feedback_rate=o.feedback_rate, error_rate=o.error_rate, delta=o.delta,
                        feedback_schedule=o.feedback_schedule, active_learning=bool(o.active_learning))
         if o.teacher_model:
             out["teacher_model"] = [repr(m) for m in o.teacher_model]
         return out
+
+    @staticmethod
+    def outcome(teacher: Any) -> dict[str, Any]:
+        """What only the session's end knows of its teacher: how often a person's gamepad was unplugged."""
+        person = getattr(teacher, "person", teacher)
+        return {"pad_unplugged": int(person.unplugged)} if hasattr(person, "pad_info") else {}
+
+
+def pad_info(teacher: Any) -> dict[str, str] | None:
+    """The gamepad a person teaches with (name, GUID and how SDL reads it), or None for any other teacher."""
+    person = getattr(teacher, "person", teacher)
+    return person.pad_info() if hasattr(person, "pad_info") else None
+
+
+def describe_controls(teacher: Any, fps: float | None = None) -> tuple[str, str]:
+    """A person's controls for the terminal and the dashboard: a heading, and the map as lines.
+
+    A gamepad is named (name, how SDL reads it, GUID) and its map marks the controls this pad lacks; keys are
+    described by their map. ``fps``: the session's pace, said in the heading.
+    """
+    person = getattr(teacher, "person", teacher)
+    pace = f"{fps:g} steps per second" if fps is not None else ""
+    if hasattr(person, "pad_info"):
+        return (f"the gamepad {person.pad_name!r} ({person.pad_api}, GUID {person.pad_guid}"
+                + (f"; {pace})" if pace else ")"), person.describe())
+    from teachers.keyboard import describe_keymap
+
+    return f"the keys ({pace})" if pace else "the keys", describe_keymap(person.keymap)
 
 
 def describe_teacher(session: dict) -> str:
@@ -270,6 +347,15 @@ def describe_teacher(session: dict) -> str:
     assignment with its delay.
     """
     teacher = str(session.get("teacher") or "")
+    pad = session.get("pad") if isinstance(session.get("pad"), dict) else None
+    pad_words = f"{pad.get('name')!r}, read as a {pad.get('api')}" if pad else ""
+    if session.get("person"):
+        where = {"terminal": "in this terminal", "gamepad": "on the gamepad"}.get(session["person"], "on the keyboard")
+        teacher += f" (a person {where}{' ' + pad_words if pad else ''})"
+    elif pad:
+        teacher += f" (pad {pad_words})"
+    if pad and session.get("pad_unplugged"):
+        teacher += f", unplugged {session['pad_unplugged']} times"
     if session.get("keys") == "terminal":
         teacher += " (keys from this terminal: no X display)"
     if session.get("feedback_rate") is not None:

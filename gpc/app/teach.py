@@ -41,7 +41,15 @@ from gpc.app.outputs import (
     same_file,
 )
 from gpc.app.progress import ProgressBar, summary_table
-from gpc.app.registry import Teaching, credit_overrides, credit_seconds, describe_teacher, session_clock, session_pace
+from gpc.app.registry import (
+    Teaching,
+    credit_overrides,
+    credit_seconds,
+    describe_controls,
+    describe_teacher,
+    session_clock,
+    session_pace,
+)
 from gpc.app.watch import KeepOpen, abandon, dashboard_for, open_viewer, viewer_hint
 from gpc.loop import History, evaluate, teach
 
@@ -283,7 +291,7 @@ def _open(options: TeachOptions, stack: contextlib.ExitStack) -> _Session:
     stack.callback(teacher.close)
     session = _Session(spec, env, learner, teaching, teacher, fps,
                        Checkpoints(learner, o.output.policy_out, seconds=o.output.checkpoint_seconds), files,
-                       _session_settings(o, spec, learner, teaching), recording)
+                       _session_settings(o, spec, learner, teaching, teacher), recording)
     session.observers = [session.checkpoints] + ([] if o.session.quiet else [ProgressBar()])
     _watch(session, o, stack)
     return session
@@ -314,14 +322,10 @@ def session_teacher(options: TeachOptions, env: Any, spec: Any) -> Any:
 def _watch(session: _Session, options: TeachOptions, stack: contextlib.ExitStack) -> None:
     """The viewer, the keys for a person and the dashboard; then the session's first line."""
     o, kind = options, session.teaching.kind
-    keys_text = ""
-    if kind.person:
-        from teachers.keyboard import describe_keymap
-
-        keys_text = describe_keymap(getattr(session.teacher, "person", session.teacher).keymap)
+    heading, keys_text = describe_controls(session.teacher, session.fps) if kind.person else ("", "")
     session.viewer, session.process = open_viewer(o.view, "spawn" if has_display() else "none", stack)
     if kind.person:
-        print(f"the keys ({session.fps:g} steps per second):\n{keys_text}", file=sys.stderr)
+        print(f"{heading}:\n{keys_text}", file=sys.stderr)
     _compile_notice(session.learner, o.session.quiet)
     if session.recording is not None or session.viewer != "none":
         session.dashboard = dashboard_for(
@@ -408,7 +412,8 @@ def _report(session: _Session, outcome: _Outcome, options: TeachOptions) -> None
     if options.session.json:
         print(json.dumps(_session_json(history, eval_returns, late, s.fps,
                                        s.recording if s.dashboard is not None else None,
-                                       options.output.policy_out and outcome.policy, s.settings)))
+                                       options.output.policy_out and outcome.policy,
+                                       {**s.settings, **s.teaching.outcome(s.teacher)})))
         print(summary_table(history, eval_returns), file=sys.stderr)
     else:
         print(summary_table(history, eval_returns))
@@ -455,18 +460,19 @@ def _serve_until_interrupted(viewer: Any) -> None:
             signal.signal(sig, handler)
 
 
-def _session_settings(options: TeachOptions, spec: Any, learner: Any, teaching: Teaching) -> dict:
+def _session_settings(options: TeachOptions, spec: Any, learner: Any, teaching: Teaching,
+                      teacher: Any = None) -> dict:
     """What the session was, as the command line made it.
 
     Env, learner, its preset (or the policy it continues) and the settings changed with ``--set``, the teacher
-    as it behaved (the oracle's options, a teacher model, where a person's keys came from, credit assignment and
-    its delay), the seed and the version of gpc. The learner's resolved settings are in the recording's header
-    beside it.
+    as it behaved (the oracle's options, a teacher model, where a person's keys came from, the gamepad of the
+    ``teacher`` built, credit assignment and its delay), the seed and the version of gpc. The learner's resolved
+    settings are in the recording's header beside it.
     """
     import gpc
 
     policy_in = options.learner.policy_in
-    behaviour = teaching.session()
+    behaviour = teaching.session(teacher)
     out = {"env": spec.name, "learner": learner.name,
            "preset": None if policy_in is not None else str(options.learner.preset or "tuned"),
            "policy_in": None if policy_in is None else str(policy_in),
