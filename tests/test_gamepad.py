@@ -5,6 +5,7 @@ import json
 import os
 import re
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -685,6 +686,62 @@ def test_what_the_pad_cannot_do_is_one_line_and_exit_2(pads, tmp_path, capsys, a
     assert gpc_main("teach", "pendulum", "--teacher", "gamepad", "--no-record", *argv) == 2
     err = capsys.readouterr().err
     assert re.match(message, err) and err.count("\n") == 1
+
+
+STUDY = """
+[study]
+name = "pad"
+practice_runs = 0
+recorded_runs = 1
+episodes = 1
+max_steps = 10
+[pacing]
+pendulum = 100
+[[condition]]
+env = "pendulum"
+learner = "gpc"
+"""
+
+
+def test_a_study_run_on_the_pad(pads, built, tmp_path, capsys, monkeypatch):
+    """A participant presses Start to begin and to start the run's episode, teaches with the d-pad held, and answers
+    the questionnaire; the run stores the pad."""
+    pad = pads(name="Study Pad")
+    pad.button("dpad_left", True)
+    (tmp_path / "study.toml").write_text(STUDY)
+    monkeypatch.setattr("sys.stdin", io.StringIO("40\n" * 7))  # the questionnaire's seven answers
+    done = threading.Event()
+
+    def press_start_when_paused():  # what a participant does at each "press Start"
+        assert wait_for(lambda: built, timeout=20)
+        teacher = built[0]
+        while not done.is_set():
+            if teacher.control.paused:
+                pad.button("start", True)
+                wait_for(lambda: "start" in teacher._held, timeout=2)
+                pad.button("start", False)
+                wait_for(lambda: "start" not in teacher._held, timeout=2)
+            time.sleep(0.01)
+
+    driver = threading.Thread(target=press_start_when_paused, daemon=True)
+    driver.start()
+    try:
+        assert gpc_main("study", "run", str(tmp_path / "study.toml"), "--participant", "P1", "--out",
+                        str(tmp_path / "out"), "--teacher", "gamepad", "--pad", "study") == 0
+    finally:
+        done.set()
+        driver.join(5)
+    err = capsys.readouterr().err
+    assert "On the gamepad, Start: pause / resume, Back: end the episode, Guide: end the session.\nPress Start to " \
+           "begin." in err
+    assert "The gamepad 'Study Pad' (game controller, GUID " in err and "d-pad left / left stick left" in err
+    assert "episode 1 of 1: press Start when ready" in err and "Thank you: P1 has finished pad." in err
+    run = json.loads(next((tmp_path / "out" / "P1").glob("*/run.json")).read_text())
+    assert run["complete"] and run["pad"]["name"] == "Study Pad" and run["pad_unplugged"] == 0
+    assert run["episodes"][0]["person_corrections"] >= 1 and run["questionnaire"]["mental"] == 40
+    from viz.inspect import summarize
+
+    assert summarize(next((tmp_path / "out" / "P1").glob("*/recording.rrd")))["session"]["pad"]["name"] == "Study Pad"
 
 
 def test_a_fork_waits_for_the_pads_thread_to_leave_sdl(pads):

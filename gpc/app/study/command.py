@@ -28,12 +28,14 @@ def add_study(sub: Any) -> None:
     p.add_argument("--json", action="store_true", help="print the plan as JSON")
     r = actions.add_parser("run", help="walk a participant through the study (resumes where it stopped)")
     StudyRunOptions.add_to(r)
-    TeacherOptions.add_to(r, only=("teacher", "keys"), defaults={"teacher": None},
-                          choices={"teacher": ("oracle", "keyboard", "terminal")}, help={
+    TeacherOptions.add_to(r, only=("teacher", "keys", "pad_map", "pad"), defaults={"teacher": None},
+                          choices={"teacher": ("oracle", "keyboard", "terminal", "gamepad")}, help={
                               "teacher": "keyboard: the participant, heard through the X display (the default where "
                                          "there is one); terminal: the participant, typing in this terminal (the "
-                                         "default elsewhere); oracle: a simulated participant, to pilot the study",
-                              "keys": "a key map instead of the default"})
+                                         "default elsewhere); gamepad: the participant, on a gamepad; oracle: a "
+                                         "simulated participant, to pilot the study",
+                              "keys": "a key map instead of the default",
+                              "pad_map": "a gamepad's map instead of the default"})
     ViewOptions.add_to(r, only=("viewer", "map_size"), help={
         "viewer": "the dashboard of the recorded runs (default: spawn with a display and a person, else none)"})
     o = actions.add_parser("report", help="pool the participants into summary.md, runs.csv and curves.rrd")

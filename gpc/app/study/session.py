@@ -23,7 +23,7 @@ import numpy as np
 
 from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, count, has_display, plural
 from gpc.app.options import OptionGroup, TeacherOptions, ViewOptions, option
-from gpc.app.registry import Teaching, credit_overrides, session_clock
+from gpc.app.registry import Teaching, credit_overrides, describe_controls, pad_info, person_map, session_clock
 from gpc.app.study.design import StudyRun, participant_index, plan
 from gpc.app.study.protocol import PREFERENCE, TLX_SCALES, Protocol
 from gpc.app.watch import dashboard_for, open_viewer
@@ -165,6 +165,7 @@ def _run_one(study: _Study, run: StudyRun, stop: StopFlag) -> dict[str, Any]:
         observers, dashboard = _observers(study, run, spec, env, fps, folder)
         if person is not None:
             person.start.new_run(f"run {run.index + 1} of {len(study.runs)} · ", protocol.episodes)
+        unplugged = Teaching.outcome(person).get("pad_unplugged", 0)
         started = time.time()
         try:
             history = teach(env, _Blinded(learner, run.label), teacher, protocol.episodes, seed=run.seed,
@@ -174,6 +175,8 @@ def _run_one(study: _Study, run: StudyRun, stop: StopFlag) -> dict[str, Any]:
                 dashboard.close()
             learner.save(folder / "policy.npz")
     row = _row(study, run, history, fps, protocol.pace(run.env, frame_rate), started)
+    if pad_info(person) is not None:  # the pad, and how often it was unplugged in this run
+        row.update(pad=pad_info(person), pad_unplugged=Teaching.outcome(person)["pad_unplugged"] - unplugged)
     _write_json(folder / "run.json", row)
     _write_episodes_csv(folder / "episodes.csv", row)
     return row
@@ -190,10 +193,8 @@ def _observers(study: _Study, run: StudyRun, spec: Any, env: Any, fps: float | N
     observers: list = []
     keys_text = ""
     if person is not None:
-        from teachers.keyboard import describe_keymap
-
         person.keymap = _keymap(study.teacher, run.env, env)
-        keys_text = describe_keymap(person.keymap)
+        keys_text = describe_controls(person)[1]
         if protocol.active_learning:
             from teachers.terminal import QueryCue
 
@@ -209,7 +210,8 @@ def _observers(study: _Study, run: StudyRun, spec: Any, env: Any, fps: float | N
             # What the run was, for whoever opens it later; the learner stays behind its label.
             session={"study": protocol.name, "participant": study.options.participant, "run": run.index + 1,
                      "label": run.label, "kind": run.kind, "env": run.env, "seed": run.seed,
-                     "teacher": "person" if person is not None else "oracle"})
+                     "teacher": "person" if person is not None else "oracle",
+                     **({"pad": pad_info(person)} if pad_info(person) is not None else {})})
         observers.append(dashboard)
     return observers, dashboard
 
@@ -302,7 +304,7 @@ def run_study(protocol: Protocol, options: StudyRunOptions, teacher: TeacherOpti
             first = todo[0].index == 0
             _say(f"\n{protocol.name}\n\n{protocol.instructions}\n" if first else
                  f"\nWelcome back: {plural(len(runs) - len(todo), 'run')} of {len(runs)} are done.", stream)
-            if not _wait_for_space(study.person, stream, "Press Space to begin."):
+            if not _wait_for_space(study.person, stream, _begin_text(study.person)):
                 return _paused(stream, participant, todo[0])
         else:
             _say(f"piloting {protocol.name} for {participant} with the oracle: "
@@ -350,15 +352,16 @@ def _run_screen(study: _Study, run: StudyRun) -> str:
     if study.person is None:
         return screen
     from gpc.envs import make_env, resolve
-    from teachers.keyboard import describe_keymap
 
     if run.index > 0:
         screen = "\nTake a break if you like." + screen
     probe = make_env(resolve(run.env))
     try:
-        screen += f"\nThe keys:\n{describe_keymap(_keymap(study.teacher, run.env, probe))}"
+        study.person.keymap = _keymap(study.teacher, run.env, probe)  # a gamepad marks the controls it lacks
     finally:
         probe.close()
+    heading, text = describe_controls(study.person)
+    screen += f"\n{heading[0].upper()}{heading[1:]}:\n{text}"
     return screen + ("\nThis run is recorded." if run.kind == "recorded" else "")
 
 
@@ -397,6 +400,17 @@ def _check_same_plan(path: Path, now: Mapping[str, Any]) -> None:
                    "or give this version its own --out")
 
 
+def _begin_text(person: Any) -> str:
+    """"Press Space to begin.", with a gamepad's pause button and what its session buttons do instead."""
+    label = getattr(person, "button_label", None)
+    if label is None:
+        return "Press Space to begin."
+    from teachers.gamepad import SESSION_ROLES
+
+    buttons = ", ".join(f"{label(role)}: {what}" for role, what in SESSION_ROLES.items())
+    return f"On the gamepad, {buttons}.\nPress {label('pause')} to begin."
+
+
 def _paused(stream: TextIO, participant: str, run: StudyRun) -> int:
     _say(f"\nthe session ended at run {run.index + 1}; run the same command to continue ({participant} "
          "resumes there).", stream)
@@ -425,7 +439,7 @@ def _questionnaire(person: Any, label: str, read: Callable[[str], str] | None, s
 
 
 def _person(study: _Study, first: StudyRun) -> Any:
-    """The person's teacher for the whole session: keyboard (pynput) or terminal.
+    """The person's teacher for the whole session: keyboard (pynput), terminal or gamepad.
 
     Each run's first episode waits for Space; the others begin as the protocol says.
     """
@@ -445,11 +459,5 @@ def _person(study: _Study, first: StudyRun) -> Any:
 
 
 def _keymap(teacher: TeacherOptions, env_name: str, env: Any) -> Any:
-    """The key map of a run: ``--keys`` or the environment's default (one teacher serves every environment)."""
-    from teachers.keyboard import default_keymap, load_keymap
-
-    k = int(env.action_space.shape[0])
-    try:
-        return load_keymap(teacher.keys, k) if teacher.keys is not None else default_keymap(env_name, k)
-    except ValueError as exc:
-        raise CLIError(str(exc)) from exc
+    """The map of a run: ``--keys`` or ``--pad-map``, else the environment's default (one teacher serves all)."""
+    return person_map(teacher, env_name, int(env.action_space.shape[0]))
