@@ -1,6 +1,6 @@
 """The ``gpc`` command: teach, evaluate, inspect, screenshot, replay, reproduce, study, tune and envs.
 
-gpc teach ENV [--learner gpc|gpc-ns|coach] [--teacher oracle|keyboard|terminal|mixed] [--episodes N] ...
+gpc teach ENV [--learner gpc|gpc-ns|coach] [--teacher oracle|keyboard|terminal|gamepad|mixed] [--episodes N] ...
 gpc evaluate POLICY.npz [--episodes N] [--seed S] [--json]
 gpc inspect RECORDING.rrd [--json]
 gpc replay RECORDING.rrd --policy-out POLICY.npz [--learner gpc|gpc-ns|coach]
