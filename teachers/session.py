@@ -43,7 +43,7 @@ def oracle_session(
     feedback_rate: float,
     error_rate: float,
     seed: int,
-    episodes: int,
+    episodes: int | None,
     eval_episodes: int,
     eval_seed: int,
     variant: str = "tuned",
@@ -53,6 +53,7 @@ def oracle_session(
     observers: Callable[[OracleTeacher], list[Observer]] | None = None,
     correction_budget: tuple[int, ...] = (),
     teacher_model: str = "",
+    total_steps: int | None = None,
 ) -> SessionResult:
     """Teach one seeded session with the oracle, then evaluate the final policy without feedback.
 
@@ -62,7 +63,7 @@ def oracle_session(
         feedback_rate: γ.
         error_rate: e.
         seed: seeds the session (env, teacher).
-        episodes: how many episodes to teach.
+        episodes: how many episodes to teach (None: as many as ``total_steps`` allows).
         eval_episodes: how many no-feedback episodes to evaluate on.
         eval_seed: the evaluation episodes' seed.
         variant: "tuned" or "paper" presets.
@@ -74,6 +75,7 @@ def oracle_session(
             first episode starts at ``feedback_rates[0]``.
         teacher_model: teacher models on top of the oracle (a ``--teacher-model`` spec), at the env's frame
             rate, seeded with ``seed``.
+        total_steps: a budget of steps for the whole session (``gpc.teach``'s), or None.
     """
     env = make_env(env_name)
     try:
@@ -90,7 +92,7 @@ def oracle_session(
             teacher = ModelledTeacher(teacher, parse_teacher_model(teacher_model), fps=fps, seed=seed)
         started = time.perf_counter()
         history = teach(env, learner, teacher, episodes, seed=seed,
-                        observers=observers(oracle) if observers else ())
+                        observers=observers(oracle) if observers else (), total_steps=total_steps)
         returns = evaluate(env, learner, eval_episodes, seed=eval_seed)
         return SessionResult(learner, history, returns, time.perf_counter() - started)
     finally:

@@ -1,5 +1,6 @@
 import csv
 import json
+import math
 import os
 import subprocess
 import sys
@@ -156,14 +157,17 @@ def test_the_teachers_study_plans_every_model_with_credit_where_there_is_a_delay
         names = models - ({"onedim"} if env != "lunarlander" else set())  # one action dimension: nothing to choose
         assert {(g, m) for g in ex.LEARNERS for m in names} <= cells
         credited = {(g, c) for g, c in cells if c.endswith(ex.CREDIT)}
-        assert credited == {(g, m + ex.CREDIT) for g in ("gpc", "coach") for m in ("delay", "jitter", "human")}
-        assert len(cells) == 3 * len(names) + 6
+        delayed = ("delay", "jitter", "human", "anticipate", "hold")
+        assert credited == {(g, m + ex.CREDIT) for g in ("gpc", "coach") for m in delayed}
+        assert len(cells) == 3 * len(names) + 2 * len(delayed)
     for env in ex.ENVS:  # a delay in seconds becomes steps at the task's own frame rate
         made = gpc.make_env(env)
         assert TASKS[env].frame_rate == made.metadata["render_fps"]
         made.close()
+        # GPC finds the delay itself (nobody tells it a person's); COACH, which cannot, is told the mean
         credit = next(r for r in runs if r.env == env and r.case == "delay+credit" and r.learner == "gpc")
-        assert dict(credit.overrides) == {"credit_delay": round(0.3 * TASKS[env].frame_rate)}
+        longest = math.ceil(1.5 * TASKS[env].frame_rate)
+        assert dict(credit.overrides) == {"credit_auto": True, "credit_max_delay": longest}
         coach = next(r for r in runs if r.env == env and r.case == "delay+credit" and r.learner == "coach")
         assert dict(coach.overrides) == {"credit_delay": round(0.3 * TASKS[env].frame_rate), "credit_assignment": 1}
         assert credit.teacher_model == "delay=0.3" and credit.feedback_rate == TASKS[env].teacher_gamma
@@ -171,9 +175,11 @@ def test_the_teachers_study_plans_every_model_with_credit_where_there_is_a_delay
     # runs of the other studies keep the names they had before the teacher_model field existed
     old = ex.plan("robustness", seeds=1)[0]
     fields = dataclasses.asdict(old)
-    del fields["teacher_model"]
+    del fields["teacher_model"], fields["total_steps"]
     digest = hashlib.sha1(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:10]
     assert old.key.endswith(digest)
+    budget = ex.plan("teachers", seeds=1, envs=("pendulum",), total_steps=900)
+    assert {r.total_steps for r in budget} == {900} and all("total_steps" not in r.key for r in runs)
 
 
 def test_reproduce_teachers_end_to_end_judges_its_hypotheses(tmp_path):

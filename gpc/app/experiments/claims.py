@@ -292,12 +292,12 @@ CLAIMS: tuple[Claim, ...] = (
 _HYPOTHESES = (
     ("delay-hurts", "A reaction delay of 0.3 s hurts GPC when each correction is applied to the state the agent "
      "is in when it arrives.", "superiority", ("gpc", "oracle"), ("gpc", "delay")),
-    ("credit-repairs", "Credit assignment (the correction applied to the state the teacher reacted to) repairs "
-     "it: credit-assigned GPC beats naive GPC under that delay.", "superiority", ("gpc", "delay+credit"),
-     ("gpc", "delay")),
+    ("credit-repairs", "Credit assignment (the correction applied to the state the teacher reacted to, at the "
+     "delay the learner estimates) repairs it: credit-assigned GPC beats naive GPC under that delay.",
+     "superiority", ("gpc", "delay+credit"), ("gpc", "delay")),
     ("credit-recovers", "With credit assignment, a 0.3 s delay costs GPC little: its final return is similar to "
      "that under the undelayed oracle.", "similarity", ("gpc", "delay+credit"), ("gpc", "oracle")),
-    ("credit-jitter", "Credit assignment at the mean delay also helps when the delay varies (0.4 ± 0.15 s).",
+    ("credit-jitter", "Credit assignment also helps when the delay varies (0.4 ± 0.15 s).",
      "superiority", ("gpc", "jitter+credit"), ("gpc", "jitter")),
     ("credit-human", "Under the human-like teacher (every model at once), credit-assigned GPC beats naive GPC.",
      "superiority", ("gpc", "human+credit"), ("gpc", "human")),

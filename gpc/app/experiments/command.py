@@ -35,6 +35,9 @@ class ReproduceOptions(OptionGroup):
     seeds: int = option(10, "training seeds per cell (default 10; the claim tests need at least 3)", type=count)
     episodes: int | None = option(None, "episodes per run (default: " + ", ".join(
         f"{name} {task.episodes}" for name, task in TASKS.items()) + ")", type=count)
+    total_steps: int | None = option(None, "with teachers: a budget of steps per run instead of episodes (ten "
+                                           "minutes of a person at 15 steps per second are 9000)", type=count,
+                                     metavar="N")
     envs: str = option(",".join(ex.ENVS), "comma-separated environments for the robustness and teachers studies "
                                           "(default: all three)")
     teacher_models: str | None = option(None, "with teachers: the teacher models to run, comma-separated, of "
@@ -54,6 +57,12 @@ class ReproduceOptions(OptionGroup):
         """At least one seed and episode; known envs; teacher models only for the teachers study."""
         if self.seeds < 1 or (self.episodes is not None and self.episodes < 1):
             raise CLIError("--seeds and --episodes must be at least 1")
+        if self.total_steps is not None:
+            if self.study != "teachers":
+                raise CLIError("--total-steps is an option of the teachers study (gpc reproduce teachers): the "
+                               "paper's studies count episodes")
+            if self.total_steps < 1 or self.episodes is not None:
+                raise CLIError("--total-steps is a budget of steps of at least 1, instead of --episodes")
         envs = self.env_names()
         if not envs or any(e not in ex.ENVS for e in envs):
             raise CLIError(f"--envs takes a comma-separated list of {', '.join(ex.ENVS)}; got {self.envs!r}")
@@ -89,7 +98,8 @@ def planned_runs(options: ReproduceOptions, presets: Any = None) -> list[ex.Run]
     The ablation's follow-ups (cases iii and iv) are not among them: they come from the results of i and ii.
     """
     studies = ex.STUDIES if options.study == "all" else (options.study,)
-    runs = [run for study in studies for run in ex.plan(study, options.seeds, options.episodes, options.env_names())]
+    runs = [run for study in studies
+            for run in ex.plan(study, options.seeds, options.episodes, options.env_names(), options.total_steps or 0)]
     chosen = options.models()
     if chosen is not None:
         runs = [r for r in runs if r.case.removesuffix(ex.CREDIT) in chosen]

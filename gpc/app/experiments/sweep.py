@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from gpc.app.backends import Backend, LocalBackend
+from gpc.app.registry import AUTO_MAX_DELAY
 from gpc.envs import TASKS
 from gpc.loop import EpisodeRecord, Observer, SessionInfo, StepEvent
 from gpc.registry import make_learner
@@ -70,6 +71,8 @@ class Run:
         feedback_rates: a feedback rate per episode (the ablation's iii and iv), or empty.
         preset: "tuned" or "paper" (Table II's values).
         correction_budget: corrections per episode to give, no more (the ablation's iii and iv), or empty.
+        teacher_model: teacher models on top of the oracle (a ``--teacher-model`` spec), or "".
+        total_steps: a budget of steps instead of ``episodes`` (0: none).
     """
 
     study: str
@@ -86,13 +89,15 @@ class Run:
     preset: str = "tuned"
     correction_budget: tuple[int, ...] = ()
     teacher_model: str = ""
+    total_steps: int = 0
 
     @property
     def key(self) -> str:
         """A stable file name for this run's results."""
         fields = asdict(self)
-        if not fields["teacher_model"]:  # the field came later: runs without it keep their names
-            del fields["teacher_model"]
+        for later in ("teacher_model", "total_steps"):  # fields that came later: runs without them keep their names
+            if not fields[later]:
+                del fields[later]
         text = json.dumps(fields, sort_keys=True)
         digest = hashlib.sha1(text.encode()).hexdigest()[:10]
         label = f"{self.study}-{self.env}-{self.learner}-{self.case or 'x'}-e{self.error_rate:g}"
@@ -120,6 +125,11 @@ TEACHER_CASES = {
     "onedim": "onedim=1",
     "repeat": "repeat=0.3",
     "human": "human",
+    # Beside the pessimistic models (reported, never used to reach a target): a person who reacts as late as
+    # "delay" but anticipates as far ahead (the paper's people, Sec. V-C), and one who holds the key down while the
+    # error lasts (the keyboard's repeat) instead of pressing now and then.
+    "anticipate": "delay=0.3,anticipate=0.3",
+    "hold": "delay=0.3,hold=10",
 }
 CREDIT = "+credit"  # the case suffix of credit-assigned GPC runs
 
@@ -129,32 +139,33 @@ def teacher_delay(spec: str) -> float:
     return (mean_delay(parse_teacher_model(spec)) if spec else None) or 0.0
 
 
-def _teacher_runs(env: str, seeds: int, episodes: int | None) -> list[Run]:
+def _teacher_runs(env: str, seeds: int, episodes: int | None, total_steps: int = 0) -> list[Run]:
     """The teachers study's runs on one task.
 
-    Every model × {gpc, gpc-ns, coach}, and credit-assigned GPC and COACH (``credit_delay`` = the model's mean
-    delay in steps at the env's frame rate) under every model with a delay; ``onedim`` only where there is more
-    than one action dimension.
+    Every model × {gpc, gpc-ns, coach}, and credit-assigned GPC and COACH under every model with a delay: GPC
+    estimates the delay itself (``credit_auto``: nobody tells a learner a person's delay), COACH, which cannot,
+    is given the model's mean delay in steps at the env's frame rate. ``onedim`` only where there is more than
+    one action dimension. With ``total_steps`` every run has that budget of steps instead of episodes.
     """
     n = episodes or TASKS[env].episodes
     gamma = TASKS[env].teacher_gamma
     fps = TASKS[env].frame_rate
+    auto = (("credit_auto", True), ("credit_max_delay", int(np.ceil(AUTO_MAX_DELAY * fps))))
     runs = []
     for name, spec in TEACHER_CASES.items():
         if name == "onedim" and env != "lunarlander":
             continue
         for learner in LEARNERS:
-            runs += [Run("teachers", env, learner, 0.0, gamma, s, n, case=name, teacher_model=spec)
-                     for s in range(seeds)]
+            runs += [Run("teachers", env, learner, 0.0, gamma, s, n, case=name, teacher_model=spec,
+                         total_steps=total_steps) for s in range(seeds)]
         delay = teacher_delay(spec)
         if delay > 0:
             steps = int(round(delay * fps))
             # COACH's own credit assigner (Celemin & Ruiz-del-Solar 2019), as --credit sets it: a window of one
             # step at the same delay.
-            for learner, credit in (("gpc", (("credit_delay", steps),)),
-                                    ("coach", (("credit_assignment", 1), ("credit_delay", steps)))):
+            for learner, credit in (("gpc", auto), ("coach", (("credit_assignment", 1), ("credit_delay", steps)))):
                 runs += [Run("teachers", env, learner, 0.0, gamma, s, n, case=name + CREDIT, teacher_model=spec,
-                             overrides=credit) for s in range(seeds)]
+                             overrides=credit, total_steps=total_steps) for s in range(seeds)]
     return runs
 
 # Table I's settings: γ_c = 0.01, c_r = 0.01, r_c = 0.4, 10 % erroneous feedback, on Cart-Pole.
@@ -162,8 +173,12 @@ _AL_GAIN = 1.0
 _AL_SETTINGS = {"query_floor": 0.01, "constant_rate": 0.01, "query_gain": _AL_GAIN}
 
 
-def plan(study: str, seeds: int, episodes: int | None = None, envs: Iterable[str] = ENVS) -> list[Run]:
-    """The runs of a study (for ``active-learning``: cases i and ii; iii and iv follow from their results)."""
+def plan(study: str, seeds: int, episodes: int | None = None, envs: Iterable[str] = ENVS,
+         total_steps: int = 0) -> list[Run]:
+    """The runs of a study (for ``active-learning``: cases i and ii; iii and iv follow from their results).
+
+    ``total_steps`` (the teachers study only) gives every run a budget of steps instead of episodes.
+    """
     envs = tuple(envs)
     runs: list[Run] = []
     if study == "robustness":
@@ -190,7 +205,7 @@ def plan(study: str, seeds: int, episodes: int | None = None, envs: Iterable[str
                  for s in range(seeds)]
     elif study == "teachers":
         for env in envs:
-            runs += _teacher_runs(env, seeds, episodes)
+            runs += _teacher_runs(env, seeds, episodes, total_steps)
     else:
         raise ValueError(f"unknown study {study!r}: use one of {', '.join(ALL_STUDIES)} or all")
     return runs
@@ -330,9 +345,10 @@ def execute(run: Run) -> dict:
 
     result = oracle_session(
         run.env, run.learner, feedback_rate=run.feedback_rate, error_rate=run.error_rate, seed=run.seed,
-        episodes=run.episodes, eval_episodes=EVAL_EPISODES, eval_seed=100_000 + run.seed, variant=run.preset,
-        overrides=dict(run.overrides), active_learning=run.active_learning, feedback_rates=run.feedback_rates,
-        observers=observers, correction_budget=run.correction_budget, teacher_model=run.teacher_model,
+        episodes=None if run.total_steps else run.episodes, eval_episodes=EVAL_EPISODES, eval_seed=100_000 + run.seed,
+        variant=run.preset, overrides=dict(run.overrides), active_learning=run.active_learning,
+        feedback_rates=run.feedback_rates, observers=observers, correction_budget=run.correction_budget,
+        teacher_model=run.teacher_model, total_steps=run.total_steps or None,
     )
     r_max = result.learner.learning_rate_range()[1]
     per_episode, gamma = rates[0].per_episode, rates[0].gamma
