@@ -11,7 +11,7 @@ import numpy as np
 
 from viz.replaylog import PROPERTY, STEPS_ENTITY, SessionLog, read_log
 
-__all__ = ["RecordingError", "read_scalars", "read_session", "repair_hint", "summarize"]
+__all__ = ["RecordingError", "read_scalars", "read_session", "read_texts", "repair_hint", "summarize"]
 
 _MAGIC = b"RRF2"
 
@@ -93,6 +93,24 @@ def read_scalars(path: str | Path, entity: str, timeline: str = "episode") -> tu
     width = max((len(v) for v in values), default=1)
     v = np.array([values[i] + [np.nan] * (width - len(values[i])) for i in order], dtype=np.float64)
     return t, v.reshape(len(t), width)
+
+
+def read_texts(path: str | Path, entity: str, timeline: str = "step") -> tuple[np.ndarray, list[str]]:
+    """The lines of a text log (``rr.TextLog``) and their times on ``timeline``, sorted by time: ``(T,)`` and T."""
+    path = Path(path)
+    entity = "/" + entity.lstrip("/")
+    times: list[int] = []
+    texts: list[str] = []
+    for chunk in _chunks(path):
+        if chunk.entity_path != entity or chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        if "TextLog:text" not in batch.schema.names or timeline not in batch.schema.names:
+            continue
+        times.extend(batch.column(timeline).to_pylist())
+        texts.extend(value[0] if value else "" for value in batch.column("TextLog:text").to_pylist())
+    order = np.argsort(np.asarray(times, dtype=np.int64), kind="stable")
+    return np.asarray(times, dtype=np.int64)[order], [texts[i] for i in order]
 
 
 def summarize(path: str | Path) -> dict:
