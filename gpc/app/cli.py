@@ -1,9 +1,10 @@
-"""The ``gpc`` command: teach, evaluate, inspect, screenshot, replay, reproduce, study, tune and envs.
+"""The ``gpc`` command: teach, evaluate, inspect, screenshot, replay, export, reproduce, study, tune and envs.
 
 gpc teach ENV [--learner gpc|gpc-ns|coach] [--teacher oracle|keyboard|terminal|mixed] [--episodes N] ...
 gpc evaluate POLICY.npz [--episodes N] [--seed S] [--json]
 gpc inspect RECORDING.rrd [--json]
-gpc replay RECORDING.rrd --policy-out POLICY.npz [--learner gpc|gpc-ns|coach]
+gpc replay RECORDING.rrd|DATASET --policy-out POLICY.npz [--learner gpc|gpc-ns|coach]
+gpc export RECORDING.rrd|FOLDER... --minari NAMESPACE/ENV/NAME-vN [--out DIR] [--overwrite]
 gpc screenshot RECORDING.rrd [--out DIR]
 gpc reproduce robustness|learning-rate|active-learning|teachers|all [--seeds N] ...
 gpc study plan|run|report PROTOCOL.toml|DIR ...
@@ -43,6 +44,7 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
     import gpc
+    from gpc.app.datasets import add_export
     from gpc.app.experiments.command import add_reproduce
     from gpc.app.recordings import add_inspect, add_screenshot
     from gpc.app.replay import add_replay
@@ -58,6 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_screenshot(sub)
     add_inspect(sub)
     add_replay(sub)
+    add_export(sub)
     add_study(sub)
     add_tune(sub)
     envs = sub.add_parser("envs", help="list the environments, presets and reference controllers",
@@ -115,6 +118,7 @@ _LATER = {
     "inspect": ("gpc.app.recordings", "cmd_inspect"),
     "screenshot": ("gpc.app.recordings", "cmd_screenshot"),
     "replay": ("gpc.app.replay", "cmd_replay"),
+    "export": ("gpc.app.datasets", "cmd_export"),
     "reproduce": ("gpc.app.experiments.command", "cmd_reproduce"),
     "tune": ("gpc.app.tune.command", "cmd_tune"),
     "study": ("gpc.app.study.command", "cmd_study"),

@@ -5,7 +5,8 @@ policy it started from, and every step with its state, action and feedback, in o
 learner's updates in the same order gives the same policy, to the last bit (the updates are deterministic);
 ``--learner`` feeds the same corrections to another learner offline. A recording cut short (the session was
 killed) is read as it is when it can be, or from a repaired copy made with ``rerun rrd optimize``; the
-original is never changed.
+original is never changed. A Minari dataset of ``gpc export`` (``gpc.app.datasets``) holds the same log, and
+rebuilds the same policy.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,7 +39,8 @@ __all__ = ["ReplayOptions", "add_replay", "cmd_replay", "replay_log"]
 class ReplayOptions(OptionGroup):
     """Which recording, where its policy goes, and which learner learns from it."""
 
-    recording: Path = option(Path(), "a recording of `gpc teach`", positional=True, type=Path, metavar="RECORDING.rrd")
+    recording: Path = option(Path(), "a recording of `gpc teach`, or a Minari dataset of `gpc export` (its id, or its "
+                                     "folder)", positional=True, type=Path, metavar="RECORDING.rrd|DATASET")
     policy_out: Path = option(Path(), "where to save the policy", type=Path, metavar="PATH.npz", required=True)
     learner: str | None = option(None, "feed the corrections to this learner instead of the session's own (its "
                                        "preset for the environment; --set changes it)", choices=learner_names())
@@ -46,6 +49,8 @@ class ReplayOptions(OptionGroup):
     settings: tuple[tuple[str, str], ...] = option(
         (), "with --learner: override a setting of the other learner (repeatable)", flag="--set", type=setting_pair,
         action="append", metavar="KEY=VALUE")
+    run: str | None = option(None, "with a dataset of several sessions: the one to replay (its name, as the "
+                                   "episodes' metadata `run` says)", metavar="NAME")
     overwrite: bool = option(False, "replace an existing --policy-out file", action="store_true")
     json: bool = option(False, "print what was replayed as JSON on stdout", action="store_true")
 
@@ -64,7 +69,8 @@ def add_replay(sub: Any) -> None:
         description="Rebuild the learner of a `gpc teach` session from its recording: the same corrections in the "
                     "same order give the same policy. With --learner, feed the same corrections to another "
                     "learner offline. A recording cut short by a crash is read from a repaired copy (the "
-                    "original is left as it is).")
+                    "original is left as it is). A Minari dataset of `gpc export` (its id, found as Minari finds "
+                    "it, or its folder) rebuilds the same policy as the recording it was exported from.")
     ReplayOptions.add_to(parser)
 
 
@@ -116,7 +122,8 @@ def _session_learner(log: Any, env: Any) -> Any:
         raise CLIError(f"the recording's learner config cannot be used: {exc}") from exc
 
 
-def replay_log(log: Any, learner: Any, check_actions: bool = True) -> dict[str, Any]:
+def replay_log(log: Any, learner: Any, check_actions: bool = True,
+               observe: Callable[[Any, Any], None] | None = None) -> dict[str, Any]:
     """Feed a session log's steps to ``learner`` in order: act on every state, correct where the teacher did.
 
     Args:
@@ -124,6 +131,8 @@ def replay_log(log: Any, learner: Any, check_actions: bool = True) -> dict[str, 
         learner: the learner to teach (changed in place).
         check_actions: count the steps where the learner's action differs from the logged one (for the
             session's own learner: zero when the replay follows the session exactly).
+        observe: called after every step with what the learner did (``Action``) and what its correction changed
+            (``Update``, or None without one).
 
     Returns:
         ``{"steps", "corrections", "episodes", "action_mismatches"}``.
@@ -138,11 +147,12 @@ def replay_log(log: Any, learner: Any, check_actions: bool = True) -> dict[str, 
         if episode != previous:
             learner.new_episode()
             previous = episode
-        acted = learner.act(s).action
-        if check_actions and not np.array_equal(acted, a):
+        action = learner.act(s)
+        if check_actions and not np.array_equal(action.action, a):
             mismatches += 1
-        if fix:
-            learner.correct(s, a, h)
+        update = learner.correct(s, a, h) if fix else None
+        if observe is not None:
+            observe(action, update)
     return {"steps": int(len(episodes)), "corrections": int(corrected.sum()),
             "episodes": int(np.unique(episodes).size), "action_mismatches": mismatches}
 
@@ -151,7 +161,15 @@ def cmd_replay(args: argparse.Namespace) -> int:
     """``gpc replay``."""
     options = ReplayOptions.from_args(args)
     ignore_file_size_signal()
-    log, repaired = _read(options.recording)
+    from gpc.app.datasets import dataset_source, read_dataset_log
+
+    dataset = dataset_source(options.recording)
+    if dataset is not None:
+        log, repaired = read_dataset_log(dataset, options.run), False
+    elif options.run is not None:
+        raise CLIError(f"--run chooses a session of a dataset; {options.recording} is a recording, which holds one")
+    else:
+        log, repaired = _read(options.recording)
     if log is None:
         raise CLIError(f"{options.recording} holds no session log (not recorded by `gpc teach`, or by a version "
                        "before `gpc replay`): there is nothing to replay")
