@@ -211,17 +211,18 @@ def test_who_gave_each_correction_of_a_mixed_teacher_is_kept(tmp_path, capsys):
     assert episode.terminations[-1] and len(episode) == history.episodes[0].steps  # the lander came down
 
 
-def test_an_existing_dataset_is_replaced_only_with_overwrite(session, tmp_path, capsys):
+def test_an_existing_dataset_is_replaced_only_with_overwrite(session, tmp_path, capsys, monkeypatch):
     out = tmp_path / "ds"
-    assert run(capsys, "export", session / "r.rrd", "--minari", "gpc/pendulum/twice-v0", "--out", out)[0] == 0
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(out))  # Minari's datasets folder, without --out
+    assert run(capsys, "export", session / "r.rrd", "--minari", "gpc/pendulum/twice-v0")[0] == 0
     data = out / "gpc" / "pendulum" / "twice-v0" / "data" / "main_data.hdf5"
     stamp = data.stat().st_mtime_ns
-    code, _, err = run(capsys, "export", session / "r.rrd", "--minari", "gpc/pendulum/twice-v0", "--out", out)
+    code, _, err = run(capsys, "export", session / "r.rrd", "--minari", "gpc/pendulum/twice-v0")
     one_line(err, "exists")
     assert code == 2 and "--overwrite" in err and data.stat().st_mtime_ns == stamp
     before = leftovers(out)
-    code, _, err = run(capsys, "export", session / "r.rrd", "--minari", "gpc/pendulum/twice-v0", "--out", out,
-                       "--overwrite", "--description", "again")
+    code, _, err = run(capsys, "export", session / "r.rrd", "--minari", "gpc/pendulum/twice-v0", "--overwrite",
+                       "--description", "again")
     assert code == 0, err
     assert leftovers(out) == before  # replaced in place: no copy, no hidden partial or replaced folder
     assert minari.MinariDataset(data.parent).storage.metadata["description"] == "again"
