@@ -7,7 +7,7 @@ parallel processes with one BLAS thread each.
 
     python benchmarks/learning.py [--seeds 10] [--first-seed 100] [--variant tuned|paper] [--preset FILE]
                                   [--jobs 2] [--json]
-    python benchmarks/learning.py --delay    # the reaction-delay cells: credit-assigned GPC and the naive one
+    python benchmarks/learning.py --delay    # teachers that react late: GPC finding the delay itself, and naive
 """
 
 from __future__ import annotations
@@ -34,69 +34,81 @@ CELLS = [
     ("lunarlander", "gpc", 0.05, 0.0, 50, 150.0, "mean"),
 ]
 
-# Teachers with a reaction delay (teachers.models.Delay): (env, feedback rate, episodes, mean delay s, sd s,
-# target, kind). Each runs with credit-assigned GPC (credit_delay = the mean delay in steps at the env's frame
-# rate, credit_action as preset: "capped") and with the naive GPC (credit off) beside it; only the former has a
-# target.
+# Teachers that react late (teachers.models): (env, feedback rate, budget, --teacher-model spec, target, kind).
+# The budget is ("episodes", N) or ("steps", N): ten minutes of a person at 15 steps/s are 9000 steps. Each cell
+# runs with GPC that finds the delay itself (credit_auto, the preset's credit_action and credit_lead) and with the
+# naive GPC (credit off) beside it; only the former has a target. Nobody tells the learner the teacher's delay.
 DELAY_CELLS = [
-    ("pendulum", 0.2, 20, 0.2, 0.0, -200.0, "mean"),
-    ("lunarlander", 0.2, 50, 0.3, 0.0, 200.0, "mean"),
-    ("cartpole", 0.05, 10, 0.4, 0.15, 190.0, "all"),
+    ("pendulum", 0.2, ("episodes", 20), "delay=0.2", -200.0, "mean"),
+    ("cartpole", 0.05, ("episodes", 10), "delay=0.4,jitter=0.15", 190.0, "all"),
+    ("lunarlander", 0.2, ("episodes", 50), "delay=0.3", 250.0, "mean"),
+    ("lunarlander", 0.2, ("episodes", 50), "delay=0.4,jitter=0.15", 230.0, "mean"),
+    ("lunarlander", 0.2, ("steps", 9000), "human", 200.0, "mean"),
 ]
+DELAY_EVAL_EPISODES = 30
 
 
 def run_delayed(args: tuple) -> dict:
-    """Teach one seed of one delay cell with a delayed oracle, with or without credit assignment; evaluate."""
-    env_name, rate, episodes, mean, sd, credit, seed, variant, overrides = args
+    """Teach one seed of one delay cell with a modelled teacher, with or without credit assignment; evaluate."""
+    env_name, rate, budget, spec, credit, seed, variant, overrides = args
+    import math
     import time
 
     from gpc.envs import make_env
     from gpc.loop import evaluate, teach
     from gpc.registry import make_learner
-    from teachers import Delay, ModelledTeacher, OracleTeacher
+    from teachers import ModelledTeacher, OracleTeacher
+    from teachers.spec import parse_teacher_model
 
     env = make_env(env_name)
     try:
         fps = float(env.metadata["render_fps"])
         settings = dict(overrides)
-        settings["credit_delay"] = int(round(mean * fps)) if credit else 0
+        if credit:
+            settings.update(credit_auto=True, credit_max_delay=math.ceil(1.5 * fps))
         learner = make_learner("gpc", env, variant=variant, **settings)
         oracle = OracleTeacher.for_env(env_name, env, feedback_rate=rate, seed=seed)
-        teacher = ModelledTeacher(oracle, [Delay(mean, sd)], fps=fps, seed=seed)
+        teacher = ModelledTeacher(oracle, parse_teacher_model(spec), fps=fps, seed=seed)
         started = time.perf_counter()
-        history = teach(env, learner, teacher, episodes, seed=seed)
-        returns = evaluate(env, learner, 10, seed=1_000 + seed)
+        kind, n = budget
+        history = (teach(env, learner, teacher, n, seed=seed) if kind == "episodes"
+                   else teach(env, learner, teacher, None, seed=seed, total_steps=n))
+        returns = evaluate(env, learner, DELAY_EVAL_EPISODES, seed=1_000 + seed)
     finally:
         env.close()
+    found = getattr(learner, "delay_estimate", None)
     return {
-        "env": env_name, "credit": credit, "seed": seed, "eval_mean": float(returns.mean()),
-        "eval_min": float(returns.min()),
-        "corrections": int(sum(int(e.corrections.sum()) for e in history.episodes)),
-        "seconds": time.perf_counter() - started,
+        "env": env_name, "spec": spec, "credit": credit, "seed": seed, "eval_mean": float(returns.mean()),
+        "eval_min": float(returns.min()), "steps": int(sum(e.steps for e in history.episodes)),
+        "episodes": len(history.episodes), "corrections": int(sum(int(e.corrections.sum()) for e in history.episodes)),
+        "estimate": None if found is None else found.steps, "seconds": time.perf_counter() - started,
     }
 
 
 def delay_rows(cells: list, seeds: range, setting, jobs: int) -> list[dict]:
     """Every delay cell, credit-assigned and naive, over the training seeds (``setting(env, learner)``)."""
-    work = [(*c[:5], credit, seed, *setting(c[0], "gpc")) for c in cells for credit in (True, False)
+    work = [(*c[:4], credit, seed, *setting(c[0], "gpc")) for c in cells for credit in (True, False)
             for seed in seeds]
     with ProcessPoolExecutor(max_workers=jobs) as pool:
         results = list(pool.map(run_delayed, work))
     rows = []
-    for env_name, rate, episodes, mean, sd, target, kind in cells:
+    for env_name, rate, budget, spec, target, kind in cells:
         for credit in (True, False):
-            runs = [r for r in results if r["env"] == env_name and r["credit"] == credit]
+            runs = [r for r in results if (r["env"], r["spec"], r["credit"]) == (env_name, spec, credit)]
             means = np.array([r["eval_mean"] for r in runs])
             value = float(means.mean())
             met = (bool(np.all(np.array([r["eval_min"] for r in runs]) >= target)) if kind == "all"
                    else value >= target)
             rows.append({
-                "env": env_name, "learner": "gpc, credit assigned" if credit else "gpc, naive", "feedback_rate": rate,
-                "episodes": episodes, "delay": f"{mean:g} s" + (f" ± {sd:g} s" if sd else ""),
-                "eval_return": round(value, 1), "per_seed": [round(float(m), 1) for m in means],
+                "env": env_name, "learner": "gpc, credit at its own estimate" if credit else "gpc, naive",
+                "feedback_rate": rate, "teacher_model": spec, "budget": f"{budget[1]} {budget[0]}",
+                "eval_return": round(value, 1), "sd": round(float(means.std(ddof=1)), 1) if means.size > 1 else None,
+                "worst": round(float(means.min()), 1), "per_seed": [round(float(m), 1) for m in means],
                 "target": f"{'all ≥' if kind == 'all' else '≥'} {target:g}" if credit else "",
                 "met": ("yes" if met else "no") if credit else "",
                 "corrections": round(float(np.mean([r["corrections"] for r in runs])), 1),
+                "steps": round(float(np.mean([r["steps"] for r in runs]))),
+                "estimates": [r["estimate"] for r in runs] if credit else [],
             })
     return rows
 
@@ -132,7 +144,8 @@ def main() -> None:
                              "its base variant (--set still applies on top)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     parser.add_argument("--delay", action="store_true",
-                        help="run the reaction-delay cells (credit-assigned and naive GPC) instead of the others")
+                        help="run the cells of teachers that react late (GPC estimating the delay, and naive GPC) "
+                             "instead of the others")
     args = parser.parse_args()
     overrides = json.loads(args.set)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
@@ -154,12 +167,13 @@ def main() -> None:
         if args.json:
             print(json.dumps({"variant": args.variant, "delay_rows": rows}))
             return
-        print(f"| env | γ | delay | episodes | learner | eval return (mean of {args.seeds} seeds) | per seed | "
-              "target | met | corrections |")
-        print("|---|---|---|---|---|---|---|---|---|---|")
+        print(f"| env | γ | teacher model | budget | learner | eval return over seeds {seeds.start}–{seeds.stop - 1} "
+              f"(mean ± sd, worst; {DELAY_EVAL_EPISODES} episodes each) | target | met | delay estimates (steps) |")
+        print("|---|---|---|---|---|---|---|---|---|")
         for r in rows:
-            print(f"| {r['env']} | {r['feedback_rate']} | {r['delay']} | {r['episodes']} | {r['learner']} | "
-                  f"{r['eval_return']} | {r['per_seed']} | {r['target']} | {r['met']} | {r['corrections']} |")
+            estimates = ", ".join(f"{e:g}" for e in r["estimates"] if e is not None)
+            print(f"| {r['env']} | {r['feedback_rate']} | {r['teacher_model']} | {r['budget']} | {r['learner']} | "
+                  f"{r['eval_return']} ± {r['sd']} ({r['worst']}) | {r['target']} | {r['met']} | {estimates} |")
         return
     cells = [c for c in CELLS if not args.only or c[0] == args.only]
     jobs = [(*c[:5], seed, *setting(c[0], c[1])) for c in cells for seed in seeds]

@@ -1,5 +1,8 @@
 """Credit assignment in GPC: a correction applies to the state acted on ``credit_delay`` steps earlier."""
 
+import contextlib
+import json
+
 import numpy as np
 import pytest
 
@@ -209,3 +212,57 @@ def test_a_learner_finds_the_delay_itself_and_credits_there(env):
     plain = _learner(env)
     plain.act(states[0])
     assert np.isnan(plain.correct(states[0], plain.act(states[0]).action, np.array([1])).credit_delay)
+
+
+@pytest.mark.parametrize("seconds", [0.2, 0.4, 0.6])
+def test_the_learner_finds_a_fixed_delay_within_two_steps_after_thirty_corrections(seconds):
+    """On Lunar Lander (γ 0.2, 50 steps/s); benchmarks/delay_estimate.py measures every task and spread delays."""
+    from gpc.loop import Observer, teach
+    from teachers import Delay, ModelledTeacher, OracleTeacher
+
+    env = gpc.make_env("lunarlander")
+    learner = gpc.make_learner("gpc", env, credit_auto=True, credit_max_delay=75)
+    found = []
+
+    class Thirty(Observer):
+        def on_step(self, event):
+            if event.update is not None and learner.corrections == 30:
+                found.append(learner.delay_estimate.steps)
+                stop.append(True)
+
+    stop = []
+    teacher = ModelledTeacher(OracleTeacher.for_env("lunarlander", env, feedback_rate=0.2, seed=3),
+                              [Delay(seconds)], fps=50, seed=3)
+    teach(env, learner, teacher, 10, seed=3, observers=[Thirty()], stop=lambda: bool(stop))
+    env.close()
+    assert found and abs(found[0] - 50 * seconds) <= 2
+
+
+def test_the_cli_teaches_on_a_budget_of_steps_with_the_delay_found_by_the_learner(capsys):
+    from gpc.app.cli import main
+
+    code = main(["teach", "lunarlander", "--feedback-rate", "0.2", "--teacher-model", "delay=0.3",
+                 "--credit-delay", "auto", "--total-steps", "700", "--no-record", "--json", "--quiet"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and out["steps"] == 700 and out["budget_spent"] and out["credit"] == "auto"
+    estimate = out["credit_delay_estimate"]
+    assert abs(estimate["steps"] - 15) <= 2 and estimate["seconds"] == pytest.approx(estimate["steps"] / 50)
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--total-steps", "0"], "--total-steps is a budget of steps and must be at least 1, got 0"),
+    (["--total-steps", "-3"], "--total-steps: expected a whole number"),
+    (["--total-steps", "2.5"], "--total-steps: expected a whole number"),
+    (["--credit-delay", "-1"], "--credit-delay: expected a number of seconds"),
+    (["--credit-delay", "soon"], "--credit-delay: expected a number of seconds"),
+    (["--credit-delay", "auto", "--credit", "off"], "which --credit off turns off"),
+    (["--credit-delay", "auto", "--learner", "coach"], "cannot estimate the teacher's delay"),
+])
+def test_bad_budgets_and_credit_delays_are_one_line_and_exit_2(capsys, argv, says):
+    from gpc.app.cli import main
+
+    with pytest.raises(SystemExit) if argv[1] in ("-3", "2.5", "-1", "soon") else contextlib.nullcontext():
+        code = main(["teach", "pendulum", "--no-record", *argv])
+        assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0]
