@@ -96,7 +96,12 @@ _PENDULUM_WEIGHTS = (4.416328142447872, 2.6705629313354033, 15.30928510294426)
 #   instead of 82 %, and with a 0.4 s delay 93 of 100 seeds reach 190 instead of 86 (benchmarks/
 #   wrong_feedback.py; the ratio was chosen on seeds 300–399).
 # - Lunar Lander: the rate was barely above the oracle's 5 % dead-zone; c_r 0.1 and c_h 0.05 raise it, and
-#   l_p 0.8 lets each correction cover more of the state space.
+#   l_p 0.8 lets each correction cover more of the state space. With credit assignment (a person, whose
+#   corrections come late; off in the paper's studies) a correction goes 3 steps further back than the delay:
+#   a correction placed a little upstream of where the lander was makes the policy act a little earlier there.
+#   Dev seeds 1000-1009, 0.3 s delay, the soft step: 248.8 ± 22.1 at 18 steps against 214.7 ± 54.2 at 15; 0.4 ±
+#   0.15 s on seeds 1000-1019: 188.1 ± 47.5 at 23 against 150.1 ± 52.7 at 20 (and 105.1 at 17, 180.3 at 26).
+#   Pendulum and Cart-Pole gain nothing from it and have none.
 # GPC-NS needs no per-task weights; its tuned presets are Table II's rows.
 GPC_PRESETS: dict[tuple[str, str], GPCConfig] = {
     ("pendulum", "gpc"): PAPER_PRESETS[("pendulum", "gpc")].replace(
@@ -113,7 +118,7 @@ GPC_PRESETS: dict[tuple[str, str], GPCConfig] = {
     ("cartpole", "gpc-ns"): PAPER_PRESETS[("cartpole", "gpc-ns")],
     ("lunarlander", "gpc"): PAPER_PRESETS[("lunarlander", "gpc")].replace(
         policy_weights=_LUNAR_WEIGHTS, human_weights=(*_LUNAR_WEIGHTS, 1.0), constant_rate=0.1, human_variance=0.05,
-        policy_lengthscale=0.8),
+        policy_lengthscale=0.8, credit_lead=3),
     ("lunarlander", "gpc-ns"): PAPER_PRESETS[("lunarlander", "gpc-ns")],
 }
 """The tuned GPC presets (the defaults), per task and scaling."""
