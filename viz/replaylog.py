@@ -3,8 +3,8 @@
 ``ReplayLog`` is an observer that logs, into the same stream as the dashboard:
 
 - once, as a static recording property (``/__properties/gpc_session``): the learner's kind, its config,
-  the environment, the dimensions and bounds, the session's seed and episode count, and, when the session
-  continued a saved learner (``--policy-in``), that learner's policy file itself;
+  the environment, the dimensions and bounds, the session's seed and episode count, the rerun-sdk version that
+  wrote it, and, when the session continued a saved learner (``--policy-in``), that learner's policy file itself;
 - every step, in order, on the ``step`` timeline of the entity ``replay/steps``: one row
   ``[episode, corrected, state (d), action (k), h (k)]`` in float64 (states, actions and feedback exactly as
   the learner received them).
@@ -72,6 +72,7 @@ class ReplayLog(Observer):
             "seed": int(info.seed), "episodes": None if info.episodes is None else int(info.episodes),
             "total_steps": info.total_steps, "initial_corrections": int(learner.corrections),
             "evaluation": bool(info.evaluation), "session": self.session,
+            "rerun_version": rr.__version__,
         }
         blob = np.zeros(0, dtype=np.uint8)
         if learner.corrections:
@@ -134,12 +135,14 @@ class SessionLog:
         initial_policy: the bytes of the policy file the session started from, or empty.
         steps: the global step index of every row ``(T,)``, ascending.
         rows: ``(T, 2 + d + 2k)``: episode, corrected (0/1), state, action, h.
+        notes: what reading it took, for a person (a recording of another Rerun version, migrated on the fly).
     """
 
     header: dict
     initial_policy: bytes
     steps: np.ndarray
     rows: np.ndarray
+    notes: list[str] = dataclasses.field(default_factory=list)
 
     @property
     def corrections(self) -> int:

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from gpc.app.common import EXIT_USAGE, CLIError, ranged
-from viz.inspect import RecordingError, summarize
+from viz.inspect import RecordingError, describe_curves, describe_rerun, summarize
 from viz.screenshots import ScreenshotError, capture
 
 __all__ = ["SCREENSHOT_VIEWS", "add_inspect", "add_screenshot", "cmd_inspect", "cmd_screenshot"]
@@ -84,8 +84,8 @@ def _print_summary(summary: dict) -> None:
     print(f"{summary['path']} ({summary['bytes'] / 1e6:.1f} MB)")
     kind = summary.get("kind", "session")
     if kind == "curves":
-        print(f"  the curves of `gpc reproduce`: {summary['scalar_series']} series (mean and band per study, "
-              "environment and cell); open it in the viewer")
+        print(f"  {describe_curves(summary)}")
+        print(f"  rerun        {describe_rerun(summary)}")
         return
     if kind in ("foreign", "empty"):
         print("  not a recording of `gpc teach`: " + ("it is empty" if kind == "empty" else
@@ -100,6 +100,7 @@ def _print_summary(summary: dict) -> None:
             print(textwrap.fill(text, 116, initial_indent="  settings     ", subsequent_indent=" " * 15))
         if session.get("gpc_version"):
             print(f"  made with    gpc {session['gpc_version']}")
+        print(f"  rerun        {describe_rerun(summary)}")
         print(f"  episodes     {summary['episodes']}")
         if returns.size:
             print(f"  returns      first {returns[0]:.1f}, last {returns[-1]:.1f}, best {returns.max():.1f}")
@@ -179,5 +180,5 @@ SCREENSHOT_VIEWS = {
     "policy_uncertainty": "policy uncertainty σ_p(s)",
     "human_uncertainty": "human model σ_h(s, P(s))",
     "learning_rate": "learning rate r(s)",
-    "human_state_action": "σ_h(s, a), with P(s)",
+    "human_state_action": "σ_h(s, a)",
 }

@@ -138,6 +138,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if args.learner is None and args.settings:
         raise CLIError("--set changes another learner's settings: use it with --learner")
     log, repaired = _read(args.recording)
+    for note in getattr(log, "notes", ()):
+        print(f"gpc: note: {args.recording}: {note}", file=sys.stderr)
     if log is None:
         raise CLIError(f"{args.recording} holds no session log (not recorded by `gpc teach`, or by a version "
                        "before `gpc replay`): there is nothing to replay")
