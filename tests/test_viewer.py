@@ -143,3 +143,71 @@ viewer._process.kill()
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=20)
     assert run.stdout.strip() == "interrupted", run.stderr
     assert time.monotonic() - started < 10
+
+
+def test_memory_limits_are_read_as_a_person_writes_them_and_follow_a_container(tmp_path):
+    from viz.memory import available_memory, cgroup_limit, default_memory_limit, parse_memory_limit, viewer_memory_flags
+
+    assert parse_memory_limit("4GiB") == "4096MiB" and parse_memory_limit("512MB") == "488MiB"
+    assert parse_memory_limit("25%") == default_memory_limit() == f"{available_memory() // 4 >> 20}MiB"
+    for bad, says in (("lots", "expected a memory limit such as 4GiB"), ("0%", "over 0 %"), ("1MiB", "at least 64MiB")):
+        with pytest.raises(ValueError, match=says):
+            parse_memory_limit(bad)
+    assert viewer_memory_flags("serve", "2048MiB") == ["--server-memory-limit", "2048MiB"]
+    assert viewer_memory_flags("spawn", "512MiB") == ["--memory-limit", "512MiB", "--server-memory-limit", "512MiB"]
+    assert viewer_memory_flags("spawn", "8192MiB")[-1] == "1024MiB"  # the viewer's own server: Rerun's 1 GiB at most
+    # A container's limit, as cgroup v2 and v1 state it (a v1 file without a limit holds a huge number)
+    (tmp_path / "v2" / "user.slice").mkdir(parents=True)
+    (tmp_path / "v2" / "user.slice" / "memory.max").write_text("2147483648\n")
+    (tmp_path / "v2.cgroup").write_text("0::/user.slice\n")
+    assert cgroup_limit(tmp_path / "v2.cgroup", tmp_path / "v2") == 2 << 30
+    (tmp_path / "v1" / "memory" / "docker").mkdir(parents=True)
+    (tmp_path / "v1" / "memory" / "docker" / "memory.limit_in_bytes").write_text("9223372036854771712\n")
+    (tmp_path / "v1.cgroup").write_text("4:memory:/docker\n0::/\n")
+    assert cgroup_limit(tmp_path / "v1.cgroup", tmp_path / "v1") is None
+    (tmp_path / "v1" / "memory" / "docker" / "memory.limit_in_bytes").write_text("1073741824\n")
+    assert cgroup_limit(tmp_path / "v1.cgroup", tmp_path / "v1") == 1 << 30
+
+
+def test_the_viewers_take_their_memory_limits():
+    """The web viewer's server starts with its limit; the headless viewer reports the one it was given."""
+    import tempfile
+
+    from gpc.app.sinks import rerun_executable
+    from viz.memory import viewer_memory_flags
+
+    port, web = free_port(), free_port()
+    server = subprocess.Popen([rerun_executable(), "--port", str(port), "--bind", "127.0.0.1", "--serve-web",
+                               "--web-viewer-port", str(web), *viewer_memory_flags("serve", "256MiB")],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 30
+        while not listeners(web) and server.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert server.poll() is None and listeners(web), server.stderr.read().decode() if server.poll() else ""
+    finally:
+        os.killpg(server.pid, signal.SIGTERM)
+        server.wait(10)
+    if not Path("/usr/share/vulkan/icd.d").exists():
+        pytest.skip("no Vulkan driver for the headless viewer")
+    from rerun import Viewer
+
+    port = free_port()
+    viewer = subprocess.Popen([rerun_executable(), "--headless", "--port", str(port), "--hide-welcome-screen",
+                               *viewer_memory_flags("headless", "768MiB")], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL, start_new_session=True,
+                              env={**os.environ, "XDG_RUNTIME_DIR": tempfile.mkdtemp(), "RERUN_APP_ONLY": "true"})
+    try:
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                settings = Viewer.connect(f"rerun+http://127.0.0.1:{port}/relay").get_settings()
+                break
+            except Exception:
+                if viewer.poll() is not None or time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
+        assert settings["memory_limit"] == 768 << 20
+    finally:
+        os.killpg(viewer.pid, signal.SIGTERM)
+        viewer.wait(10)
