@@ -10,8 +10,10 @@ coordinates: the pendulum is drawn over angle × angular velocity, not over its 
 
 from __future__ import annotations
 
+import inspect
 import math
 import os
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -153,6 +155,8 @@ def _generic_spec(name: str) -> EnvSpec:
     except Exception as exc:  # gymnasium raises many kinds (missing extras, bad kwargs): say which env failed
         raise UnknownEnvironment(f"could not make the gymnasium environment {name!r}: {exc}") from exc
     space = env.observation_space
+    actions = env.action_space
+    documentation = inspect.getdoc(type(env.unwrapped)) or ""
     env.close()
     shape = getattr(space, "shape", None) or (0,)
     d = int(np.prod(shape))
@@ -167,11 +171,40 @@ def _generic_spec(name: str) -> EnvSpec:
         return -1.0, 1.0  # unbounded: a unit window around the origin
 
     dims = (0, min(1, d - 1))
+    k = int(np.prod(getattr(actions, "shape", None) or (0,)))
     return EnvSpec(
         name=name, gym_id=name, description="a gymnasium environment with default settings",
-        view_labels=tuple(f"state {i}" for i in range(d)), slice_dims=dims,
+        view_labels=_documented_names(documentation, "Observation Space", d) or tuple(f"state {i}" for i in range(d)),
+        action_labels=_documented_names(documentation, "Action Space", k), slice_dims=dims,
         slice_range=(extent(dims[0]), extent(dims[1])),
     )
+
+
+def _documented_names(documentation: str, section: str, count: int) -> tuple[str, ...]:
+    """The coordinates' names from an env's documentation, or () if it does not name all ``count`` of them.
+
+    Gymnasium's spaces carry no names; its environments document them in their class docstring, as a table
+    under "## Observation Space" (or "## Action Space") with a "Num" column and a name column (MountainCar:
+    "position of the car along the x-axis", "velocity of the car").
+    """
+    found = re.search(rf"^##\s*{re.escape(section)}\s*$(.*?)(?=^##\s|\Z)", documentation, re.M | re.S)
+    if not found or count == 0:
+        return ()
+    rows = [[cell.strip() for cell in line.strip().strip("|").split("|")]
+            for line in found.group(1).splitlines() if line.strip().startswith("|")]
+    if len(rows) < 3:
+        return ()
+    head = [cell.lower() for cell in rows[0]]
+    if "num" not in head:
+        return ()
+    number = head.index("num")
+    column = next((i for i, cell in enumerate(head) if i != number and cell in ("observation", "action", "name")),
+                  None)
+    if column is None:
+        return ()
+    names = {int(row[number]): row[column] for row in rows[2:]
+             if len(row) == len(head) and row[number].isdigit() and row[column]}
+    return tuple(names[i] for i in range(count)) if sorted(names) == list(range(count)) else ()
 
 
 def make_env(spec: EnvSpec | str, render_mode: str | None = None) -> gym.Env:

@@ -12,16 +12,18 @@ from gpc.envs import ENVS
 from teachers import REFERENCES, OracleTeacher
 from viz import LearnerMaps, RerunDashboard
 from viz.blueprint import make_blueprint
-from viz.inspect import read_scalars, summarize
+from viz.inspect import read_blueprint, read_component, read_scalars, summarize
+from viz.scales import scale_for
 from viz.stream import Sinks, open_stream
 
 RERUN = str(Path(sys.executable).with_name("rerun"))
+FIXTURE = Path(__file__).parent / "fixtures" / "pendulum-rerun-0.41.rrd"
 
 
 def recording_to(path, learner, env_name="pendulum", **kwargs):
     """The dashboard as `gpc teach` builds it, recording to ``path``."""
     blueprint = make_blueprint(ENVS[env_name], learner.action_low.size, is_gp=learner.has_gp_maps,
-                               map_size=kwargs.get("map_size", 64),
+                               map_size=kwargs.get("map_size", 64), with_keys=bool(kwargs.get("keys_text")),
                                scene_size={"pendulum": (250.0, 250.0), "cartpole": (300.0, 200.0)}.get(env_name))
     return RerunDashboard(ENVS[env_name], open_stream(Sinks(save=path), blueprint), **kwargs)
 
@@ -35,6 +37,40 @@ def record(tmp_path, env_name="pendulum", episodes=2, rate=0.3, max_steps=None, 
     history = gpc.teach(env, learner, teacher, episodes, seed=0, observers=[dashboard], max_steps=max_steps)
     env.close()
     return path, history, learner
+
+
+@pytest.fixture(scope="module")
+def pendulum(tmp_path_factory):
+    """One Pendulum session (2 episodes) that several tests read: (path, history, learner)."""
+    return record(tmp_path_factory.mktemp("pendulum"))
+
+
+@pytest.fixture(scope="module")
+def lunar(tmp_path_factory):
+    """One short Lunar Lander session (3 episodes of at most 60 steps, 16-point maps) that several tests read."""
+    return record(tmp_path_factory.mktemp("lunar"), "lunarlander", episodes=3, rate=0.4, max_steps=60, map_size=16)
+
+
+def depth_images(path, entity):
+    """The logged values of a DepthImage entity (float16 maps as the viewer gets them), with their steps."""
+    steps, buffers = read_component(path, entity, "DepthImage:buffer")
+    _, formats = read_component(path, entity, "DepthImage:format")
+    images = [np.frombuffer(bytes(b[0]), dtype=np.float16).reshape(f[0]["height"], f[0]["width"])
+              for b, f in zip(buffers, formats, strict=True)]
+    return steps, images
+
+
+def labelled_points(path, entity, static=False):
+    """A Points2D entity's rows as (step, [(x, y, label), ...])."""
+    steps, positions = read_component(path, entity, "Points2D:positions", static=static)
+    _, labels = read_component(path, entity, "Points2D:labels", static=static)
+    return [(step, [(p[0], p[1], text) for p, text in zip(pos, lab, strict=True)])
+            for step, pos, lab in zip(steps, positions, labels, strict=True)]
+
+
+def view_names(path):
+    return {v["ViewBlueprint:display_name"] for k, v in read_blueprint(path).items()
+            if "ViewBlueprint:display_name" in v}
 
 
 LAYOUT = {
@@ -55,13 +91,13 @@ LAYOUT = {
     "/curves/learning_rate": "Scalars",
     "/curves/dictionary_size": "Scalars",
     "/curves/query_probability": "Scalars",
-    "/events/feedback": "TextLog",
+    "/events/feedback/a0": "TextLog",
     "/about": "TextDocument",
 }
 
 
-def test_recording_has_the_whole_layout_and_matches_the_history(tmp_path):
-    path, history, learner = record(tmp_path)
+def test_recording_has_the_whole_layout_and_matches_the_history(pendulum):
+    path, history, learner = pendulum
     summary = summarize(path)
     for entity, archetype in LAYOUT.items():
         assert entity in summary["entities"], entity
@@ -69,12 +105,15 @@ def test_recording_has_the_whole_layout_and_matches_the_history(tmp_path):
     steps = sum(e.steps for e in history.episodes)
     rows = {e: info["rows"] for e, info in summary["entities"].items()}
     assert rows["/env/scene/rod"] == steps + 1  # frame_hz=0: every frame (+ the static style)
-    assert rows["/events/feedback"] == len(history.corrections)
+    assert rows["/events/feedback/a0"] == len(history.corrections)
     assert rows["/curves/learning_rate"] == len(history.corrections) + 1  # + the static style
     assert rows["/curves/query_probability"] == steps + 1
     assert 2 <= rows["/maps/policy/a0"] <= len(history.corrections) + 3
     assert summary["episodes"] == 2 and summary["timelines"] == ["episode", "step", "wall"]
     assert summary["has_blueprint"]
+    import rerun as rr
+
+    assert summary["rerun"]["made_with"] == rr.__version__ and summary["rerun"]["action"] == "same"
     np.testing.assert_allclose(summary["returns"], history.returns)
     assert summary["corrections"] == sum(int(e.corrections.sum()) for e in history.episodes)
     assert summary["dictionary_size"] == learner.dictionary_size()
@@ -85,12 +124,19 @@ def test_recording_has_the_whole_layout_and_matches_the_history(tmp_path):
     assert verify.returncode == 0, verify.stderr
 
 
-def test_two_action_dimensions_get_two_sets_of_maps(tmp_path):
-    path, history, _ = record(tmp_path, "lunarlander", episodes=1, rate=0.3, max_steps=60, map_size=16)
-    entities = summarize(path)["entities"]
+def test_two_action_dimensions_get_two_sets_of_maps(lunar):
+    path, history, _ = lunar
+    summary = summarize(path)
+    entities = summary["entities"]
     for kind in ("policy", "human_uncertainty", "learning_rate", "human_state_action"):
         assert f"/maps/{kind}/a0" in entities and f"/maps/{kind}/a1" in entities
     assert "EncodedImage" in entities["/env/frame"]["archetypes"]  # an env we do not draw: its own frames
+    # A line per correction and action dimension, in that dimension's tab
+    per_dimension = [sum(int(c.h[j] != 0) for c in history.corrections) for j in range(2)]
+    assert [entities[f"/events/feedback/a{j}"]["rows"] for j in range(2)] == per_dimension
+    assert summary["feedback_events"] == summary["corrections"] == sum(per_dimension)
+    names = view_names(path)
+    assert {"feedback events · main engine", "feedback events · lateral engine"} <= names
 
 
 def test_maps_equal_the_learner_evaluated_on_the_slice():
@@ -135,14 +181,21 @@ def test_bad_recordings_are_explained(tmp_path, content, message):
         summarize(path)
 
 
-def test_truncated_recording_names_the_repair(tmp_path):
-    from viz.inspect import RecordingError
-
-    path, _, _ = record(tmp_path, episodes=1)
+def test_truncated_recording_is_read_to_its_last_message_and_names_the_repair(tmp_path, pendulum):
+    """Rerun 0.47 reads a file without its footer up to its last complete message; gpc says how to repair it."""
+    path = pendulum[0]
     cut = tmp_path / "cut.rrd"
     cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
-    with pytest.raises(RecordingError, match="rerun rrd optimize"):
-        summarize(cut)
+    with pytest.warns(UserWarning, match="rerun rrd optimize"):
+        summary = summarize(cut)
+    assert 0 < summary["entities"]["/curves/query_probability"]["rows"] < summarize(path)["entities"][
+        "/curves/query_probability"]["rows"]
+    run = subprocess.run([sys.executable, "-m", "gpc", "inspect", str(cut)], capture_output=True, text=True,
+                         timeout=120)
+    assert run.returncode == 0 and "Traceback" not in run.stderr
+    assert run.stderr.strip().splitlines() == [
+        f"gpc: warning: {cut}: the recording has no footer (its process did not close it); repair it with "
+        f"`rerun rrd optimize {cut} -o {tmp_path / 'cut-repaired.rrd'}`"]
 
 
 def _longest_run(flags):
@@ -169,22 +222,35 @@ def screenshots_of(path, out, views=None):
         pytest.skip(str(exc))
 
 
-def test_the_headless_viewer_shows_every_map_with_its_colour_scale(tmp_path):
+def test_the_headless_viewer_shows_every_tab_and_every_view_with_its_title(tmp_path):
+    """Every page of every tab (both engines' maps; your keys, what you see, the slice) and every view, each
+    named after what it shows, its title bar included, no text cut at the right edge, every map with its bar."""
     from PIL import Image
 
-    from viz.screenshots import image_stats
+    from viz.screenshots import image_stats, view_file_name
 
-    path, _, _ = record(tmp_path, "lunarlander", episodes=2, rate=0.3, max_steps=80, map_size=32)
+    path, _, _ = record(tmp_path, "lunarlander", episodes=2, rate=0.3, max_steps=80, map_size=32,
+                        keys_text="↑ / ↓: main engine")
     shots = screenshots_of(path, tmp_path / "shots")
     assert not (tmp_path / "shots" / ".xdg").exists()
     full = image_stats(shots["dashboard"])
     assert (full["width"], full["height"]) == (1600, 1000)
-    assert "dashboard-maps-lateral-engine" in shots  # the second tab is captured too
-    maps = [name for name in shots if any(name.startswith(k) for k in (
-        "policy-P-s", "policy-uncertainty", "human-model-sigma", "learning-rate", "sigma_h-s-a"))]
+    pages = {name for name in shots if name.startswith("dashboard")}
+    assert pages == {"dashboard", "dashboard-maps-lateral-engine", "dashboard-what-you-see", "dashboard-slice"}
+    titles = view_names(path)
+    assert len(titles) == 21  # 2 × (5 maps + events), 5 curves, environment, keys, explanation, slice
+    assert {view_file_name(t) for t in titles} == set(shots) - pages
+    for title in titles:
+        pixels = np.asarray(Image.open(shots[view_file_name(title)]).convert("RGB")).astype(int)
+        bar = pixels[4:24]
+        # the title (or tab) bar: Rerun's dark bar with light text on it
+        assert np.abs(np.median(bar.reshape(-1, 3), axis=0) - 13).max() <= 3, title
+        assert (bar.max(axis=2) > 150).mean() > 0.005, title
+        if title.startswith("feedback events"):  # a text log does not wrap: its lines must fit (documents wrap)
+            assert not (pixels[30:, -16:].max(axis=2) > 120).any(), f"{title}: text reaches the right edge"
+    maps = [view_file_name(t) for t in titles if t.startswith(("policy", "human model", "learning rate", "σ_h"))]
     assert len(maps) == 10, sorted(shots)  # five maps for each of the two engines
-    # The darkest colour of each σ or rate scale means σ = 0 or r = c_r, which the maps of a short session
-    # never reach: only the colour bar beside the map (right of its centre) shows it.
+    # The darkest colour of each σ or rate scale: the bar beside the map (right of its centre) shows it.
     bottom = {"policy-uncertainty": (68, 1, 84), "human-model": (68, 1, 84), "sigma_h-s-a": (68, 1, 84),
               "learning-rate": (0, 0, 4)}
     for name in maps:
@@ -197,7 +263,7 @@ def test_the_headless_viewer_shows_every_map_with_its_colour_scale(tmp_path):
             near = np.linalg.norm(pixels - np.array(colour), axis=2) < 30
             # a run of at least 8 pixels down one column: a bar's end, not the dictionary's dots
             runs = [c for c in range(width) if _longest_run(near[:, c]) >= 8]
-            assert runs and min(runs) > width // 2, (name, runs[:5])
+            assert runs and max(runs) > width // 2, (name, runs[:5])
 
 
 def test_an_exception_mid_session_still_leaves_a_valid_recording(tmp_path):
@@ -431,16 +497,26 @@ def test_live_sessions_recentre_the_slice_within_a_time_budget(tmp_path, budget,
     assert rows == 1 + recentred  # the first slice, and one per re-centring
 
 
-def test_the_viewer_draws_the_pendulum_from_its_observations(tmp_path):
-    """The vector drawing (viz.frames.Scene) as the viewer shows it: the red rod on white, the pivot in black."""
+def test_a_recording_of_rerun_041_opens_in_gpc_screenshot(tmp_path):
+    """The 0.41 fixture, migrated on the fly: every view, and the Pendulum drawn from its observations (the red
+    rod on white, the pivot in black)."""
     from PIL import Image
 
-    path, _, _ = record(tmp_path, "pendulum", episodes=1, rate=0.3, max_steps=40, map_size=16)
-    shots = screenshots_of(path, tmp_path / "shots", {"environment": "environment"})
-    pixels = np.asarray(Image.open(shots["environment"]).convert("RGB"), dtype=np.float64)
+    if not Path("/usr/share/vulkan/icd.d").exists() and not shutil.which("vulkaninfo"):
+        pytest.skip("no Vulkan driver (mesa-vulkan-drivers) for the headless viewer")
+    run = subprocess.run([sys.executable, "-m", "gpc", "screenshot", str(FIXTURE), "--out", str(tmp_path / "s")],
+                         capture_output=True, text=True, timeout=300)
+    if run.returncode != 0 and "Vulkan" in run.stderr and not os.environ.get("CI"):
+        pytest.skip(run.stderr.strip().splitlines()[-1])
+    assert run.returncode == 0 and "Traceback" not in run.stderr, run.stderr
+    assert "made with Rerun 0.41.0, read with" in run.stderr and "migrated copy" in run.stderr
+    saved = dict(line.split(": ", 1) for line in run.stdout.splitlines())
+    assert len([n for n in saved if not n.startswith("dashboard")]) == 13 + 5  # its views, and the short names
+    pixels = np.asarray(Image.open(saved["environment"]).convert("RGB"), dtype=np.float64)
     share = {name: float(np.mean(np.linalg.norm(pixels - np.array(colour), axis=2) < 40))
              for name, colour in (("white", (255, 255, 255)), ("rod", (204, 77, 77)), ("pivot", (0, 0, 0)))}
     assert share["white"] > 0.5 and share["rod"] > 0.01 and share["pivot"] > 0.0005, share
+    assert FIXTURE.read_bytes()[4:8] == bytes([0, 41, 0, 0])  # the fixture itself is left as it was
 
 
 @pytest.mark.parametrize("env_name, variant, overrides", [
@@ -574,3 +650,98 @@ def test_closing_never_waits_long_for_a_viewer_that_went_away(tmp_path, monkeypa
     assert time.monotonic() - started < 30
     assert "did not reach every sink" in capsys.readouterr().err
     assert summarize(tmp_path / "gone.rrd")["episodes"] == 1  # the file is whole
+
+
+def test_the_path_never_jumps_across_the_map(pendulum):
+    """Pendulum's θ wraps from π to −π: the episode's path is cut there instead of drawn across the map."""
+    path, _, _ = pendulum
+    _, strips = read_component(path, "maps/trajectory", "LineStrips2D:strips")
+    assert strips and sum(len(row) for row in strips) > len(strips)  # the wraps did cut some paths
+    size = 64
+    for row in strips:
+        for strip in row:
+            points = np.asarray(strip)
+            assert len(points) >= 2
+            assert np.abs(np.diff(points, axis=0)).max() <= size / 2
+
+
+def test_maps_that_would_look_one_colour_are_drawn_on_the_range_they_hold(lunar):
+    """Every σ and rate map spans at least half its colour bar (or holds a single value), and its bar's labels
+    at that step give the range it was drawn on."""
+    path, _, learner = lunar
+    narrowed = 0
+    for kind in ("policy_uncertainty", "human_uncertainty", "learning_rate", "human_state_action"):
+        for j in range(2):
+            steps, images = depth_images(path, f"maps/{kind}/a{j}")
+            labels = dict(labelled_points(path, f"maps/scales/{kind}/a{j}/labels"))
+            assert len(steps) >= 3 and set(steps) <= set(labels)
+            full = {"learning_rate": learner.learning_rate_range()}.get(kind, (0.0, None))
+            for step, image in zip(steps, images, strict=True):
+                shown = image.astype(np.float64)
+                values = [float(text) for _, _, text in labels[step] if text != "cube-root scale"]
+                low, high = min(values), max(values)
+                spread = (high - low) * (1 - shown.min()) ** 3  # the values' spread, from the stretched image
+                flat = spread <= 1e-3 * (full[1] if full[1] is not None else high)
+                assert shown.max() - shown.min() >= 0.5 - 1e-3 or flat, (kind, j, step, low, high)
+                narrowed += low > full[0] + 1e-9
+    assert narrowed > 0  # the short session does have maps that would have looked flat
+
+
+def test_colour_bars_say_they_are_stretched_and_label_their_values_where_the_stretch_puts_them(pendulum):
+    path, _, learner = pendulum
+    [(_, policy)] = labelled_points(path, "maps/scales/policy/a0/labels", static=True)
+    assert [text for *_, text in policy] == ["-2", "0", "2"]  # the action's bounds, linear
+    steps, rows = zip(*labelled_points(path, "maps/scales/human_uncertainty/a0/labels"), strict=True)
+    size = 64
+    for row in rows:
+        texts = [text for *_, text in row]
+        assert texts[-1] == "cube-root scale" and len(texts) == 5
+        values = [float(t) for t in texts[:-1]]
+        scale = scale_for("human_uncertainty", values[0], values[-1])
+        for (_, y, _), value in zip(row[:-1], values, strict=True):
+            position = float(scale.display(np.array([value]))[0])
+            assert y == pytest.approx((1 - position) * (size - 1) + 0.5, abs=0.05 * size)
+        # evenly spaced values at unevenly spaced heights: the middle label sits 7/8 of the way up in value
+        assert values[2] == pytest.approx(values[0] + 0.875 * (values[-1] - values[0]), rel=0.02)
+
+
+def test_sigma_h_of_s_and_a_says_where_it_holds_the_other_slice_coordinate(pendulum, lunar):
+    path, _, _ = pendulum
+    assert "σ_h(s, a) at dθ/dt = 0 · torque" in view_names(path)
+    [(_, held)] = labelled_points(path, "maps/human_state_action/a0/held", static=True)
+    assert [text for *_, text in held] == ["at angular velocity dθ/dt = 0"]
+    path, history, _ = lunar
+    assert {"σ_h(s, a) at the slice's y · main engine", "σ_h(s, a) at the slice's y · lateral engine"} <= \
+        view_names(path)
+    rows = labelled_points(path, "maps/human_state_action/a0/held")
+    slices = summarize(path)["entities"]["/maps/slice"]["rows"]
+    assert len(rows) == slices >= 2  # the first slice and one per re-centring
+    _, texts = read_component(path, "maps/slice", "TextDocument:text")
+    for (_, [(_, _, text)]), document in zip(rows, texts, strict=True):
+        value = text.removeprefix("at y position = ")
+        assert f"σ_h(s, a) also holds y position = {float(value):.2f}" in document[0]
+
+
+def test_an_env_without_a_preset_names_its_axes_as_gymnasium_documents_them(tmp_path):
+    """Gymnasium's spaces carry no names; its environments' documentation does (MountainCar: position, velocity)."""
+    from gpc.envs import resolve
+
+    spec = resolve("MountainCarContinuous-v0")
+    assert spec.view_labels == ("position of the car along the x-axis", "velocity of the car")
+    assert spec.action_labels == ()  # its action is described in prose: the dashboard calls it "action"
+    env = gpc.make_env(spec)
+    learner = gpc.make_learner("gpc-ns", env)
+    # An oracle that pushes the way the car moves, as a person rocks it up the hill
+    teacher = OracleTeacher(lambda s: np.array([1.0 if s[1] >= 0 else -1.0]), env.action_space.low,
+                            env.action_space.high, feedback_rate=0.5, seed=0)
+    path = tmp_path / "mountaincar.rrd"
+    blueprint = make_blueprint(spec, 1, is_gp=True, map_size=16)
+    dashboard = RerunDashboard(spec, open_stream(Sinks(save=path), blueprint), map_size=16)
+    gpc.teach(env, learner, teacher, 1, seed=0, observers=[dashboard], max_steps=40)
+    env.close()
+    [(_, axes)] = labelled_points(path, "maps/axes", static=True)
+    texts = [text for *_, text in axes]
+    assert "→ position of the car along the x-axis" in texts and "↑ velocity of the car" in texts
+    names = view_names(path)
+    assert {"policy P(s) · action", "σ_h(s, a) at velocity = 0 · action", "feedback events · action"} <= names
+    assert not any("a0" in name or "state 0" in name for name in names)

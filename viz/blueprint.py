@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import re
+
 import rerun.blueprint as rrb
 import rerun.blueprint.archetypes as rrba
 import rerun.blueprint.encodings as rrbe
 
-__all__ = ["MAP_KINDS", "explanation", "make_blueprint"]
+__all__ = ["MAP_KINDS", "action_names", "explanation", "make_blueprint", "short_label"]
 
 MAP_KINDS = ("policy", "policy_uncertainty", "human_uncertainty", "learning_rate", "human_state_action")
 
@@ -23,12 +25,58 @@ _TITLES = {
     "policy_uncertainty": "policy uncertainty σ_p(s)",
     "human_uncertainty": "human model σ_h(s, P(s))",
     "learning_rate": "learning rate r(s)",
-    "human_state_action": "σ_h(s, a), with P(s)",
+    "human_state_action": "σ_h(s, a)",
 }
 
 
-def map_view(kind: str, j: int, name: str, size: int = 64) -> rrb.Spatial2DView:
-    """One map with its colour bar and the overlays that belong on it, framed to fill its panel."""
+def action_names(spec: object, k: int) -> list[str]:
+    """A name per action dimension: the env's, else "action" (one dimension) or "action j"."""
+    labels = tuple(getattr(spec, "action_labels", ()) or ())
+    return [labels[j] if j < len(labels) else ("action" if k == 1 else f"action {j}") for j in range(k)]
+
+
+def short_label(label: str) -> str:
+    """A coordinate's name without its unit: "angular velocity dθ/dt [rad/s]" → "angular velocity dθ/dt"."""
+    return re.sub(r"\s*\[[^\]]*\]\s*$", "", label).strip() or label
+
+
+def symbol(label: str) -> str:
+    """The shortest name of a coordinate, for a title: "angular velocity dθ/dt [rad/s]" → "dθ/dt".
+
+    Its symbol if it has one ("dθ/dt", "y"), else its name or, when that is long, the name's first word
+    ("velocity of the car" → "velocity").
+    """
+    name = short_label(label)
+    words = name.split()
+    symbols = [w for w in words if len(w) <= 6 and (not w.isascii() or "/" in w or (len(w) == 1 and w.isalpha()))]
+    if symbols:
+        return symbols[-1]
+    return name if len(name) <= 12 else words[0]
+
+
+def held_text(spec: object) -> str:
+    """Where σ_h(s, a) holds the slice's second coordinate, for its title ('' for a one-dimensional state).
+
+    σ_h(s, a) spans the first slice coordinate and the action; the second is held at the slice's base, which
+    stays put for a whole session unless the maps follow the teaching (more coordinates than the slice's two).
+    """
+    labels = tuple(getattr(spec, "view_labels", ()) or ())
+    u, v = getattr(spec, "slice_dims", (0, 1))
+    if u == v:
+        return ""
+    name = symbol(labels[v]) if v < len(labels) else f"x{v}"
+    if _off_slice(spec):
+        return f"at the slice's {name}"
+    base = getattr(spec, "slice_base", None)
+    value = float(base[v]) if base is not None else 0.0
+    return f"at {name} = {value:.2g}"
+
+
+def map_view(kind: str, j: int, name: str, size: int = 64, held: str = "") -> rrb.Spatial2DView:
+    """One map with its colour bar and the overlays that belong on it, framed to fill its panel.
+
+    ``held`` says where σ_h(s, a) holds the state's other slice coordinate (``held_text``); its title says it.
+    """
     scale = [f"maps/scales/{kind}/a{j}", f"maps/scales/{kind}/a{j}/labels"]
     rows = max(2, size // 2) if kind == "human_state_action" else size
     if kind == "human_state_action":
@@ -39,23 +87,25 @@ def map_view(kind: str, j: int, name: str, size: int = 64) -> rrb.Spatial2DView:
     pad = max(2.5, size / 16)
     # The map, its tick labels on the left and below, and its colour bar with labels on the right.
     bounds = rrb.VisualBounds2D(x_range=[-3.6 * pad, size * 1.34], y_range=[-2.4 * pad, rows + 4.2 * pad])
-    return rrb.Spatial2DView(origin=f"maps/{kind}/a{j}", contents=contents, name=f"{_TITLES[kind]} · {name}",
+    title = f"{_TITLES[kind]} {held}" if kind == "human_state_action" and held else _TITLES[kind]
+    return rrb.Spatial2DView(origin=f"maps/{kind}/a{j}", contents=contents, name=f"{title} · {name}",
                              background=(30, 30, 30), visual_bounds=bounds)
 
 
 def make_blueprint(spec: object, action_dim: int, is_gp: bool = True, with_keys: bool = False,
                    map_size: int = 64, scene_size: tuple[float, float] | None = None) -> rrb.Blueprint:
-    """Frame and explanation on the left, the maps (a tab per action dimension) and the curves on the right.
+    """The frame and the explanation beside the maps (a tab per action dimension), the curves below both.
 
     ``scene_size`` is the size of the env's vector drawing (``viz.frames.Scene``), None for image frames.
     """
-    labels = tuple(getattr(spec, "action_labels", ()) or ())
-    names = [labels[j] if j < len(labels) else f"a{j}" for j in range(action_dim)]
+    names = action_names(spec, action_dim)
     kinds = MAP_KINDS if is_gp else ("policy",)
-    # Five maps and the feedback events fill a 3 × 2 grid per action dimension.
+    held = held_text(spec)
+    # Five maps and that action's feedback events fill a 3 × 2 grid per action dimension.
     per_action = [
-        rrb.Grid(*(map_view(kind, j, names[j], map_size) for kind in kinds),
-                 rrb.TextLogView(origin="events/feedback", name="feedback events", columns=_EVENT_COLUMNS),
+        rrb.Grid(*(map_view(kind, j, names[j], map_size, held) for kind in kinds),
+                 rrb.TextLogView(origin=f"events/feedback/a{j}", name=f"feedback events · {names[j]}",
+                                 columns=_EVENT_COLUMNS),
                  grid_columns=3 if is_gp else 2, name=f"maps · {names[j]}")
         for j in range(action_dim)
     ]
@@ -63,15 +113,26 @@ def make_blueprint(spec: object, action_dim: int, is_gp: bool = True, with_keys:
     # The whole session, not a window around the time cursor: learning curves are read end to end.
     whole = rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
                                                   end=rrb.TimeRangeBoundary.infinite()))
+    # A legend only where there is more than one series to tell apart (one per action dimension, or whose
+    # corrections they were), in a corner a session's curves tend to leave free: the first episodes' corrections
+    # are few where episodes end fast (a lander that crashes), the rates fall as corrections pile up.
+    several = action_dim > 1
+
+    def legend(shown: bool, corner: str) -> rrb.PlotLegend:
+        return rrb.PlotLegend(corner=corner, visible=shown)
+
     # Short titles: five plots share a row; the explanation panel says what each one is.
-    curves = rrb.Grid(
-        rrb.TimeSeriesView(origin="curves/return", name="return", axis_x=whole),
+    curves = rrb.Horizontal(
+        rrb.TimeSeriesView(origin="curves/return", name="return", axis_x=whole,
+                           plot_legend=legend(False, "RightBottom")),
         rrb.TimeSeriesView(origin="curves/corrections", contents=["$origin", "/curves/corrections_by/**"],
-                           name="corrections", axis_x=whole),
-        rrb.TimeSeriesView(origin="curves/learning_rate", name="r / r_max", axis_x=whole),
-        rrb.TimeSeriesView(origin="curves/dictionary_size", name="dictionary", axis_x=whole),
-        rrb.TimeSeriesView(origin="curves/query_probability", name="query prob.", axis_x=whole),
-        grid_columns=5,
+                           name="corrections", axis_x=whole, plot_legend=legend(several or with_keys, "LeftTop")),
+        rrb.TimeSeriesView(origin="curves/learning_rate", name="r / r_max", axis_x=whole,
+                           plot_legend=legend(several, "RightBottom")),
+        rrb.TimeSeriesView(origin="curves/dictionary_size", name="dictionary", axis_x=whole,
+                           plot_legend=legend(False, "RightBottom")),
+        rrb.TimeSeriesView(origin="curves/query_probability", name="query prob.", axis_x=whole,
+                           plot_legend=legend(several, "RightBottom")),
     )
     left = rrb.Vertical(
         _environment_view(scene_size),
@@ -82,9 +143,9 @@ def make_blueprint(spec: object, action_dim: int, is_gp: bool = True, with_keys:
         ),
         row_shares=[1.1, 1.0],
     )
-    right = rrb.Vertical(maps, curves, row_shares=[2.4, 1.0])
+    top = rrb.Horizontal(left, maps, column_shares=[1.0, 2.6])
     return rrb.Blueprint(
-        rrb.Horizontal(left, right, column_shares=[1.0, 2.6]),
+        rrb.Vertical(top, curves, row_shares=[2.4, 1.0]),
         rrb.TimePanel(timeline="step", state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
@@ -154,7 +215,8 @@ policy's dictionary; the maps change at once.
 
 **Maps** (over {u} → and {v} ↑; {held}). Each has its colour bar on the right, with the values. σ is drawn
 on [0, its prior σ] and the learning rate on [c_r, r_max], both on a scale stretched near the top (the cube root
-of the drop), so that the small drops around a single correction show.
+of the drop: the bar's middle is ⅞ of the way up in value), so that the small drops around a single correction
+show; a map that would be one colour on that range is drawn on the range it holds (its bar says which).
 - *policy P(s)*: the action the agent takes; black dots are the dictionary, the white line is this
   episode's path, green/red dots this episode's corrections.
 - *σ_p(s)*: where the policy is unsure (bright: no corrections nearby yet).
@@ -163,8 +225,8 @@ of the drop), so that the small drops around a single correction show.
   feedback does near the right action.
 - *learning rate r(s)*: how far the next correction would move the action: large where the agent has
   not been taught, small where it has been corrected back and forth.
-- *σ_h(s, a), with P(s)*: the human model along {u} (→) against the action (↑), with the policy's
-  action drawn as a white curve: uncertainty shrinks where feedback was given.
+- *σ_h(s, a)*: the human model along {u} (→) against the action (↑), {v} held where its title says, with
+  the policy's action drawn as a white curve: uncertainty shrinks where feedback was given.
 
 **Curves**: *return* and *corrections* per episode, *r / r_max* (the learning rate of each correction divided by
 its largest possible value), the *dictionary* size, and the active-learning *query prob.* c_a·σ_h + γ_c, one

@@ -6,8 +6,10 @@ where it goes (``viz.stream``, ``gpc.app.sinks``); logging is fire-and-forget: t
 
 Entity paths: ``env/frame``; ``maps/{policy,policy_uncertainty,human_uncertainty,learning_rate,
 human_state_action}/a{j}``; overlays ``maps/trajectory``, ``maps/dictionary/a{j}``, ``maps/feedback/a{j}``;
-``curves/{return,corrections,learning_rate,dictionary_size,query_probability}``; ``events/feedback``;
-``about``. Timelines: ``step`` (global), ``episode`` and ``wall`` (seconds since the session started).
+colour bars ``maps/scales/<kind>/a{j}`` (their labels follow each map state: ``viz.scales.Scale.fit``);
+``curves/{return,corrections,learning_rate,dictionary_size,query_probability}``; ``events/feedback/a{j}`` (a
+line per correction of action dimension j); ``about``. Timelines: ``step`` (global), ``episode`` and ``wall``
+(seconds since the session started).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import numpy as np
 import rerun as rr
 
 from gpc.loop import EpisodeRecord, History, Observer, SessionInfo, StepEvent
+from viz.blueprint import action_names, short_label
 from viz.frames import encode_jpeg, scene_for
 from viz.maps import LearnerMaps
 from viz.scales import Scale, scale_for
@@ -111,7 +114,8 @@ class RerunDashboard(Observer):
         self._query: list[tuple[int, int, float, np.ndarray]] = []
         self._episodes: list[tuple[int, int, float, float, np.ndarray, float]] = []
         self._last_step = 0
-        self._corrections: list[tuple[int, int, float, str, np.ndarray]] = []
+        self._corrections: list[tuple[int, int, float, np.ndarray]] = []
+        self._events: list[list[tuple[int, int, float, str]]] = []  # per action dimension
         self._marks_dirty = False
         self._corrected: list[np.ndarray] = []
         self._by_source: dict[str, int] = {}
@@ -125,6 +129,7 @@ class RerunDashboard(Observer):
         k = info.learner.action_low.size
         self._started = time.perf_counter()
         self._feedback = [[] for _ in range(k)]
+        self._events = [[] for _ in range(k)]
         self._maps = LearnerMaps(info.learner, self.spec, self.map_size)
         self.log_static(info)
         if self._scene is not None:
@@ -157,7 +162,8 @@ class RerunDashboard(Observer):
         self._trajectory = [np.asarray(state, dtype=np.float64)]
         self._feedback = [[] for _ in self._feedback]
         self._set_time(step=None, episode=episode)
-        self.rec.log("maps/feedback", rr.Clear(recursive=True))
+        for j in range(len(self._feedback)):  # flat clears: Rerun deprecates recursive ones
+            self.rec.log(f"maps/feedback/a{j}", rr.Clear(recursive=False))
 
     def on_step(self, event: StepEvent) -> None:
         """Frame, trajectory, corrections and (when due) the maps."""
@@ -332,9 +338,9 @@ class RerunDashboard(Observer):
         return scales
 
     def log_scales(self) -> None:
-        """Beside every map, its colour bar with the values at its ends and between (static)."""
+        """Beside every map, its colour bar (static); the policy's labels too, the others' with each map state."""
         size = self._maps.grid.size
-        cols = max(2, round(size / 20))
+        cols = _bar_columns(size)
         for j in range(self._learner.action_low.size):
             for kind, scale in self.map_scales(j).items():
                 rows = self._maps.action_rows if kind == "human_state_action" else size
@@ -342,24 +348,50 @@ class RerunDashboard(Observer):
                 self.rec.log(path, rr.Transform3D(translation=[size + cols, 0.0, 0.0]), static=True)
                 self.rec.log(path, rr.DepthImage(scale.gradient(rows, cols), colormap=scale.colormap,
                                                  depth_range=scale.depth_range), static=True)
-                ticks = scale.ticks()
-                self.rec.log(f"{path}/labels", rr.Points2D(
-                    [(cols + size / 10, (1 - p) * (rows - 1) + 0.5) for _, p in ticks],
-                    labels=[f"{value:.3g}" for value, _ in ticks], radii=0.01, colors=[(200, 200, 200)],
-                    show_labels=True), static=True)
+                if kind == "policy":  # the action's bounds, whatever the map holds
+                    self.log_bar_labels(kind, j, scale, static=True)
+
+    def log_bar_labels(self, kind: str, j: int, scale: Scale, static: bool = False) -> None:
+        """A colour bar's values at their heights, and above it what kind of scale it is."""
+        size = self._maps.grid.size
+        rows = self._maps.action_rows if kind == "human_state_action" else size
+        cols = _bar_columns(size)
+        ticks = scale.ticks()
+        points = [(cols + size / 10, (1 - p) * (rows - 1) + 0.5) for _, p in ticks]
+        texts = [f"{value:.3g}" for value, _ in ticks]
+        if scale.caption:
+            points.append((cols / 2, -1.4 * _pad(size)))
+            texts.append(scale.caption)
+        self.rec.log(f"maps/scales/{kind}/a{j}/labels", rr.Points2D(
+            points, labels=texts, radii=0.01, colors=[(200, 200, 200)], show_labels=True), static=static)
 
     def log_slice(self) -> None:
-        """Where the coordinates off the slice are held, for the maps' readers (when there are any)."""
+        """Where the coordinates off the slice are held, for the maps' readers.
+
+        σ_h(s, a) spans the first slice coordinate and the action: below it, the value the second slice
+        coordinate is held at. With more coordinates than the slice's two, the *slice* tab lists where all the
+        others are held (they follow the teaching).
+        """
         grid = self._maps.grid
+        labels = self.spec.view_labels or tuple(f"x{i}" for i in range(self._maps.view_dim))
+        v = grid.dims[1]
+        if v != grid.dims[0]:
+            size, rows, pad = grid.size, self._maps.action_rows, _pad(grid.size)
+            text = f"at {short_label(labels[v])} = {grid.base[v]:.2g}"
+            for j in range(self._learner.action_low.size):
+                self.rec.log(f"maps/human_state_action/a{j}/held", rr.Points2D(
+                    [(size / 2, rows + 3.6 * pad)], labels=[text], radii=0.01, colors=[(200, 200, 200)],
+                    show_labels=True), static=self._maps.view_dim <= 2)
         if self._maps.view_dim <= 2:
             return
-        labels = self.spec.view_labels or tuple(f"x{i}" for i in range(self._maps.view_dim))
         held = [f"{labels[i]} = {grid.base[i]:.2f}" for i in range(self._maps.view_dim) if i not in grid.dims]
+        also = f"; σ_h(s, a) also holds {labels[v]} = {grid.base[v]:.2f}" if v != grid.dims[0] else ""
         self.rec.log("maps/slice", rr.TextDocument("The maps hold " + ", ".join(held)
                                                    + " (re-centred at an episode's start on the last episode's "
                                                    + "corrections" + (f"; live, when re-centring takes at most "
                                                                       f"{self.recentre_budget:.0%} of the time"
-                                                                      if self.recentre_budget else "") + ")."))
+                                                                      if self.recentre_budget else "") + ")"
+                                                   + also + "."))
 
     def log_cue(self, on: bool) -> None:
         """The active-learning cue over the frame: the learner asks for feedback here (logged when it changes)."""
@@ -421,35 +453,39 @@ class RerunDashboard(Observer):
         """
         update = event.update
         maps = self._maps
-        names = self._action_names(event.h.size)
         pixel = maps.grid.pixels(event.state[None])[0]
-        parts = []
+        wall = time.perf_counter() - self._started
         for j in np.flatnonzero(event.h):
             h = int(event.h[j])
             self._feedback[j].append((pixel, h))
             self._marks_dirty = True
-            how = "replacing" if update.replaced[j] else "new"
             who = f" [{event.sources[j]}]" if j < len(event.sources) and event.sources[j] else ""
-            # Short enough for the panel: what the teacher said, what the action became, and at what rate.
-            parts.append(f"{names[j]} {'+1 more' if h > 0 else '−1 less'}{who} {event.action.action[j]:+.2f} → "
-                         f"{update.target[j]:+.2f} r {update.rate[j]:.2f} {how}")
+            # One line per action dimension, in that dimension's tab, short enough for its panel: what the
+            # teacher said, what the action became, at what rate, and whether it replaced a dictionary point.
+            # Numbered from 1, as the progress lines and the summary number them.
+            self._events[j].append((event.step, event.episode, wall,
+                                    f"ep {event.episode + 1} t {event.t + 1}: {'+1 more' if h > 0 else '−1 less'}"
+                                    f"{who}, {event.action.action[j]:+.2f} → {update.target[j]:+.2f}, "
+                                    f"r {update.rate[j]:.2f}" + (", replacing" if update.replaced[j] else "")))
         r_max = self._learner.learning_rate_range()[1]
         rates = np.asarray(update.rate, dtype=np.float64)
         normalised = rates / r_max if r_max > 0 else rates
-        # Numbered from 1, as the progress lines and the summary number them.
-        text = f"ep {event.episode + 1} t {event.t + 1}: " + "; ".join(parts)
-        self._corrections.append((event.step, event.episode, time.perf_counter() - self._started, text, normalised))
+        self._corrections.append((event.step, event.episode, wall, normalised))
 
     def log_feedback(self) -> None:
         """Send the queued corrections (text lines and learning rates) and this episode's marks on the maps."""
         self.log_marks()
+        for j, events in enumerate(self._events):
+            if events:
+                steps, episodes, wall, texts = zip(*events, strict=True)
+                self.rec.send_columns(f"events/feedback/a{j}", indexes=_time_columns(steps, episodes, wall),
+                                      columns=rr.TextLog.columns(text=list(texts)))
+        self._events = [[] for _ in self._events]
         if not self._corrections:
             return
-        steps, episodes, wall, texts, rates = zip(*self._corrections, strict=True)
+        steps, episodes, wall, rates = zip(*self._corrections, strict=True)
         self._corrections = []
-        indexes = _time_columns(steps, episodes, wall)
-        self.rec.send_columns("events/feedback", indexes=indexes, columns=rr.TextLog.columns(text=list(texts)))
-        self.rec.send_columns("curves/learning_rate", indexes=indexes,
+        self.rec.send_columns("curves/learning_rate", indexes=_time_columns(steps, episodes, wall),
                               columns=rr.Scalars.columns(scalars=np.array(rates)))
 
     def log_marks(self) -> None:
@@ -507,6 +543,9 @@ class RerunDashboard(Observer):
                               learning_rate=frame.learning_rate, human_state_action=frame.state_action)
             for kind, image in images.items():
                 scale = scales[kind]
+                if kind != "policy":  # σ and r: narrowed to what the map holds when it would look one colour
+                    scale = scale.fit(image)
+                    self.log_bar_labels(kind, j, scale)
                 # Half-precision floats: a map's colours need no more, and a recording holds hundreds of maps.
                 self.rec.log(f"maps/{kind}/a{j}", rr.DepthImage(scale.display(image).astype(np.float16),
                                                                colormap=scale.colormap, depth_range=scale.depth_range))
@@ -521,8 +560,8 @@ class RerunDashboard(Observer):
                 self.rec.log(f"maps/dictionary/a{j}", rr.Points2D(maps.grid.pixels(dictionary), colors=[DICTIONARY],
                                                                   radii=0.45))
         if len(self._trajectory) > 1:
-            self.rec.log("maps/trajectory", rr.LineStrips2D([maps.grid.pixels(np.array(self._trajectory))],
-                                                            colors=[TRAJECTORY], radii=0.25))
+            strips = _unwrapped(maps.grid.pixels(np.array(self._trajectory)), maps.grid.size)
+            self.rec.log("maps/trajectory", rr.LineStrips2D(strips, colors=[TRAJECTORY], radii=0.25))
         self.rec.log("curves/dictionary_size", rr.Scalars([float(learner.dictionary_size())]))
 
     # ------------------------------------------------------------------ helpers
@@ -532,8 +571,7 @@ class RerunDashboard(Observer):
         return np.asarray(self._learner.policies[j].inputs)
 
     def _action_names(self, k: int) -> list[str]:
-        labels = tuple(getattr(self.spec, "action_labels", ()) or ())
-        return [labels[j] if j < len(labels) else f"a{j}" for j in range(k)]
+        return action_names(self.spec, k)
 
     def _stamp(self) -> None:
         if self._pending_time is not None:
@@ -545,6 +583,25 @@ class RerunDashboard(Observer):
             self.rec.set_time("step", sequence=step)
         self.rec.set_time("episode", sequence=episode)
         self.rec.set_time("wall", duration=time.perf_counter() - self._started)
+
+
+def _pad(size: int) -> float:
+    """The margin (in map pixels) between a map's edges and its tick labels and titles."""
+    return max(2.5, size / 16)
+
+
+def _bar_columns(size: int) -> int:
+    """How many map pixels wide a colour bar is."""
+    return max(2, round(size / 20))
+
+
+def _unwrapped(pixels: np.ndarray, size: int) -> list[np.ndarray]:
+    """A path over the map as strips, cut where it jumps by more than half the map between two steps.
+
+    Such a jump is an angle wrapping from −π to π (Pendulum's θ), not motion: drawn, it would cross the map.
+    """
+    jumps = np.flatnonzero(np.abs(np.diff(pixels, axis=0)).max(axis=1) > size / 2) + 1
+    return [strip for strip in np.split(pixels, jumps) if len(strip) > 1]
 
 
 def _time_columns(steps: tuple, episodes: tuple, wall: tuple) -> list[rr.TimeColumn]:
