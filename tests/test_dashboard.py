@@ -741,7 +741,9 @@ def test_an_env_without_a_preset_names_its_axes_as_gymnasium_documents_them(tmp_
     env.close()
     [(_, axes)] = labelled_points(path, "maps/axes", static=True)
     texts = [text for *_, text in axes]
-    assert "→ position of the car along the x-axis" in texts and "↑ velocity of the car" in texts
+    assert "→ position" in texts and "↑ velocity" in texts  # long names shortened; "what you see" has them whole
+    _, about = read_component(path, "about", "TextDocument:text", static=True)
+    assert "position of the car along the x-axis" in about[0][0] and "velocity of the car" in about[0][0]
     names = view_names(path)
     assert {"policy P(s) · action", "σ_h(s, a) at velocity = 0 · action", "feedback events · action"} <= names
     assert not any("a0" in name or "state 0" in name for name in names)

@@ -8,7 +8,7 @@ import rerun.blueprint as rrb
 import rerun.blueprint.archetypes as rrba
 import rerun.blueprint.encodings as rrbe
 
-__all__ = ["MAP_KINDS", "action_names", "explanation", "make_blueprint", "short_label"]
+__all__ = ["MAP_KINDS", "action_names", "axis_title", "explanation", "make_blueprint", "short_label", "symbol"]
 
 MAP_KINDS = ("policy", "policy_uncertainty", "human_uncertainty", "learning_rate", "human_state_action")
 
@@ -51,7 +51,20 @@ def symbol(label: str) -> str:
     symbols = [w for w in words if len(w) <= 6 and (not w.isascii() or "/" in w or (len(w) == 1 and w.isalpha()))]
     if symbols:
         return symbols[-1]
-    return name if len(name) <= 12 else words[0]
+    return name if len(name) <= 18 else words[0]
+
+
+def axis_title(label: str) -> str:
+    """A map axis's title: the coordinate's label, or its symbol and unit when the name is long.
+
+    "angle θ [rad]" stays; "angular velocity dθ/dt [rad/s]" → "dθ/dt [rad/s]"; "velocity of the car" →
+    "velocity" (the explanation panel gives the full names).
+    """
+    name = short_label(label)
+    if len(name) <= 14:
+        return label
+    unit = label[len(name):].strip()
+    return f"{symbol(label)} {unit}".strip()
 
 
 def held_text(spec: object) -> str:
@@ -85,8 +98,9 @@ def map_view(kind: str, j: int, name: str, size: int = 64, held: str = "") -> rr
         contents = [f"maps/{kind}/a{j}", "maps/trajectory", f"maps/dictionary/a{j}", f"maps/feedback/a{j}",
                     "maps/axes", *scale]
     pad = max(2.5, size / 16)
-    # The map, its tick labels on the left and below, and its colour bar with labels on the right.
-    bounds = rrb.VisualBounds2D(x_range=[-3.6 * pad, size * 1.34], y_range=[-2.4 * pad, rows + 4.2 * pad])
+    # The map, its tick labels on the left and below, and its colour bar with labels on the right (a label hangs
+    # below its point: room under the lowest).
+    bounds = rrb.VisualBounds2D(x_range=[-3.6 * pad, size * 1.34], y_range=[-2.4 * pad, rows + 5.0 * pad])
     title = f"{_TITLES[kind]} {held}" if kind == "human_state_action" and held else _TITLES[kind]
     return rrb.Spatial2DView(origin=f"maps/{kind}/a{j}", contents=contents, name=f"{title} · {name}",
                              background=(30, 30, 30), visual_bounds=bounds)
@@ -121,18 +135,25 @@ def make_blueprint(spec: object, action_dim: int, is_gp: bool = True, with_keys:
     def legend(shown: bool, corner: str) -> rrb.PlotLegend:
         return rrb.PlotLegend(corner=corner, visible=shown)
 
-    # Short titles: five plots share a row; the explanation panel says what each one is.
-    curves = rrb.Horizontal(
-        rrb.TimeSeriesView(origin="curves/return", name="return", axis_x=whole,
-                           plot_legend=legend(False, "RightBottom")),
-        rrb.TimeSeriesView(origin="curves/corrections", contents=["$origin", "/curves/corrections_by/**"],
-                           name="corrections", axis_x=whole, plot_legend=legend(several or with_keys, "LeftTop")),
-        rrb.TimeSeriesView(origin="curves/learning_rate", name="r / r_max", axis_x=whole,
-                           plot_legend=legend(several, "RightBottom")),
-        rrb.TimeSeriesView(origin="curves/dictionary_size", name="dictionary", axis_x=whole,
-                           plot_legend=legend(False, "RightBottom")),
-        rrb.TimeSeriesView(origin="curves/query_probability", name="query prob.", axis_x=whole,
-                           plot_legend=legend(several, "RightBottom")),
+    # Short titles (the explanation panel says what each one is), and wide plots: Rerun labels the step axis at
+    # powers of ten that are far enough apart, so a plot a fifth of the window wide shows one label for a
+    # session of a few thousand steps. The learning curves per episode get half the width each, the per-step
+    # ones a third.
+    curves = rrb.Vertical(
+        rrb.Horizontal(
+            rrb.TimeSeriesView(origin="curves/return", name="return", axis_x=whole,
+                               plot_legend=legend(False, "RightBottom")),
+            rrb.TimeSeriesView(origin="curves/corrections", contents=["$origin", "/curves/corrections_by/**"],
+                               name="corrections", axis_x=whole, plot_legend=legend(several or with_keys, "LeftTop")),
+        ),
+        rrb.Horizontal(
+            rrb.TimeSeriesView(origin="curves/learning_rate", name="r / r_max", axis_x=whole,
+                               plot_legend=legend(several, "RightBottom")),
+            rrb.TimeSeriesView(origin="curves/dictionary_size", name="dictionary", axis_x=whole,
+                               plot_legend=legend(False, "RightBottom")),
+            rrb.TimeSeriesView(origin="curves/query_probability", name="query prob.", axis_x=whole,
+                               plot_legend=legend(several, "RightBottom")),
+        ),
     )
     left = rrb.Vertical(
         _environment_view(scene_size),
@@ -145,7 +166,7 @@ def make_blueprint(spec: object, action_dim: int, is_gp: bool = True, with_keys:
     )
     top = rrb.Horizontal(left, maps, column_shares=[1.0, 2.6])
     return rrb.Blueprint(
-        rrb.Vertical(top, curves, row_shares=[2.4, 1.0]),
+        rrb.Vertical(top, curves, row_shares=[2.4, 1.3]),
         rrb.TimePanel(timeline="step", state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),

@@ -23,7 +23,7 @@ import numpy as np
 import rerun as rr
 
 from gpc.loop import EpisodeRecord, History, Observer, SessionInfo, StepEvent
-from viz.blueprint import action_names, short_label
+from viz.blueprint import action_names, axis_title, short_label
 from viz.frames import encode_jpeg, scene_for
 from viz.maps import LearnerMaps
 from viz.scales import Scale, scale_for
@@ -293,7 +293,7 @@ class RerunDashboard(Observer):
         grid = self._maps.grid
         size = grid.size
         labels = self.spec.view_labels or tuple(f"x{i}" for i in range(max(grid.dims) + 1))
-        u_name, v_name = labels[grid.dims[0]], labels[grid.dims[1]]
+        u_name, v_name = axis_title(labels[grid.dims[0]]), axis_title(labels[grid.dims[1]])
         ticks, texts = [], []
         # Tick labels stand off the map's edges (below it and left of it) so that the corner ones do not meet;
         # the axis titles sit below the ticks and above the map.
@@ -358,9 +358,9 @@ class RerunDashboard(Observer):
         cols = _bar_columns(size)
         ticks = scale.ticks()
         points = [(cols + size / 10, (1 - p) * (rows - 1) + 0.5) for _, p in ticks]
-        texts = [f"{value:.3g}" for value, _ in ticks]
-        if scale.caption:
-            points.append((cols / 2, -1.4 * _pad(size)))
+        texts = _tick_texts([value for value, _ in ticks])
+        if scale.caption:  # above the bar, reaching left over the map's corner rather than out of the view
+            points.append((-cols / 2, -1.4 * _pad(size)))
             texts.append(scale.caption)
         self.rec.log(f"maps/scales/{kind}/a{j}/labels", rr.Points2D(
             points, labels=texts, radii=0.01, colors=[(200, 200, 200)], show_labels=True), static=static)
@@ -593,6 +593,15 @@ def _pad(size: int) -> float:
 def _bar_columns(size: int) -> int:
     """How many map pixels wide a colour bar is."""
     return max(2, round(size / 20))
+
+
+def _tick_texts(values: list[float]) -> list[str]:
+    """A colour bar's values to three significant digits, or as many more (up to six) as tell them apart."""
+    for digits in range(3, 7):
+        texts = [f"{value:.{digits}g}" for value in values]
+        if len(set(texts)) == len(set(values)):
+            break
+    return texts
 
 
 def _unwrapped(pixels: np.ndarray, size: int) -> list[np.ndarray]:
