@@ -98,3 +98,15 @@ def test_an_older_recording_that_cannot_be_migrated_is_one_line(tmp_path, monkey
     monkeypatch.undo()
     log = read_session(copy)  # with the real `rerun`: read through a migrated copy, and said so
     assert log.corrections == 68 and any("migrated copy" in note for note in log.notes)
+
+
+def test_a_damaged_file_whose_header_names_an_older_version_still_gets_the_repair_hint(tmp_path):
+    import random
+
+    from viz.inspect import RecordingError
+
+    path = tmp_path / "garbage.rrd"
+    path.write_bytes(b"RRF2" + bytes([0, 30, 0, 0]) + random.Random(0).randbytes(3000))
+    with pytest.raises(RecordingError, match="made with Rerun 0.30.0.*rerun rrd optimize") as caught:
+        summarize(path)
+    assert "\n" not in str(caught.value)

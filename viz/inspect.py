@@ -54,8 +54,8 @@ def _reader(path: Path) -> tuple[Any, bool, Compatibility]:
         raise RecordingError(f"{path}: the recording is truncated ({path.stat().st_size} bytes); {_repair_hint(path)}")
     try:
         source, compat = readable(path)
-    except MigrationError as exc:
-        raise RecordingError(str(exc)) from exc
+    except MigrationError as exc:  # an older version's file, or a damaged one whose header says so
+        raise RecordingError(f"{exc}; if it is damaged instead, {_repair_hint(path)}") from exc
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:

@@ -23,8 +23,9 @@ def add_screenshot(sub: Any) -> None:
     """The ``screenshot`` subcommand's arguments."""
     parser = sub.add_parser("screenshot", help="save PNGs of a recording as the viewer shows it",
                           description="Open a recording in Rerun's headless viewer and save PNGs of the whole "
-                                      "dashboard (one per tab of maps) and of every view, each named after its "
-                                      "title, and again under short names (policy.png, policy_uncertainty.png, "
+                                      "dashboard (one per page of every tab) and of every view with its title "
+                                      "bar, each named after its title, and again under short names (policy.png, "
+                                      "policy_uncertainty.png, "
                                       "human_uncertainty.png, learning_rate.png, human_state_action.png) for the "
                                       "first action dimension's maps (needs a Vulkan driver; on Debian "
                                       "mesa-vulkan-drivers renders on the CPU).")
