@@ -716,6 +716,7 @@ def test_sigma_h_of_s_and_a_says_where_it_holds_the_other_slice_coordinate(pendu
     rows = labelled_points(path, "maps/human_state_action/a0/held")
     slices = summarize(path)["entities"]["/maps/slice"]["rows"]
     assert len(rows) == slices >= 2  # the first slice and one per re-centring
+    assert rows[0][0] == 0  # shown from the session's first step
     _, texts = read_component(path, "maps/slice", "TextDocument:text")
     for (_, [(_, _, text)]), document in zip(rows, texts, strict=True):
         value = text.removeprefix("at y position = ")

@@ -131,10 +131,11 @@ class RerunDashboard(Observer):
         self._feedback = [[] for _ in range(k)]
         self._events = [[] for _ in range(k)]
         self._maps = LearnerMaps(info.learner, self.spec, self.map_size)
+        # Before the static parts: the first slice (logged with them) is on the timelines from step 0.
+        self._set_time(step=0, episode=0)
         self.log_static(info)
         if self._scene is not None:
             self._scene.log_static(self.rec)
-        self._set_time(step=0, episode=0)
         self.log_maps()
 
     def on_episode_start(self, episode: int, state: np.ndarray) -> None:
