@@ -748,3 +748,25 @@ def test_an_env_without_a_preset_names_its_axes_as_gymnasium_documents_them(tmp_
     names = view_names(path)
     assert {"policy P(s) · action", "σ_h(s, a) at velocity = 0 · action", "feedback events · action"} <= names
     assert not any("a0" in name or "state 0" in name for name in names)
+
+
+def test_the_curves_are_wide_and_carry_a_legend_only_where_there_are_series_to_tell_apart(pendulum, lunar):
+    """Rerun labels the step axis at powers of ten far enough apart: the curves span the window, two then three
+    a row, under the maps (not beside the environment); a legend only with several series (Lunar Lander's two
+    engines), none for Pendulum's single action."""
+    import uuid
+
+    for path, legends in ((pendulum[0], set()), (lunar[0], {"corrections", "r / r_max", "query prob."})):
+        blueprint = read_blueprint(path)
+        root = f"/container/{uuid.UUID(bytes=bytes(blueprint['/viewport']['ViewportBlueprint:root_container']))}"
+        kinds = {1: "Tabs", 2: "Horizontal", 3: "Vertical", 4: "Grid"}
+        children = blueprint[root]["ContainerBlueprint:contents"]
+        assert kinds[blueprint[root]["ContainerBlueprint:container_kind"]] == "Vertical" and len(children) == 2
+        rows = blueprint["/" + children[1]]["ContainerBlueprint:contents"]
+        titles = [[blueprint["/" + view]["ViewBlueprint:display_name"]
+                   for view in blueprint["/" + row]["ContainerBlueprint:contents"]] for row in rows]
+        assert titles == [["return", "corrections"], ["r / r_max", "dictionary", "query prob."]]
+        shown = {blueprint[f"/{view}"]["ViewBlueprint:display_name"] for row in rows
+                 for view in blueprint["/" + row]["ContainerBlueprint:contents"]
+                 if blueprint.get(f"/{view}/PlotLegend", {}).get("PlotLegend:visible")}
+        assert shown == legends
