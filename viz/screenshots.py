@@ -13,6 +13,7 @@ already found (the same slot of the same layout on another tab page) is cut out 
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import re
@@ -218,6 +219,10 @@ def capture(
                 if time.monotonic() > deadline:
                     raise ScreenshotError("the headless Rerun viewer did not answer within 30 s") from None
                 time.sleep(0.1)
+        # Notices ("listening for gRPC connections", the window's size) would show in the pictures until they
+        # time out. The headless viewer keeps no settings on disk: this one lasts as long as it does.
+        with contextlib.suppress(RuntimeError, ValueError):
+            client.set_settings({"show_notification_toasts": False})
         say(f"loading {recording.name}")
         client.open(str(source))
         deadline = time.monotonic() + 60
