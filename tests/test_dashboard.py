@@ -673,12 +673,14 @@ def test_maps_that_would_look_one_colour_are_drawn_on_the_range_they_hold(lunar)
     for kind in ("policy_uncertainty", "human_uncertainty", "learning_rate", "human_state_action"):
         for j in range(2):
             steps, images = depth_images(path, f"maps/{kind}/a{j}")
-            labels = dict(labelled_points(path, f"maps/scales/{kind}/a{j}/labels"))
-            assert len(steps) >= 3 and set(steps) <= set(labels)
+            # Logged when they change: a map state's labels are the last ones at or before its step.
+            labels = labelled_points(path, f"maps/scales/{kind}/a{j}/labels")
+            assert len(steps) >= 3 and labels[0][0] == 0 and len(labels) <= len(steps)
             full = {"learning_rate": learner.learning_rate_range()}.get(kind, (0.0, None))
             for step, image in zip(steps, images, strict=True):
                 shown = image.astype(np.float64)
-                values = [float(text) for _, _, text in labels[step] if text != "cube-root scale"]
+                current = [row for at, row in labels if at <= step][-1]
+                values = [float(text) for _, _, text in current if text != "cube-root scale"]
                 low, high = min(values), max(values)
                 spread = (high - low) * (1 - shown.min()) ** 3  # the values' spread, from the stretched image
                 flat = spread <= 1e-3 * (full[1] if full[1] is not None else high)

@@ -116,6 +116,7 @@ class RerunDashboard(Observer):
         self._last_step = 0
         self._corrections: list[tuple[int, int, float, np.ndarray]] = []
         self._events: list[list[tuple[int, int, float, str]]] = []  # per action dimension
+        self._bar_texts: dict[tuple[str, int], list[str]] = {}  # the colour bars' labels as last logged
         self._marks_dirty = False
         self._corrected: list[np.ndarray] = []
         self._by_source: dict[str, int] = {}
@@ -363,6 +364,10 @@ class RerunDashboard(Observer):
         if scale.caption:  # above the bar, reaching left over the map's corner rather than out of the view
             points.append((-cols / 2, -1.4 * _pad(size)))
             texts.append(scale.caption)
+        if not static:  # each message costs about as much as a map's labels: only when they change
+            if self._bar_texts.get((kind, j)) == texts:
+                return
+            self._bar_texts[(kind, j)] = texts
         self.rec.log(f"maps/scales/{kind}/a{j}/labels", rr.Points2D(
             points, labels=texts, radii=0.01, colors=[(200, 200, 200)], show_labels=True), static=static)
 
