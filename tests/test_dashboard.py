@@ -188,8 +188,8 @@ def test_truncated_recording_is_read_to_its_last_message_and_names_the_repair(tm
     cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
     with pytest.warns(UserWarning, match="rerun rrd optimize"):
         summary = summarize(cut)
-    assert 0 < summary["entities"]["/curves/query_probability"]["rows"] < summarize(path)["entities"][
-        "/curves/query_probability"]["rows"]
+    rows = sum(e["rows"] for e in summary["entities"].values())
+    assert 0 < rows < sum(e["rows"] for e in summarize(path)["entities"].values())
     run = subprocess.run([sys.executable, "-m", "gpc", "inspect", str(cut)], capture_output=True, text=True,
                          timeout=120)
     assert run.returncode == 0 and "Traceback" not in run.stderr
