@@ -14,7 +14,7 @@ import numpy as np
 
 from gpc.app.common import EXIT_USAGE, CLIError, ranged
 from gpc.app.registry import describe_teacher
-from viz.inspect import RecordingError, summarize
+from viz.inspect import RecordingError, describe_curves, describe_rerun, summarize
 from viz.screenshots import ScreenshotError, capture
 
 __all__ = ["SCREENSHOT_VIEWS", "add_inspect", "add_screenshot", "cmd_inspect", "cmd_screenshot"]
@@ -24,8 +24,9 @@ def add_screenshot(sub: Any) -> None:
     """The ``screenshot`` subcommand's arguments."""
     parser = sub.add_parser("screenshot", help="save PNGs of a recording as the viewer shows it",
                           description="Open a recording in Rerun's headless viewer and save PNGs of the whole "
-                                      "dashboard (one per tab of maps) and of every view, each named after its "
-                                      "title, and again under short names (policy.png, policy_uncertainty.png, "
+                                      "dashboard (one per page of every tab) and of every view with its title "
+                                      "bar, each named after its title, and again under short names (policy.png, "
+                                      "policy_uncertainty.png, "
                                       "human_uncertainty.png, learning_rate.png, human_state_action.png) for the "
                                       "first action dimension's maps (needs a Vulkan driver; on Debian "
                                       "mesa-vulkan-drivers renders on the CPU).")
@@ -85,8 +86,8 @@ def _print_summary(summary: dict) -> None:
     print(f"{summary['path']} ({summary['bytes'] / 1e6:.1f} MB)")
     kind = summary.get("kind", "session")
     if kind == "curves":
-        print(f"  the curves of `gpc reproduce`: {summary['scalar_series']} series (mean and band per study, "
-              "environment and cell); open it in the viewer")
+        print(f"  {describe_curves(summary)}")
+        print(f"  rerun        {describe_rerun(summary)}")
         return
     if kind in ("foreign", "empty"):
         print("  not a recording of `gpc teach`: " + ("it is empty" if kind == "empty" else
@@ -104,6 +105,7 @@ def _print_summary(summary: dict) -> None:
             print(textwrap.fill(text, 116, initial_indent="  settings     ", subsequent_indent=" " * 15))
         if session.get("gpc_version"):
             print(f"  made with    gpc {session['gpc_version']}")
+        print(f"  rerun        {describe_rerun(summary)}")
         print(f"  episodes     {summary['episodes']}")
         if returns.size:
             print(f"  returns      first {returns[0]:.1f}, last {returns[-1]:.1f}, best {returns.max():.1f}")
@@ -170,5 +172,5 @@ SCREENSHOT_VIEWS = {
     "policy_uncertainty": "policy uncertainty σ_p(s)",
     "human_uncertainty": "human model σ_h(s, P(s))",
     "learning_rate": "learning rate r(s)",
-    "human_state_action": "σ_h(s, a), with P(s)",
+    "human_state_action": "σ_h(s, a)",
 }

@@ -170,6 +170,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         raise CLIError(f"--run chooses a session of a dataset; {options.recording} is a recording, which holds one")
     else:
         log, repaired = _read(options.recording)
+    for note in getattr(log, "notes", ()):
+        print(f"gpc: note: {options.recording}: {note}", file=sys.stderr)
     if log is None:
         raise CLIError(f"{options.recording} holds no session log (not recorded by `gpc teach`, or by a version "
                        "before `gpc replay`): there is nothing to replay")
