@@ -23,6 +23,7 @@ from numba import njit
 from gpc.kernels import UNDERFLOW
 
 __all__ = [
+    "FASTMATH",
     "KERNEL_CODES",
     "backward_solve",
     "cholesky_delete",
@@ -36,11 +37,22 @@ __all__ = [
     "store_row",
 ]
 
+FASTMATH: set[str] | bool = {"nnan", "ninf", "nsz"}
+"""LLVM's fast-math flags of the kernels: none that changes rounding.
+
+Reassociation (``reassoc``, part of ``fastmath=True``) lets LLVM reorder sums, and the order it picks differed
+between a kernel compiled in the session and the same kernel read from numba's cache: a session run while the
+kernels compiled (the first after install, an empty ``NUMBA_CACHE_DIR``) learned another policy than its replay.
+``contract`` (fused multiply-add), ``arcp`` and ``afn`` change rounding too, and FMA depends on the CPU. What is
+left assumes only that no value is NaN or infinite and ignores the sign of zero; ``benchmarks/gp_update.py
+--fastmath`` measures what the reordering would save.
+"""
+
 # Kernels the fused single-point path knows: squared exponential and the closed-form Matérns.
 KERNEL_CODES = {"se": 0, "matern0.5": 1, "matern1.5": 2, "matern2.5": 3}
 
 
-@njit(cache=True, nogil=True, fastmath=True, inline="always")
+@njit(cache=True, nogil=True, fastmath=FASTMATH, inline="always")
 def _axpy4(y: np.ndarray, r0: np.ndarray, r1: np.ndarray, r2: np.ndarray, r3: np.ndarray,
            v0: float, v1: float, v2: float, v3: float) -> None:  # pragma: no cover - compiled
     # Slices indexed from 0 (not a loop over an offset range): the form LLVM vectorises.
@@ -48,7 +60,7 @@ def _axpy4(y: np.ndarray, r0: np.ndarray, r1: np.ndarray, r2: np.ndarray, r3: np
         y[t] -= r0[t] * v0 + r1[t] * v1 + r2[t] * v2 + r3[t] * v3
 
 
-@njit(cache=True, nogil=True, fastmath=True)
+@njit(cache=True, nogil=True, fastmath=FASTMATH)
 def forward_solve(U: np.ndarray, n: int, b: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     """Solve L[:n, :n] x = b[:n] for x, given U = Lᵀ (column-oriented forward substitution).
 
@@ -78,7 +90,7 @@ def forward_solve(U: np.ndarray, n: int, b: np.ndarray) -> np.ndarray:  # pragma
     return x
 
 
-@njit(cache=True, nogil=True, fastmath=True)
+@njit(cache=True, nogil=True, fastmath=FASTMATH)
 def backward_solve(U: np.ndarray, n: int, b: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     """Solve L[:n, :n]ᵀ x = b[:n] for x, given U = Lᵀ: row j of U is a contiguous dot product."""
     x = np.empty(n)
@@ -92,7 +104,7 @@ def backward_solve(U: np.ndarray, n: int, b: np.ndarray) -> np.ndarray:  # pragm
     return x
 
 
-@njit(cache=True, nogil=True, fastmath=True)
+@njit(cache=True, nogil=True, fastmath=FASTMATH)
 def kernel_row(
     G: np.ndarray, x: np.ndarray, inv_ls: np.ndarray, code: int, variance: float, out: np.ndarray
 ) -> None:  # pragma: no cover - compiled
@@ -121,7 +133,7 @@ def kernel_row(
             out[t] = 0.0
 
 
-@njit(cache=True, nogil=True, fastmath=True)
+@njit(cache=True, nogil=True, fastmath=FASTMATH)
 def kernel_solve(
     U: np.ndarray, X: np.ndarray, n: int, x: np.ndarray, inv_ls: np.ndarray, code: int, variance: float
 ) -> np.ndarray:  # pragma: no cover - compiled
@@ -135,7 +147,7 @@ def kernel_solve(
     return forward_solve(U, n, k)
 
 
-@njit(cache=True, nogil=True, fastmath=True)
+@njit(cache=True, nogil=True, fastmath=FASTMATH)
 def point_solve(
     U: np.ndarray,
     X: np.ndarray,
@@ -160,7 +172,7 @@ def point_solve(
     return l_vec, ll, lb
 
 
-@njit(cache=True, nogil=True, fastmath=True)
+@njit(cache=True, nogil=True, fastmath=FASTMATH)
 def store_row(
     row: np.ndarray, r: np.ndarray, d: float, sumsq: np.ndarray, tiny: float
 ) -> None:  # pragma: no cover - compiled
@@ -173,7 +185,7 @@ def store_row(
         sumsq[t] += w * w
 
 
-@njit(cache=True, nogil=True, fastmath=True)
+@njit(cache=True, nogil=True, fastmath=FASTMATH)
 def nearest_index(X: np.ndarray, n: int, x: np.ndarray, inv_ls: np.ndarray) -> int:  # pragma: no cover
     """The row of X[:n] closest to x in the scaled distance.
 
@@ -193,7 +205,7 @@ def nearest_index(X: np.ndarray, n: int, x: np.ndarray, inv_ls: np.ndarray) -> i
     return best
 
 
-@njit(cache=True, nogil=True, fastmath=True, inline="always")
+@njit(cache=True, nogil=True, fastmath=FASTMATH, inline="always")
 def _rotate_flush(
     src: np.ndarray, dst: np.ndarray, x: np.ndarray, c: float, s: float, tiny: float
 ) -> None:  # pragma: no cover - compiled
@@ -243,7 +255,7 @@ def cholesky_delete(U: np.ndarray, n: int, i: int) -> tuple[np.ndarray, np.ndarr
     return cc, ss
 
 
-@njit(cache=True, nogil=True, fastmath=True)
+@njit(cache=True, nogil=True, fastmath=FASTMATH)
 def rotate_rows(
     V: np.ndarray, n: int, i: int, cc: np.ndarray, ss: np.ndarray, tiny: float = 0.0
 ) -> None:  # pragma: no cover - compiled
