@@ -9,14 +9,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from gpc._files import atomic_write
 from gpc.protocols import Update
 
 __all__ = [
@@ -144,37 +143,9 @@ def write_policy_file(path: str | Path, learner: str, meta: dict[str, Any], arra
         path = path.with_suffix(path.suffix + ".npz") if path.suffix else path.with_suffix(".npz")
     path.parent.mkdir(parents=True, exist_ok=True)
     header = {"format": "gpc-policy", "format_version": FORMAT_VERSION, "learner": learner, **meta}
-    # A temporary file of its own beside the target (two processes saving the same policy never share one),
-    # flushed to the disk, then renamed over the target: a reader, a crash or a second signal sees the old
-    # policy or the new one, never half of one.
-    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    tmp = Path(tmp_name)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, header=np.array(json.dumps(header)), **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp's 0o600 would keep the policy from the user's other accounts
-        tmp.replace(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    _sync_folder(path.parent)
-    return path
-
-
-def _sync_folder(folder: Path) -> None:
-    """Make a rename durable (the folder's entry), where the platform allows it."""
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
+    # Atomic (gpc._files): a reader, a crash or a second signal sees the old policy or the new one; the file
+    # gets the umask's permissions, or keeps an existing file's.
+    return atomic_write(path, lambda fh: np.savez(fh, header=np.array(json.dumps(header)), **arrays))
 
 
 def read_policy_file(path: str | Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
