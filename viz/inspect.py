@@ -11,7 +11,7 @@ import numpy as np
 
 from viz.replaylog import PROPERTY, STEPS_ENTITY, SessionLog, read_log
 
-__all__ = ["RecordingError", "read_scalars", "read_session", "repair_hint", "summarize"]
+__all__ = ["RecordingError", "read_scalars", "read_session", "repair_hint", "summarize", "verify_recording"]
 
 _MAGIC = b"RRF2"
 
@@ -184,3 +184,30 @@ def read_session(path: str | Path) -> SessionLog | None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return read_log(_chunks(path))
+
+
+def verify_recording(path: str | Path, steps: int | None = None) -> str:
+    """Whether a recording is whole: "" if so, else what is wrong with it, in one line.
+
+    Whole means readable to its end, closed by its writer (the footer Rerun writes when a stream is closed), and,
+    given ``steps``, holding that many steps of the session log. The one test of "recording saved": a command
+    says it only of a recording that passes (also for what a Rerun upgrade changes in the format).
+
+    Args:
+        path: the ``.rrd`` file.
+        steps: the steps the session took (its log must hold every one), or None.
+    """
+    path = Path(path)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            log = read_log(_chunks(path))
+    except RecordingError as exc:
+        return str(exc)
+    if any("no footer" in str(w.message) for w in caught):
+        return f"{path}: the recording was not closed (no footer); {_repair_hint(path)}"
+    if steps is not None:
+        held = 0 if log is None else int(len(log.steps))
+        if held < steps:
+            return f"{path}: the recording holds {held} of the session's {steps} steps"
+    return ""

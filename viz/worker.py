@@ -18,6 +18,7 @@ recording stream and logs nothing. If the loop's process dies, the worker notice
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import fcntl
 import gc
@@ -112,6 +113,7 @@ class BackgroundDashboard(Observer):
         self._learner: Any = None  # the learner whose changes are fed to the worker (GPC), or None
         self._last_flush = 0.0
         self._closed = False
+        self._deadline = 0.0
         self.worker_exitcode: int | None = None
 
     def on_session_start(self, info: SessionInfo) -> None:
@@ -135,6 +137,7 @@ class BackgroundDashboard(Observer):
         finally:
             signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
         reader.close()
+        atexit.register(self._kill)
         self._outbox = _Outbox(writer)
         # The loop's learner moves to pages of its own, so that its updates never wait for copies of pages it
         # shares with the worker (at 3000/5000 points the first deletion after the fork stalled a step > 100 ms).
@@ -174,23 +177,33 @@ class BackgroundDashboard(Observer):
         self.close()
 
     def close(self) -> None:
-        """Send what is left and wait for the worker, at most ``close_timeout`` seconds."""
-        if self._closed or self._process is None:
+        """Send what is left and wait for the worker, at most ``close_timeout`` seconds.
+
+        Cut short by a ``KeyboardInterrupt``, it can be called again to go on waiting. The worker ignores SIGINT
+        and SIGTERM (see ``_work``): one this process gives up on is killed, here or when this process exits.
+        """
+        if self._process is None or self.worker_exitcode is not None:
             return
-        self._closed = True
-        self._flush()
-        if self._learner is not None:
-            self._learner.close_feed()
-        self._outbox.put(("end",))
-        deadline = time.monotonic() + self.close_timeout
-        self._outbox.close(deadline, self._process.is_alive)
+        if not self._closed:
+            self._closed = True
+            self._flush()
+            if self._learner is not None:
+                self._learner.close_feed()
+            self._outbox.put(("end",))
+            self._deadline = time.monotonic() + self.close_timeout
+        self._outbox.close(self._deadline, self._process.is_alive)
         # In short joins, so that a signal that reached another thread is still handled (see ViewerProcess.wait).
-        while self._process.is_alive() and time.monotonic() < deadline:
+        while self._process.is_alive() and time.monotonic() < self._deadline:
             self._process.join(0.25)
-        if self._process.is_alive():
-            self._process.terminate()
-            self._process.join(5)
+        self._kill()
         self.worker_exitcode = self._process.exitcode
+        atexit.unregister(self._kill)
+
+    def _kill(self) -> None:
+        """End the worker now if it is still running (multiprocessing's exit would SIGTERM it, and wait forever)."""
+        if self._process is not None and self._process.is_alive():
+            self._process.kill()
+            self._process.join(5)
 
     def _flush(self, now: float | None = None) -> None:
         if self._buffer:
@@ -256,11 +269,11 @@ class _Outbox:
         try:
             while not self._write() and alive() and time.monotonic() < deadline:
                 select.select([], [self._fd], [], 0.25)  # short waits: a signal on another thread is handled
-        except OSError:  # the worker is gone: nothing can be delivered
+        except OSError:  # the worker is gone (or this end closed): nothing can be delivered
             pass
-        finally:
-            self._pending.clear()
-            self._connection.close()
+        # Not on a KeyboardInterrupt: the caller may go on waiting, and what is pending must still go.
+        self._pending.clear()
+        self._connection.close()
 
 
 def _pack(events: list[StepEvent]) -> tuple:
@@ -297,13 +310,13 @@ def _event(packed: tuple, i: int) -> StepEvent:
 def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: int, options: DashboardOptions,
           parent: int, evaluation: bool = False) -> None:
     """The worker's main loop: replay every message into the replica, the env copy and the dashboard."""
-    # Ctrl-C reaches the whole process group: the loop's process handles it and ends the session, and the
-    # worker must go on to write what the session sent until then.
+    # Ctrl-C and SIGTERM reach the whole process group (a terminal, `timeout`, `kill -- -PGID`): the loop's
+    # process handles them and ends the session, and the worker must go on to write what the session sent until
+    # then and close the recording. The session ends it (SIGKILL) only if it gives up waiting; a worker whose
+    # session died closes the recording itself. (SIGTERM was blocked across the fork, so the session's handler
+    # never ran here; one sent meanwhile is discarded with the others.)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    # The fork inherited the session's SIGTERM handler, which only sets a flag this process never reads: the
-    # loop's `terminate()` (a worker it gives up on) must end it, or the loop's own exit waits for it forever.
-    # (The signal was blocked across the fork; one sent meanwhile is delivered now, with the default action.)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
     # The loop comes first: where the two compete for a core (the worker's Rerun threads, a busy machine), the
     # scheduler gives the loop its time and the worker what is left.

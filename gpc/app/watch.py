@@ -115,5 +115,5 @@ def abandon(dashboard: Any) -> None:
     """Stop the dashboard worker now instead of waiting for it to catch up (a signal while waiting)."""
     process = getattr(dashboard, "_process", None)
     if process is not None and process.is_alive():
-        process.terminate()
+        process.kill()  # the worker ignores SIGINT and SIGTERM, which reach the whole process group
         process.join(5)
