@@ -17,6 +17,7 @@ input; ``main`` is the one place that turns errors into a line on stderr and an 
 from __future__ import annotations
 
 import argparse  # noqa: E402
+import contextlib  # noqa: E402
 import json  # noqa: E402
 import os  # noqa: E402
 import sys  # noqa: E402
@@ -177,17 +178,107 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``gpc`` console script."""
     streams = sys.stdout, sys.stderr
     sys.stdout, sys.stderr = _ClosedPipeTolerant(sys.stdout), _ClosedPipeTolerant(sys.stderr)
+    _terminate_as_interrupt()
     try:
         args = build_parser().parse_args(argv)
         return _command(args.command)(args)
-    except CLIError as exc:  # bad input (2), or an output that could not be written after the session (74)
+    except CLIError as exc:  # bad input, or an output that could not be written: one line, exit code 2
         print(f"gpc: error: {exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print("gpc: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except (OSError, UnicodeError) as exc:  # a file no command's own check caught: one line naming it
+        _debug()
+        print(f"gpc: error: {_file_error(exc)}", file=sys.stderr)
+        return EXIT_USAGE
+    except Exception as exc:  # noqa: BLE001  (a bug: one line and where to report it, not a traceback)
+        _debug()
+        where = f" at {_where(exc)}" if _where(exc) else ""
+        print(f"gpc: internal error: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}{where}; "
+              f"please report it {_report_to()} with the command line and what GPC_DEBUG=1 prints (the traceback)",
+              file=sys.stderr)
+        return EXIT_INTERNAL
     finally:
         sys.stdout, sys.stderr = streams
+
+
+EXIT_INTERNAL = 70
+"""The exit code of an unexpected exception (sysexits' EX_SOFTWARE): a bug, not the user's input."""
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def _terminate_as_interrupt() -> None:
+    """SIGTERM before (or between) a command's sessions unwinds as Ctrl-C does: what was opened is closed, exit 130.
+
+    A session's own handler (``StopFlag``) replaces this one while it runs. A SIGTERM its parent ignored stays
+    ignored.
+    """
+    import signal
+
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _interrupt)
+
+
+def _debug() -> None:
+    """With ``GPC_DEBUG=1``, the traceback of the exception being handled, on stderr."""
+    if os.environ.get("GPC_DEBUG", "") not in ("", "0"):
+        import traceback
+
+        traceback.print_exc()
+
+
+def _report_to() -> str:
+    """Where a bug is reported: the package's issue tracker (``[project.urls]``), else its maintainers."""
+    from importlib import metadata
+
+    with contextlib.suppress(metadata.PackageNotFoundError):
+        for entry in metadata.metadata("gpc").get_all("Project-URL") or []:
+            label, _, url = entry.partition(",")
+            if label.strip().lower() in ("issues", "bug tracker", "tracker", "bugs"):
+                return f"at {url.strip()}"
+    return "to gpc's maintainers (the issue tracker of the repository it came from)"
+
+
+def _where(exc: BaseException) -> str:
+    """The innermost frame of gpc's own code the exception passed through (``gpc/app/tune/command.py:123``)."""
+    import traceback
+
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    found = ""
+    for frame in traceback.extract_tb(exc.__traceback__):
+        if frame.filename.startswith(root) and "site-packages" not in frame.filename:
+            found = f"{os.path.relpath(frame.filename, root)}:{frame.lineno}"
+    return found
+
+
+def _file_error(exc: OSError | UnicodeError) -> str:
+    """An ``OSError`` or a decoding error in one line that names the file (and what to do)."""
+    from gpc.app.outputs import reason
+
+    if isinstance(exc, OSError):
+        names = [n for n in (exc.filename, exc.filename2) if n]
+        where = " → ".join(str(n) for n in names) or _file_in(exc) or "a file"
+        return f"{where}: {reason(exc)}"
+    where = _file_in(exc) or "a file"
+    return (f"{where} is not UTF-8 text ({type(exc).__name__} at byte {getattr(exc, 'start', '?')}): save it as "
+            "UTF-8, or give another file")
+
+
+def _file_in(exc: BaseException) -> str:
+    """The file an exception was reading or writing, found among the locals of the frames it passed through."""
+    tb, found = exc.__traceback__, ""
+    while tb is not None:
+        for name, value in tb.tb_frame.f_locals.items():
+            if name in ("path", "file", "filename", "fh", "f", "stored", "source") or isinstance(value, os.PathLike):
+                text = getattr(value, "name", value) if not isinstance(value, os.PathLike | str) else value
+                if isinstance(text, os.PathLike | str) and str(text) and not str(text).startswith("<"):
+                    found = str(text)
+        tb = tb.tb_next
+    return found
 
 
 if __name__ == "__main__":

@@ -48,8 +48,8 @@ __all__ = [
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
-EXIT_WRITE_FAILED = 74
-"""The exit code when an output could not be written during or after a session (sysexits' EX_IOERR)."""
+EXIT_WRITE_FAILED = 2
+"""The exit code when an output could not be written part-way (a full disk): 2, as for every other fault."""
 
 
 class CLIError(Exception):
@@ -59,7 +59,7 @@ class CLIError(Exception):
 
 
 class WriteFailed(CLIError):
-    """An output that could not be written after the session ran (a full disk): one line, exit code 74."""
+    """An output that could not be written part-way (a full disk, the file-size limit): one line naming the file."""
 
     exit_code = EXIT_WRITE_FAILED
 
