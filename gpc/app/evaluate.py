@@ -12,10 +12,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from gpc.app.common import CLIError, StopFlag, count, plural, resolve_env
+from gpc.app.common import CLIError, StopFlag, WriteFailed, count, plural, resolve_env
 from gpc.app.options import OptionGroup, OrNone, OutputOptions, ViewOptions, option
-from gpc.app.outputs import OutputLock, check_output, ignore_file_size_signal
-from gpc.app.teach import RECORDING_ROOM
+from gpc.app.outputs import Outputs, ignore_file_size_signal
+from gpc.app.teach import RECORDING_ROOM, recording_problem
 from gpc.app.watch import dashboard_for, open_viewer, viewer_hint
 from gpc.learner import PolicyFileError
 from gpc.loop import evaluate, teach
@@ -121,10 +121,10 @@ def _evaluate_watched(options: EvaluateOptions, view: ViewOptions, output: Outpu
     ignore_file_size_signal()
     if output.save is not None and output.save.suffix != ".rrd":
         raise CLIError(f"--save expects a path ending in .rrd, got {output.save}")
-    stack.enter_context(OutputLock([output.save]))
-    if output.save is not None:
-        check_output(output.save, "the recording", overwrite=output.overwrite, flag="--save",
-                     need_bytes=RECORDING_ROOM)
+    outputs = stack.enter_context(Outputs())
+    if output.save is not None:  # written in place by the dashboard worker: the file itself is locked too
+        outputs.file(output.save, "the recording", overwrite=output.overwrite, flag="--save",
+                     need_bytes=RECORDING_ROOM, in_place=True)
     mode, process = open_viewer(view, "none", stack)
     if process is not None and process.url:
         print(f"the web viewer is at {process.url}", file=sys.stderr)
@@ -135,4 +135,9 @@ def _evaluate_watched(options: EvaluateOptions, view: ViewOptions, output: Outpu
     with StopFlag() as stop:
         history = teach(env, learner, _SilentTeacher(), options.episodes, seed=options.seed, observers=[dashboard],
                         stop=stop, fps=options.fps, evaluation=True)
+    problem = recording_problem(output.save, history)
+    if problem:
+        raise WriteFailed(f"the recording is not whole: {problem}")
+    if stop.signal is not None:
+        raise KeyboardInterrupt
     return history.returns

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from gpc.app.common import EXIT_USAGE, CLIError, ranged
+from gpc.app.outputs import Outputs, writing
 from gpc.app.registry import describe_teacher
 from viz.inspect import RecordingError, summarize
 from viz.screenshots import ScreenshotError, capture
@@ -151,8 +152,22 @@ def cmd_screenshot(args: argparse.Namespace) -> int:
     """``gpc screenshot``."""
     try:
         summarize(args.recording)  # a clear error for a missing or damaged file before starting a viewer
-        saved = capture(args.recording, args.out, SCREENSHOT_VIEWS, window_size=args.size, optional=True,
-                        at=args.at, progress=lambda text: print(f"gpc screenshot: {text}…", file=sys.stderr))
+    except RecordingError as exc:
+        raise CLIError(str(exc)) from exc
+    with Outputs() as outputs:  # the folder checked and locked before a viewer starts
+        outputs.folder(args.out, "the screenshots' folder", need_bytes=SCREENSHOT_BYTES)
+        return _capture(args)
+
+
+SCREENSHOT_BYTES = 50_000_000
+"""Room the PNGs may need (a few MB each at 1600×1000, a dozen views)."""
+
+
+def _capture(args: argparse.Namespace) -> int:
+    try:
+        with writing(args.out, "the screenshots in"):  # a disk that fills part-way: one line, the PNGs before stay
+            saved = capture(args.recording, args.out, SCREENSHOT_VIEWS, window_size=args.size, optional=True,
+                            at=args.at, progress=lambda text: print(f"gpc screenshot: {text}…", file=sys.stderr))
     except (RecordingError, ScreenshotError) as exc:
         raise CLIError(str(exc)) from exc
     for name, path in saved.items():

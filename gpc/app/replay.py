@@ -25,7 +25,7 @@ import numpy as np
 
 from gpc.app.common import CLIError, plural, preset_learner, resolve_env, setting_pair
 from gpc.app.options import OptionGroup, option
-from gpc.app.outputs import OutputLock, check_output, ignore_file_size_signal, policy_bytes_bound
+from gpc.app.outputs import Outputs, ignore_file_size_signal, policy_bytes_bound, writing
 from gpc.learner import PolicyFileError
 from gpc.registry import LEARNERS, learner_names, load_learner
 from gpc.settings import SettingError, parse_setting
@@ -162,14 +162,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
         session_kind = header["learner"]
         same = options.learner is None or options.learner == session_kind and not options.settings
         learner = _session_learner(log, env) if same else _other_learner(options, env, spec)
-        stack.enter_context(OutputLock([options.policy_out]))
-        check_output(options.policy_out, "the policy", overwrite=options.overwrite, flag="--policy-out",
-                     need_bytes=policy_bytes_bound(learner, log.corrections))
+        need = policy_bytes_bound(learner, log.corrections)
+        stack.enter_context(Outputs()).file(options.policy_out, "the policy", overwrite=options.overwrite,
+                                            flag="--policy-out", need_bytes=need)
         result = replay_log(log, learner, check_actions=same)
-        try:
+        with writing(options.policy_out, "the policy"):
             path = learner.save(options.policy_out)
-        except OSError as exc:
-            raise CLIError(f"could not save the policy to {options.policy_out}: {exc.strerror or exc}") from exc
     planned = int(header.get("episodes") or 0)
     cut = result["episodes"] < planned
     result.update({"recording": str(options.recording), "repaired": repaired, "policy": str(path),

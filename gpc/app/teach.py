@@ -35,7 +35,7 @@ from gpc.app.options import LearnerOptions, OutputOptions, SessionOptions, Teach
 from gpc.app.outputs import (
     Checkpoints,
     OutputLock,
-    check_output,
+    Outputs,
     ignore_file_size_signal,
     policy_bytes_bound,
     same_file,
@@ -170,24 +170,27 @@ def _unclaim(recording: Path) -> None:
 
 def _lock_outputs(files: contextlib.ExitStack, output: OutputOptions, session: SessionOptions, policy_in: Path | None,
                   learner: Any, recording: Path | None, env: Any, claimed: bool = False) -> None:
-    """Every output checked before the first step, and locked until ``files`` closes.
+    """Every output checked before the first step, and locked until ``files`` closes (``gpc.app.outputs``).
 
-    One that cannot be written is one line and exit code 2, before anyone has taught anything.
+    One that cannot be written is one line and exit code 2, before anyone has taught anything. The recording is
+    written in place by the dashboard worker, so the file itself is locked too (a hard link to it is found).
     """
     policy_out = output.policy_out
     if policy_out is not None and policy_out.suffix != ".npz":
         raise CLIError(f"--policy-out expects a path ending in .npz, got {policy_out}")
-    if policy_out is not None and recording is not None and policy_out.resolve() == recording.resolve():
+    if policy_out is not None and recording is not None and (
+            policy_out.resolve() == recording.resolve() or same_file(policy_out, recording)):
         raise CLIError("--policy-out and --save name the same file")
-    files.enter_context(OutputLock([policy_out, recording]))
+    outputs = files.enter_context(Outputs())
     if policy_out is not None:
         limit = getattr(getattr(env, "spec", None), "max_episode_steps", None) or 1000
         steps = session.episodes * (session.max_steps or limit)
-        check_output(policy_out, "the policy", overwrite=output.overwrite, flag="--policy-out",
+        outputs.file(policy_out, "the policy", overwrite=output.overwrite, flag="--policy-out",
                      need_bytes=policy_bytes_bound(learner, steps), replaces_own=same_file(policy_out, policy_in))
     if recording is not None:
-        check_output(recording, "the recording", overwrite=output.overwrite, flag="--save", need_bytes=RECORDING_ROOM,
-                     replaces_own=claimed)  # the empty file that claimed a default name is the session's
+        # The empty file that claimed a default name is the session's own.
+        outputs.file(recording, "the recording", overwrite=output.overwrite, flag="--save", need_bytes=RECORDING_ROOM,
+                     replaces_own=claimed, in_place=True)
 
 
 RECORDING_ROOM = 50_000_000
@@ -242,6 +245,7 @@ class _Outcome:
     policy: Path | None
     save_failure: str
     stop: StopFlag
+    recording_problem: str = ""
 
 
 def cmd_teach(args: argparse.Namespace) -> int:
@@ -255,6 +259,8 @@ def cmd_teach(args: argparse.Namespace) -> int:
         if outcome.save_failure:
             raise WriteFailed(outcome.save_failure)
         stop = outcome.stop
+        if outcome.recording_problem and stop.signal is None:  # the worker could not write it (a full disk)
+            raise WriteFailed(f"the recording is not whole: {outcome.recording_problem}")
         if session.process is not None and session.viewer == "serve" and stop.signal is None \
                 and session.process.alive():
             _serve_until_interrupted(session.process)
@@ -348,19 +354,22 @@ def _teach(session: _Session, options: TeachOptions, stop: StopFlag) -> _Outcome
     Signals are held, the teacher closed, the policy saved, the dashboard closed and the outputs released.
     """
     s = session
+    counted = True
     try:
         history = teach(s.env, s.learner, s.teacher, options.session.episodes, seed=options.session.seed,
                         observers=s.observers, stop=stop, max_steps=options.session.max_steps, fps=s.fps)
     except KeyboardInterrupt:  # a second Ctrl-C: the loop stopped at once; save what there is
         history = s.checkpoints.history or History()
         history.interrupted = True
+        counted = False
     finally:
         stop.hold()  # from here on a signal never cuts the save or the summary short
         s.teacher.close()
         path, failure = _final_save(s, options.output.policy_out)
         _close_dashboard(s.dashboard, stop)
         s.files.close()  # the outputs are complete: another session may write them now
-    return _Outcome(history, path, failure, stop)
+    problem = recording_problem(s.recording, history, counted) if s.dashboard is not None else ""
+    return _Outcome(history, path, failure, stop, problem)
 
 
 def _final_save(session: _Session, policy_out: Path | None) -> tuple[Path | None, str]:
@@ -377,30 +386,57 @@ def _final_save(session: _Session, policy_out: Path | None) -> tuple[Path | None
 
 
 def _close_dashboard(dashboard: Any, stop: StopFlag) -> None:
-    """Wait for the dashboard to write the rest.
+    """Wait for the dashboard worker to write the rest and close the recording.
 
-    A signal while waiting abandons it: the recording keeps what it has written.
+    The first signal while waiting is a note (the recording is the session's log: cutting it loses steps); a
+    second abandons the wait, and the recording keeps what it had written.
     """
     if dashboard is None:
         return
-    try:
-        with stop.interruptible():
-            dashboard.close()
-    except KeyboardInterrupt:
-        abandon(dashboard)
-        print("gpc: not waiting for the dashboard: the recording keeps what it has written (repair it with "
-              "`rerun rrd optimize` if `gpc inspect` says so)", file=sys.stderr)
+    signals = 0
+    while True:
+        try:
+            with stop.interruptible():
+                dashboard.close()
+            break
+        except KeyboardInterrupt:
+            signals += 1
+            if signals == 1:
+                print("gpc: finishing the recording (it is the session's log); a second Ctrl-C stops waiting and "
+                      "keeps what it has written", file=sys.stderr)
+                continue
+            abandon(dashboard)
+            print("gpc: not waiting for the dashboard: the recording keeps what it has written (`gpc replay` reads "
+                  "it; repair it with `rerun rrd optimize` if `gpc inspect` says so)", file=sys.stderr)
+            break
     if dashboard.worker_exitcode:
         print(f"gpc: warning: the dashboard worker failed (exit code {dashboard.worker_exitcode}); the session and "
               "its policy are not affected", file=sys.stderr)
+
+
+def recording_problem(recording: Path | None, history: History, counted: bool = True) -> str:
+    """"" when the session's recording is whole (``viz.inspect.verify_recording``), else what is wrong with it.
+
+    ``counted``: the history counts exactly the steps the dashboard was sent (not so when a second Ctrl-C cut
+    the loop inside a step); the recording must then hold every one.
+    """
+    if recording is None:
+        return ""
+    from viz.inspect import verify_recording
+
+    return verify_recording(recording, sum(e.steps for e in history.episodes) if counted else None)
 
 
 def _report(session: _Session, outcome: _Outcome, options: TeachOptions) -> None:
     """Where the recording is, the evaluation, the summary (or ``--json``) and the notes on how it went."""
     s, history = session, outcome.history
     if s.dashboard is not None and s.recording is not None:
-        print(f"recording saved to {s.recording}: open it with `{viewer_hint(s.recording)}`, summarise it with "
-              f"`gpc inspect {s.recording}`", file=sys.stderr)
+        if not outcome.recording_problem:
+            print(f"recording saved to {s.recording}: open it with `{viewer_hint(s.recording)}`, summarise it with "
+                  f"`gpc inspect {s.recording}`", file=sys.stderr)
+        else:
+            print(f"gpc: warning: the recording is not whole: {outcome.recording_problem}; `gpc replay` reads "
+                  "what reached it", file=sys.stderr)
     eval_returns = None
     if options.session.eval_episodes and not history.interrupted:
         eval_returns = evaluate(s.env, s.learner, options.session.eval_episodes)
