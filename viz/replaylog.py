@@ -65,7 +65,9 @@ class ReplayLog(Observer):
 
         learner = info.learner
         header = {
-            "format": "gpc-session-log", "format_version": LOG_FORMAT, "learner": learner.name,
+            # A study's learner is shown under a neutral name; the log keeps the one `gpc replay` builds.
+            "format": "gpc-session-log", "format_version": LOG_FORMAT,
+            "learner": getattr(learner, "registry_name", None) or learner.name,
             "config": dataclasses.asdict(learner.config), "env": self.spec.name, "gym_id": self.spec.gym_id,
             "env_id": getattr(learner, "env_id", ""), "observation_dim": int(learner.observation_dim),
             "action_low": learner.action_low.tolist(), "action_high": learner.action_high.tolist(),

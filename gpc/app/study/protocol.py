@@ -41,7 +41,7 @@ with different methods, shown only as "method A", "method B", ...: we do not tel
 Each method starts with practice runs to get acquainted; the runs after them are recorded.
 Space pauses and resumes, Backspace ends the episode, Escape ends the session (you can continue later)."""
 
-PARTICIPANT_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+PARTICIPANT_ID = re.compile(r"\A[A-Za-z0-9][A-Za-z0-9_.-]{0,63}\Z")  # \Z: "$" would let a final newline through
 """What a participant ID may be: letters, digits, '_', '-' or '.', starting with a letter or digit."""
 
 
@@ -168,11 +168,29 @@ def parse_protocol(data: Mapping[str, Any]) -> Protocol:
             raise ValueError(f"[pacing] {env} must be a number of steps per second in (0, 200], got {fps!r}") \
                 from None
     conditions = _conditions(data.get("condition", []))
-    protocol = Protocol(conditions=conditions, pacing={str(k): float(v) for k, v in pacing.items()}, **values)
+    protocol = Protocol(conditions=conditions, pacing=_pacing(pacing, conditions), **values)
     if protocol.active_learning and any(c.learner == "coach" for c in conditions):
         raise ValueError("[study] active_learning asks with the human model's uncertainty, which COACH does not "
                          "have: drop the coach conditions or active learning")
     return protocol
+
+
+def _pacing(pacing: Mapping[str, Any], conditions: tuple[Condition, ...]) -> dict[str, float]:
+    """``[pacing]`` by the conditions' env names; a key that is not one of their envs is refused (a typo)."""
+    from gpc.envs import UnknownEnvironment, UnsupportedEnvironment, resolve
+
+    envs = list(dict.fromkeys(c.env for c in conditions))
+    out = {}
+    for key, fps in pacing.items():
+        try:
+            env = resolve(str(key)).name
+        except (UnknownEnvironment, UnsupportedEnvironment):
+            env = None
+        if env not in envs:
+            raise ValueError(f"[pacing] {key} is not an environment of the protocol's conditions (they have "
+                             f"{', '.join(envs)})")
+        out[env] = float(fps)
+    return out
 
 
 def _conditions(raw_conditions: Any) -> tuple[Condition, ...]:
@@ -228,6 +246,8 @@ def load_protocol(path: str | Path) -> Protocol:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{path}: not valid TOML ({exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not UTF-8 text (byte {exc.start}); save the protocol as UTF-8") from None
     try:
         return parse_protocol(data)
     except ValueError as exc:

@@ -7,6 +7,7 @@ compared over the participants who taught both with an exact paired sign-flip pe
 from __future__ import annotations
 
 import csv
+import io
 import itertools
 import json
 import math
@@ -18,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from gpc.app.common import plural
+from gpc.app.outputs import Outputs, write_file, writing
 from gpc.app.study.protocol import TLX_SCALES
 from gpc.stats import walking_mean
 
@@ -30,8 +32,12 @@ def load_rows(out: Path) -> list[dict[str, Any]]:
     for path in sorted(out.glob("*/*/run.json")):
         try:
             row = json.loads(path.read_text(encoding="utf-8"))
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"{path}: not UTF-8 text (byte {exc.start}); restore it, or move its run away") from None
         except (json.JSONDecodeError, OSError) as exc:
             raise ValueError(f"{path}: unreadable ({exc})") from None
+        if not isinstance(row, dict):
+            raise ValueError(f"{path}: not a run this command wrote (a JSON object); restore it, or move it away")
         if row.get("complete"):
             rows.append(row)
     return sorted(rows, key=lambda r: (r["participant"], r["run"]))
@@ -134,22 +140,32 @@ def report(out: Path, dest: Path | None = None) -> dict[str, Path]:
     if not rows:
         raise ValueError(f"{out}: no finished run (expected {out}/<participant>/<run>/run.json)")
     dest = dest or out
-    dest.mkdir(parents=True, exist_ok=True)
+    with Outputs() as outputs:  # checked and locked; every file written whole (a full disk: one line, exit 2)
+        outputs.folder(dest, "the report's folder", need_bytes=REPORT_BYTES, flag="--out" if dest != out else "")
+        return _write_report(out, dest, rows)
+
+
+REPORT_BYTES = 20_000_000
+"""Room a study's report may need: its tables and curves.rrd (a few hundred kB for a study of 20 people)."""
+
+
+def _write_report(out: Path, dest: Path, rows: list[dict[str, Any]]) -> dict[str, Path]:
     tlx = [k for k, *_ in TLX_SCALES]
     fields = ["study", "participant", "run", "run_id", "env", "learner", "label", "kind", "repeat", "seed",
               "teacher", "episodes", "mean_return", "final_return", "returns", "corrections", "person_corrections",
               "time_taught", *tlx, "tlx_raw", "preference"]
-    with (dest / "runs.csv").open("w", newline="", encoding="utf-8") as f:
-        writer = csv.DictWriter(f, fields, extrasaction="ignore")
-        writer.writeheader()
-        for r in rows:
-            q = r.get("questionnaire") or {}
-            writer.writerow({
-                **r, "episodes": len(r["episodes"]), "mean_return": f"{np.mean(r['returns']):.4f}",
-                "final_return": f"{_final(r):.4f}", "returns": " ".join(f"{x:.4f}" for x in r["returns"]),
-                "person_corrections": sum(e["person_corrections"] for e in r["episodes"]),
-                "time_taught": f"{r['time_taught']:.2f}", **{k: q.get(k) for k in (*tlx, "tlx_raw", "preference")},
-            })
+    table = io.StringIO(newline="")
+    writer = csv.DictWriter(table, fields, extrasaction="ignore")
+    writer.writeheader()
+    for r in rows:
+        q = r.get("questionnaire") or {}
+        writer.writerow({
+            **r, "episodes": len(r["episodes"]), "mean_return": f"{np.mean(r['returns']):.4f}",
+            "final_return": f"{_final(r):.4f}", "returns": " ".join(f"{x:.4f}" for x in r["returns"]),
+            "person_corrections": sum(e["person_corrections"] for e in r["episodes"]),
+            "time_taught": f"{r['time_taught']:.2f}", **{k: q.get(k) for k in (*tlx, "tlx_raw", "preference")},
+        })
+    write_file(dest / "runs.csv", table.getvalue(), "the table")
     cells: dict[tuple[str, str], _Cell] = {}
     for r in rows:
         if r["kind"] != "recorded":
@@ -204,11 +220,12 @@ def report(out: Path, dest: Path | None = None) -> dict[str, Path]:
                     lines.append(f"| {a.learner} − {b.learner} | {name} | {t['n']} | {t['mean_difference']:.1f} | "
                                  f"{t['sd_difference']:.1f} | {t['p']:.3f} | {t['p_min']:.3f} |")
         lines.append("")
-    (dest / "summary.md").write_text("\n".join(lines), encoding="utf-8")
+    write_file(dest / "summary.md", "\n".join(lines), "the summary")
     outputs = {"summary": dest / "summary.md", "runs": dest / "runs.csv"}
     if cells:
         from viz.curves import write_curves
 
-        outputs["curves"] = write_curves(dest / "curves.rrd", list(cells.values()),
-                                         quantities=("return", "corrections"), smooth=3)
+        with writing(dest / "curves.rrd", "the curves"):
+            outputs["curves"] = write_curves(dest / "curves.rrd", list(cells.values()),
+                                             quantities=("return", "corrections"), smooth=3)
     return outputs

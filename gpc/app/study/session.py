@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import io
 import json
 import sys
 import time
@@ -21,8 +22,9 @@ from typing import Any, ClassVar, TextIO
 
 import numpy as np
 
-from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, count, has_display, plural
+from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, WriteFailed, count, has_display, plural
 from gpc.app.options import OptionGroup, TeacherOptions, ViewOptions, option
+from gpc.app.outputs import Outputs, make_folder, write_file, writing
 from gpc.app.registry import Teaching, credit_overrides, session_clock
 from gpc.app.study.design import StudyRun, participant_index, plan
 from gpc.app.study.protocol import PREFERENCE, TLX_SCALES, Protocol
@@ -74,6 +76,7 @@ class _Blinded:
     def __init__(self, learner: Any, label: str) -> None:
         self.__dict__["_learner"] = learner
         self.__dict__["name"] = label
+        self.__dict__["registry_name"] = learner.name  # the recording's session log: what `gpc replay` rebuilds
 
     def __getattr__(self, attr: str) -> Any:
         return getattr(self.__dict__["_learner"], attr)
@@ -161,7 +164,10 @@ def _run_one(study: _Study, run: StudyRun, stop: StopFlag) -> dict[str, Any]:
         clock = session_clock(teacher_options.teacher, fps, run.env, env)
         learner = _learner(study, run, env, teacher_options, clock)
         teacher = person if person is not None else Teaching.choose(teacher_options).build(env, spec, run.seed, clock)
-        folder.mkdir(parents=True, exist_ok=True)
+        make_folder(folder, "the run's folder")
+        recording = None if study.options.no_record else folder / "recording.rrd"
+        if recording is not None:  # written in place by the dashboard worker: the file itself is locked too
+            stack.enter_context(Outputs()).file(recording, "the run's recording", overwrite=True, in_place=True)
         observers, dashboard = _observers(study, run, spec, env, fps, folder)
         if person is not None:
             person.start.new_run(f"run {run.index + 1} of {len(study.runs)} · ", protocol.episodes)
@@ -172,10 +178,18 @@ def _run_one(study: _Study, run: StudyRun, stop: StopFlag) -> dict[str, Any]:
         finally:
             if dashboard is not None:
                 dashboard.close()
-            learner.save(folder / "policy.npz")
-    row = _row(study, run, history, fps, protocol.pace(run.env, frame_rate), started)
+            with writing(folder / "policy.npz", "the run's policy"):
+                learner.save(folder / "policy.npz")
+    # A run is complete only with a whole recording: one cut short (the worker killed, a full disk) is run again.
+    from gpc.app.teach import recording_problem
+
+    problem = recording_problem(recording, history) if dashboard is not None else ""
+    row = _row(study, run, history, fps, protocol.pace(run.env, frame_rate), started, problem)
     _write_json(folder / "run.json", row)
     _write_episodes_csv(folder / "episodes.csv", row)
+    if problem and stop.signal is None:
+        raise WriteFailed(f"run {run.index + 1} is not complete, its recording is not whole: {problem}; it runs "
+                          "again next time")
     return row
 
 
@@ -214,7 +228,8 @@ def _observers(study: _Study, run: StudyRun, spec: Any, env: Any, fps: float | N
     return observers, dashboard
 
 
-def _row(study: _Study, run: StudyRun, history: Any, fps: float | None, pace: float, started: float) -> dict:
+def _row(study: _Study, run: StudyRun, history: Any, fps: float | None, pace: float, started: float,
+         recording_problem: str = "") -> dict:
     """The run as ``run.json`` stores it.
 
     Time taught is what the run takes a person: steps at the protocol's pace, also for an unpaced pilot.
@@ -226,7 +241,7 @@ def _row(study: _Study, run: StudyRun, history: Any, fps: float | None, pace: fl
                                   for src in c.sources),
         "seconds": e.steps / pace, "wall_seconds": e.wall_time, "interrupted": e.interrupted,
     } for e in history.episodes]
-    complete = not history.interrupted and len(history.episodes) == protocol.episodes
+    complete = not history.interrupted and len(history.episodes) == protocol.episodes and not recording_problem
     return {
         "study": protocol.name, "participant": study.options.participant, "run": run.index + 1,
         "run_id": run.run_id, "env": run.env, "learner": run.learner, "label": run.label, "kind": run.kind,
@@ -235,24 +250,24 @@ def _row(study: _Study, run: StudyRun, history: Any, fps: float | None, pace: fl
         "returns": [e["return"] for e in episodes], "corrections": sum(e["corrections"] for e in episodes),
         "time_taught": sum(e["seconds"] for e in episodes), "started": started, "complete": complete,
         "recording": None if study.options.no_record else "recording.rrd", "policy": "policy.npz",
-        "questionnaire": None,
+        "recording_problem": recording_problem or None, "questionnaire": None,
     }
 
 
 def _write_json(path: Path, data: Any) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=float) + "\n", encoding="utf-8")
-    tmp.replace(path)  # a run is finished only when its whole file is there
+    # Whole or not at all: a run is finished only when its whole file is there.
+    write_file(path, json.dumps(data, indent=2, default=float) + "\n", path.name)
 
 
 def _write_episodes_csv(path: Path, row: Mapping[str, Any]) -> None:
     fields = ["participant", "run", "env", "learner", "label", "kind", "repeat", "episode", "return", "steps",
               "corrections", "person_corrections", "seconds"]
-    with path.open("w", newline="", encoding="utf-8") as f:
-        writer = csv.DictWriter(f, fields, extrasaction="ignore")
-        writer.writeheader()
-        for e in row["episodes"]:
-            writer.writerow({**row, **e})
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fields, extrasaction="ignore")
+    writer.writeheader()
+    for e in row["episodes"]:
+        writer.writerow({**row, **e})
+    write_file(path, text.getvalue(), path.name)
 
 
 def finished(folder: Path) -> bool:
@@ -262,7 +277,7 @@ def finished(folder: Path) -> bool:
         return False
     try:
         return bool(json.loads(path.read_text(encoding="utf-8")).get("complete"))
-    except (json.JSONDecodeError, OSError):
+    except (ValueError, OSError, AttributeError):  # unreadable, not UTF-8, not JSON, not an object: run again
         return False
 
 
@@ -278,11 +293,25 @@ def run_study(protocol: Protocol, options: StudyRunOptions, teacher: TeacherOpti
         stream: where the participant reads (stderr by default).
         read: how answers to the questionnaire are read (a line from stdin by default).
     """
-    stream = stream or sys.stderr
+    with Outputs() as outputs:  # the participant's folder, locked: two sessions of one participant never run
+        participant = options.participant
+        runs = plan(protocol, participant)
+        study = _Study(protocol, options, teacher, view, runs, stream or sys.stderr)
+        outputs.folder(study.base, f"{participant}'s folder", need_bytes=_run_bytes(options))
+        return _run_plan(study, teacher, view, read)
+
+
+def _run_bytes(options: StudyRunOptions) -> int:
+    """Room one run may need: its recording (unless --no-record), its policy and its rows."""
+    from gpc.app.teach import RECORDING_ROOM
+
+    return (0 if options.no_record else RECORDING_ROOM) + 10_000_000
+
+
+def _run_plan(study: _Study, teacher: TeacherOptions, view: ViewOptions, read: Callable[[str], str] | None) -> int:
+    """The participant's plan, from the first unfinished run (their folder checked and locked)."""
+    protocol, options, runs, stream = study.protocol, study.options, study.runs, study.stream
     participant = options.participant
-    runs = plan(protocol, participant)
-    study = _Study(protocol, options, teacher, view, runs, stream)
-    study.base.mkdir(parents=True, exist_ok=True)
     stored = {"study": protocol.name, "participant": participant, "row": participant_index(protocol, participant),
               "runs": [{**asdict(r), "run_id": r.run_id} for r in runs], "protocol": _protocol_record(protocol)}
     _check_same_plan(study.base / "plan.json", stored)
@@ -319,6 +348,10 @@ def _run_todo(study: _Study, todo: list[StudyRun], stop: StopFlag, read: Callabl
     """The runs not finished yet, one after another; an exit code where the session ends early, else None."""
     protocol, person, stream = study.protocol, study.person, study.stream
     for done_now, run in enumerate(todo):
+        if stop.signal is not None:  # an interrupt stops the study: the next run starts next time
+            _say(f"\ninterrupted: the study stops before run {run.index + 1}; run the same command to go on.",
+                 stream)
+            return EXIT_INTERRUPTED
         if study.options.max_runs is not None and done_now >= study.options.max_runs:
             _say(f"stopping after {plural(done_now, 'run')} as asked; run the same command to go on.", stream)
             return 0
@@ -334,6 +367,9 @@ def _run_todo(study: _Study, todo: list[StudyRun], stop: StopFlag, read: Callabl
         returns = row["returns"]
         _say(f"run {run.index + 1} done: {plural(row['corrections'], 'correction')}, last return "
              f"{returns[-1]:.1f}" if returns else f"run {run.index + 1} done", stream)
+        if stop.signal is not None:  # it ended as the signal came: kept, and the study stops here
+            _say(f"\ninterrupted: run {run.index + 1} is kept; run the same command to go on.", stream)
+            return EXIT_INTERRUPTED
         if run.kind == "recorded" and protocol.questionnaire and not study.options.no_questionnaire \
                 and person is not None:
             answers = _questionnaire(person, run.label, read, stream)
@@ -379,9 +415,15 @@ def _check_same_plan(path: Path, now: Mapping[str, Any]) -> None:
         before = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         return
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return  # a plan cut short before any run started: written anew
+    except (OSError, ValueError):  # not UTF-8, not JSON
+        before = None
     if not isinstance(before, dict):
+        # The plan is written whole or not at all, so a damaged one was damaged since: with runs stored beside
+        # it, which protocol they were made under cannot be told, and a new plan would hide the difference.
+        if any(p.is_dir() and (p / "run.json").exists() for p in path.parent.iterdir()):
+            raise CLIError(f"{path} is damaged, and {now['participant']} has runs stored beside it: which protocol "
+                           "they were made under cannot be told. Restore the file from a backup, or move the "
+                           "participant's folder away and start them again")
         return
     changed = []
     old_protocol = before.get("protocol")
