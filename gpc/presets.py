@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from gpc._files import atomic_write
 from gpc.agent import GPCConfig
 from gpc.coach import CoachConfig
 
@@ -235,10 +235,12 @@ def load_preset_file(path: str | Path) -> PresetFile:
     """
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
-    except (OSError, UnicodeDecodeError) as exc:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
         hint = f" (the built-in presets are {' and '.join(VARIANTS)})" if not path.exists() else ""
         raise PresetFileError(f"cannot read preset file {path}: {exc.strerror or exc}{hint}") from None
+    except UnicodeDecodeError as exc:  # no strerror: it is a ValueError
+        raise PresetFileError(f"preset file {path} is not UTF-8 text (byte {exc.start}): save it as UTF-8") from None
     except tomllib.TOMLDecodeError as exc:
         raise PresetFileError(f"preset file {path} is not valid TOML: {exc}") from None
     base = data.pop("base", "tuned")
@@ -286,7 +288,4 @@ def write_preset_file(path: str | Path, presets: PresetFile, comments: list[str]
         lines.append(f"[{_toml_key(env)}.{_toml_key(learner)}]")
         lines += [f"{name} = {_toml_value(value)}" for name, value in sorted(table.items())]
         lines.append("")
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text("\n".join(lines))
-    tmp.replace(path)
-    return path
+    return atomic_write(path, "\n".join(lines))  # whole or not at all, with the umask's permissions

@@ -52,7 +52,8 @@ def write_curves(path: Path, cells: list, quantities: tuple[str, ...] | None = N
     import rerun as rr  # here: importing this module must not load Rerun
     import rerun.blueprint as rrb
 
-    rec = rr.RecordingStream("gpc-reproduce")
+    from viz.stream import memory_stream, write_whole
+
     keys = [k for k, _, _ in _QUANTITIES if quantities is None or k in quantities]
     groups: dict[tuple[str, str, str], list] = {}
     for cell in cells:
@@ -74,7 +75,7 @@ def write_curves(path: Path, cells: list, quantities: tuple[str, ...] | None = N
             for study, study_views in views.items()]
     blueprint = rrb.Blueprint(rrb.Tabs(*tabs), rrb.TimePanel(state="collapsed"),
                               rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"))
-    rec.save(str(path), default_blueprint=blueprint)
+    rec, memory = memory_stream("gpc-reproduce", blueprint)  # written whole at the end (a full disk: OSError)
     for (study, where, key), members in groups.items():
         timeline = titles[key][1]
         for i, cell in enumerate(members):
@@ -106,6 +107,4 @@ def write_curves(path: Path, cells: list, quantities: tuple[str, ...] | None = N
                 if ok.any():
                     rec.send_columns(entity, indexes=[rr.TimeColumn(timeline, sequence=index[ok])],
                                      columns=rr.Scalars.columns(scalars=np.round(series[ok], 4)))
-    rec.flush()
-    rec.disconnect()
-    return path
+    return write_whole(rec, memory, path)

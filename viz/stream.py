@@ -8,7 +8,7 @@ from typing import Any
 
 import rerun as rr
 
-__all__ = ["Sinks", "open_stream"]
+__all__ = ["Sinks", "memory_stream", "open_stream", "write_whole"]
 
 
 @dataclass(frozen=True)
@@ -46,3 +46,27 @@ def open_stream(sinks: Sinks, blueprint: Any, application_id: str = "gpc") -> An
         # A native viewer restores the layout it saved last time unless told to show this one.
         rec.send_blueprint(blueprint, make_active=True)
     return rec
+
+
+def memory_stream(application_id: str, blueprint: Any = None) -> tuple[Any, Any]:
+    """A recording stream kept in memory, and its buffer: for files made at once (curves, a search's trials).
+
+    ``write_whole`` then writes the file whole or not at all. Rerun's own file sink writes on a thread of its
+    own, where a full disk or the file-size limit is an ERROR on stderr that the caller never hears of (and a
+    flush that may wait forever).
+    """
+    rec = rr.RecordingStream(application_id)
+    memory = rec.memory_recording()
+    if blueprint is not None:
+        rec.send_blueprint(blueprint, make_active=False, make_default=True)
+    return rec, memory
+
+
+def write_whole(rec: Any, memory: Any, path: Path) -> Path:
+    """Write what ``memory_stream``'s stream logged to ``path`` (atomically; an ``OSError`` if it cannot be)."""
+    from gpc._files import atomic_write
+
+    rec.flush()
+    data = memory.drain_as_bytes()
+    rec.disconnect()
+    return atomic_write(path, data)

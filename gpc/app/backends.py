@@ -15,6 +15,7 @@ depend on the backend. The runs are seeded, so a run's result is the same whiche
 from __future__ import annotations
 
 import os
+import socket
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
@@ -113,6 +114,7 @@ class RayBackend(Backend):
         self.ray = require_ray()
         self.jobs = max(1, int(jobs))
         self.address = address
+        check_address(address)
 
     def describe(self) -> str:
         """E.g. "a local Ray of 2 CPUs" or "the Ray cluster at auto"."""
@@ -161,6 +163,26 @@ class RayBackend(Backend):
         finally:
             if started:
                 ray.shutdown()
+
+
+def check_address(address: str | None, timeout: float = 5.0) -> None:
+    """A cluster address that answers, or a ``CLIError`` at once (Ray itself retries a dead address for minutes).
+
+    ``auto`` (the cluster this machine runs or names in ``RAY_ADDRESS``) is left to Ray; ``HOST:PORT`` and
+    ``ray://HOST:PORT`` must accept a connection within ``timeout`` seconds.
+    """
+    if not address or address == "auto":
+        return
+    where = address.split("://", 1)[-1].rstrip("/")
+    host, sep, port = where.rpartition(":")
+    if not sep or not port.isdigit() or not host:
+        raise CLIError(f"--address expects auto, HOST:PORT or ray://HOST:PORT, got {address!r}")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except OSError as exc:
+        raise CLIError(f"cannot reach the Ray cluster at {address}: {exc.strerror or exc}; is it running (`ray "
+                       "start --head` on its head node)?") from None
 
 
 def make_backend(name: str, jobs: int, address: str | None = None) -> Backend:

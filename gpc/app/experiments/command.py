@@ -15,8 +15,9 @@ from typing import Any
 
 from gpc.app import experiments as ex
 from gpc.app.backends import BACKENDS, make_backend
-from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, count, plural
+from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, count, plural, positive
 from gpc.app.options import OptionGroup, option
+from gpc.app.outputs import Outputs, writing
 from gpc.envs import TASKS
 from gpc.presets import PresetFileError, load_preset_file
 
@@ -39,7 +40,7 @@ class ReproduceOptions(OptionGroup):
                                           "(default: all three)")
     teacher_models: str | None = option(None, "with teachers: the teacher models to run, comma-separated, of "
                                               f"{', '.join(ex.TEACHER_CASES)} (default: all)", metavar="NAMES")
-    jobs: int | None = option(None, "parallel processes (default: the cores there are)", type=count)
+    jobs: int | None = option(None, "parallel processes, at least 1 (default: the cores there are)", type=positive)
     backend: str = option("local", "local: a process pool on this machine (the default); ray: Ray tasks, on a local "
                                    "Ray or on the cluster at --address (needs pip install 'gpc[ray]')",
                           choices=BACKENDS)
@@ -96,6 +97,13 @@ def planned_runs(options: ReproduceOptions, presets: Any = None) -> list[ex.Run]
     return ex.with_preset(runs, presets) if presets is not None else runs
 
 
+RUN_BYTES = 200_000
+"""Room one run's results may take (its JSON under runs/, its rows in episodes.csv)."""
+
+OUTPUT_BYTES = 20_000_000
+"""Room for the files written from the runs (curves.rrd, the summaries) besides the runs' own."""
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     """``gpc reproduce``: plan, run (resumable, interruptible), write the tables, the verdicts and the curves."""
     options = ReproduceOptions.from_args(args)
@@ -108,16 +116,19 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         except PresetFileError as exc:
             raise CLIError(str(exc)) from None
     out = options.out or Path("recordings") / f"reproduce-{time.strftime('%Y%m%d-%H%M%S')}"
-    out.mkdir(parents=True, exist_ok=True)
     runs = planned_runs(options, presets)
-    started = time.perf_counter()
-    interrupted, results = _sweep(options, runs, presets, out, jobs, backend, started)
-    seconds = time.perf_counter() - started
-    cells = ex.write_outputs(out, results, seconds)
-    from viz.curves import write_curves
+    with Outputs() as outputs:  # checked and locked before the first run: two sweeps in one folder would race
+        outputs.folder(out, "the reproduction's folder", need_bytes=RUN_BYTES * len(runs) + OUTPUT_BYTES,
+                       file_bytes=OUTPUT_BYTES)
+        started = time.perf_counter()
+        interrupted, results = _sweep(options, runs, presets, out, jobs, backend, started)
+        seconds = time.perf_counter() - started
+        cells = ex.write_outputs(out, results, seconds)
+        from viz.curves import write_curves
 
-    write_curves(out / "curves.rrd", cells)
-    print(_for_terminal((out / "summary.md").read_text()))
+        with writing(out / "curves.rrd", "the curves"):
+            write_curves(out / "curves.rrd", cells)
+    print(_for_terminal((out / "summary.md").read_text(encoding="utf-8")))
     print(f"wrote {out / 'episodes.csv'}, {out / 'summary.md'}, {out / 'summary.json'} and {out / 'curves.rrd'} "
           f"({seconds / 60:.1f} min)", file=sys.stderr)
     return EXIT_INTERRUPTED if interrupted else 0

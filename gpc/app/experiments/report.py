@@ -8,6 +8,7 @@ ablation's feedback and learning rates beside the paper's, and the verdict on ea
 from __future__ import annotations
 
 import csv
+import io
 import json
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -18,6 +19,7 @@ import numpy as np
 
 from gpc.app.experiments import claims as claim_table
 from gpc.app.experiments.sweep import ALL_STUDIES, ENVS, EVAL_EPISODES, LEARNERS, STUDIES
+from gpc.app.outputs import write_file
 from gpc.envs import TASKS
 from gpc.stats import sample_sd, walking_mean
 
@@ -113,23 +115,24 @@ CSV_FIELDS = ["study", "case", "env", "learner", "error_rate", "feedback_rate", 
 
 def write_csv(path: Path, results: Iterable[dict]) -> None:
     """One row per run × episode; the final policy's evaluation return on each run's last row."""
-    with path.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=CSV_FIELDS)
-        writer.writeheader()
-        for result in sorted(results, key=lambda r: r["key"]):
-            run = result["run"]
-            last = len(result["episodes"]) - 1
-            for e in result["episodes"]:
-                writer.writerow({
-                    "study": run["study"], "case": run["case"], "env": run["env"], "learner": run["learner"],
-                    "error_rate": run["error_rate"], "feedback_rate": run["feedback_rate"], "seed": run["seed"],
-                    "episode": e["episode"], "return": round(e["return"], 3), "corrections": e["corrections"],
-                    "feedback_fraction": round(e["feedback_rate"], 5),
-                    "mean_learning_rate": _num(e["mean_learning_rate"]),
-                    "normalised_learning_rate": _num(e["normalised_learning_rate"]),
-                    "dictionary_size": e["dictionary_size"],
-                    "eval_return": round(result["eval_return"], 3) if e["episode"] == last else "",
-                })
+    fh = io.StringIO(newline="")
+    writer = csv.DictWriter(fh, fieldnames=CSV_FIELDS)
+    writer.writeheader()
+    for result in sorted(results, key=lambda r: r["key"]):
+        run = result["run"]
+        last = len(result["episodes"]) - 1
+        for e in result["episodes"]:
+            writer.writerow({
+                "study": run["study"], "case": run["case"], "env": run["env"], "learner": run["learner"],
+                "error_rate": run["error_rate"], "feedback_rate": run["feedback_rate"], "seed": run["seed"],
+                "episode": e["episode"], "return": round(e["return"], 3), "corrections": e["corrections"],
+                "feedback_fraction": round(e["feedback_rate"], 5),
+                "mean_learning_rate": _num(e["mean_learning_rate"]),
+                "normalised_learning_rate": _num(e["normalised_learning_rate"]),
+                "dictionary_size": e["dictionary_size"],
+                "eval_return": round(result["eval_return"], 3) if e["episode"] == last else "",
+            })
+    write_file(path, fh.getvalue(), "the table of episodes")
 
 
 def _num(value: float) -> str | float:
@@ -242,7 +245,7 @@ def write_summary(path: Path, cells: list[Cell], seconds: float | None = None) -
         lines += claim_lines(found)
         lines.append("")
     text = "\n".join(lines)
-    path.write_text(text)
+    write_file(path, text, "the summary")
     return text
 
 
@@ -275,7 +278,7 @@ def write_json(path: Path, cells: list[Cell]) -> list[dict]:
     out: dict[str, Any] = {"alpha": claim_table.ALPHA, "min_seeds": claim_table.MIN_SEEDS, "claims": data}
     if any(c.study == "teachers" for c in cells):
         out["teacher_hypotheses"] = [v.as_json() for v in verdicts(cells, claim_table.TEACHER_CLAIMS)]
-    path.write_text(json.dumps(out, indent=1, ensure_ascii=False))
+    write_file(path, json.dumps(out, indent=1, ensure_ascii=False), "the summary")
     return data
 
 

@@ -22,7 +22,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -31,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from gpc.app.backends import Backend, LocalBackend
+from gpc.app.outputs import write_file
 from gpc.envs import TASKS
 from gpc.loop import EpisodeRecord, Observer, SessionInfo, StepEvent
 from gpc.registry import make_learner
@@ -447,9 +447,8 @@ def run_sweep(
             if error is not None:  # one broken run must not lose the others: report, go on
                 failures.append(f"{run.key}: {type(error).__name__}: {error}")
                 continue
-            tmp = store / f"{run.key}.json.{os.getpid()}.tmp"
-            tmp.write_text(json.dumps(result))
-            tmp.replace(store / f"{run.key}.json")
+            # Whole or not at all (a full disk: one line naming the file; the runs stored before it stay).
+            write_file(store / f"{run.key}.json", json.dumps(result), "a run's results")
             results[run.key] = result
             done += 1
             if progress:

@@ -14,9 +14,10 @@ from pathlib import Path
 from typing import IO, Any
 
 from gpc import presets as preset_table
-from gpc.app.backends import BACKENDS, require_ray
+from gpc.app.backends import BACKENDS, check_address, require_ray
 from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, plural, positive, probability
 from gpc.app.options import OptionGroup, OrNone, option
+from gpc.app.outputs import Outputs, write_file, writing
 from gpc.app.tune.outputs import (
     best_trial,
     clipped_start,
@@ -53,6 +54,17 @@ def condition(text: str) -> tuple[float, float, int, float]:
     return rate, error, episodes, target
 
 
+def _seed32(text: str) -> int:
+    """A seed the samplers take: a whole number from 0 to 2³²−1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number from 0 to 4294967295, got {text!r}") from None
+    if not 0 <= value < 2**32:
+        raise argparse.ArgumentTypeError(f"expected a whole number from 0 to 4294967295, got {value}")
+    return value
+
+
 @dataclass(frozen=True)
 class TuneOptions(OptionGroup):
     """What ``gpc tune`` searches, for how long, on which backend, and where it keeps the trials."""
@@ -86,7 +98,7 @@ class TuneOptions(OptionGroup):
                                    "at once", choices=BACKENDS)
     address: str | None = option(None, "with --backend ray: the cluster (auto or ray://HOST:PORT)")
     jobs: int | None = option(None, "with a local Ray: its CPUs (default: the cores)", type=positive)
-    search_seed: int = option(0, "seeds the sampler (default 0)", type=int)
+    search_seed: int = option(0, "seeds the sampler, from 0 to 2³²−1 (default 0)", type=_seed32, metavar="SEED")
     out: Path | None = option(None, "output folder (default recordings/tune-ENV-<time>/); a folder with trials "
                                     "resumes", type=Path)
 
@@ -165,12 +177,13 @@ def _resume(task: Task, out: Path, options: TuneOptions) -> Task:
     """
     stored = out / "tune.json"
     if not stored.is_file():
-        stored.write_text(json.dumps(task.as_json(), indent=1))
+        write_file(stored, json.dumps(task.as_json(), indent=1), "the search's task")
         return task
     try:
-        previous = Task.from_json(json.loads(stored.read_text()))
-    except (json.JSONDecodeError, TypeError) as exc:
-        raise CLIError(f"{stored} is not a task this command wrote ({exc}); use another --out") from None
+        previous = Task.from_json(json.loads(stored.read_text(encoding="utf-8")))
+    except (ValueError, TypeError, AttributeError, KeyError) as exc:  # not UTF-8, not JSON, not a task
+        raise CLIError(f"{stored} is not a task this command wrote ({str(exc).splitlines()[0]}); restore it, or "
+                       "use another --out") from None
     if not previous.same_search(task):
         def what(t: Task) -> str:
             return (f"{t.env} {t.learner}, {t.describe()}, {t.seeds} seeds, {t.eval_episodes} evaluation "
@@ -184,20 +197,28 @@ def _resume(task: Task, out: Path, options: TuneOptions) -> Task:
     return Task(**{**task.as_json(), "base": previous.base, "start": previous.start})
 
 
+TRIAL_BYTES = 20_000
+"""Room one trial may take: its line in trials.jsonl and trials.csv and its points in tune.rrd."""
+
+OUTPUT_BYTES = 5_000_000
+"""Room for the files written from the trials (tune.rrd, best.toml, trials.csv) besides the trials' own."""
+
+
 def cmd_tune(args: argparse.Namespace) -> int:
     """``gpc tune``: the task, its folder (resumed), the search under its stop flag, then the outputs."""
     options = TuneOptions.from_args(args)
     task = task_of(options)
     if options.backend == "ray":
         require_ray()
+        check_address(options.address)
     out = options.out or Path("recordings") / f"tune-{task.env}-{time.strftime('%Y%m%d-%H%M%S')}"
     with contextlib.ExitStack() as stack:
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-            task = _resume(task, out, options)
-            log = stack.enter_context((out / "trials.jsonl").open("a"))
-        except OSError as exc:
-            raise CLIError(f"cannot write to {out}: {exc.strerror or exc}") from None
+        # Checked and locked before anything is written: two searches in one folder would number trials twice.
+        stack.enter_context(Outputs()).folder(out, "the search's folder", need_bytes=TRIAL_BYTES * options.trials
+                                              + OUTPUT_BYTES, file_bytes=OUTPUT_BYTES)
+        task = _resume(task, out, options)
+        with writing(out / "trials.jsonl", "the trials"):
+            log = stack.enter_context((out / "trials.jsonl").open("a", encoding="utf-8"))
         dims, start = search_space(task)
         clipped = clipped_start(task)
         if clipped:
@@ -226,9 +247,10 @@ def _search(task: Task, options: TuneOptions, out: Path, log: IO[str], dims: lis
     def on_trial(record: dict) -> None:
         nonlocal best
         record["number"] = len(records)
-        log.write(json.dumps(record) + "\n")
-        log.flush()
-        os.fsync(log.fileno())
+        with writing(out / "trials.jsonl", "the trials"):  # a full disk: one line; the trials before it stay
+            log.write(json.dumps(record) + "\n")
+            log.flush()
+            os.fsync(log.fileno())
         records.append(record)
         if record["state"] == "complete" and (best is None or record["objective"] > best["objective"]):
             best = record
@@ -261,10 +283,12 @@ def _outputs(task: Task, out: Path, dims: list, start: dict, searcher: str, bega
     records = tied_noise(read_trials(out), start)
     best = best_trial(records)
     write_table(out / "trials.csv", records, dims)
-    write_recording(out / "tune.rrd", records, dims)
+    with writing(out / "tune.rrd", "the trials' recording"):
+        write_recording(out / "tune.rrd", records, dims)
     outputs = [out / "trials.csv", out / "tune.rrd"]
     if best is not None:
-        outputs.insert(0, write_best(out / "best.toml", task, best, searcher, len(records)))
+        with writing(out / "best.toml", "the best settings"):
+            outputs.insert(0, write_best(out / "best.toml", task, best, searcher, len(records)))
         print(f"best: trial {best['number']}, objective {best['objective']:.1f} "
               f"(per seed {format_seeds(best['per_seed'], ', ')})")
         for name, value in sorted(task.settings(best["params"]).items()):

@@ -7,12 +7,14 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 from pathlib import Path
 
 from gpc import presets as preset_table
-from gpc.app.common import plural
+from gpc.app.common import CLIError, plural
+from gpc.app.outputs import write_file
 from gpc.app.tune.space import NOISE_RATIO, Dimension, Task, start_space
 
 __all__ = ["best_trial", "clipped_start", "floats", "format_seeds", "origin", "read_trials", "seed_range",
@@ -25,7 +27,12 @@ def read_trials(out: Path) -> list[dict]:
     if not path.is_file():
         return []
     records = []
-    for line in path.read_text().splitlines():
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise CLIError(f"{path} is not UTF-8 text (byte {exc.start}): it is not what gpc tune wrote; restore it, "
+                       "or use another --out") from None
+    for line in text.splitlines():
         try:
             record = json.loads(line)
         except json.JSONDecodeError:
@@ -84,20 +91,23 @@ def format_seeds(per_seed: list, sep: str = " ") -> str:
 
 def write_table(path: Path, records: list[dict], dims: list[Dimension]) -> None:
     """``trials.csv``: one row per trial, its state, objective, per-seed returns and every searched value."""
-    with path.open("w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(["trial", "state", "objective", "per_seed", "seconds", *[d.name for d in dims]])
-        for r in records:
-            writer.writerow([r["number"], r["state"], f"{r['objective']:.2f}",
-                             format_seeds(r["per_seed"]), f"{r.get('seconds', 0.0):.1f}",
-                             *[f"{r['params'].get(d.name, float('nan')):.6g}" for d in dims]])
+    fh = io.StringIO(newline="")
+    writer = csv.writer(fh)
+    writer.writerow(["trial", "state", "objective", "per_seed", "seconds", *[d.name for d in dims]])
+    for r in records:
+        writer.writerow([r["number"], r["state"], f"{r['objective']:.2f}",
+                         format_seeds(r["per_seed"]), f"{r.get('seconds', 0.0):.1f}",
+                         *[f"{r['params'].get(d.name, float('nan')):.6g}" for d in dims]])
+    write_file(path, fh.getvalue(), "the table of trials")
 
 
 def write_recording(path: Path, records: list[dict], dims: list[Dimension]) -> None:
     """``tune.rrd``: the objective per trial and the best so far (timeline ``trial``), each setting vs objective."""
     import rerun as rr
 
-    rec = rr.RecordingStream("gpc-tune")
+    from viz.stream import memory_stream, write_whole
+
+    rec, memory = memory_stream("gpc-tune")  # written whole at the end: a full disk is an OSError here
     best = -math.inf
     for r in records:
         rec.set_time("trial", sequence=r["number"])
@@ -114,7 +124,7 @@ def write_recording(path: Path, records: list[dict], dims: list[Dimension]) -> N
             colors = [(80, 160, 255) if r["state"] == "complete" else (160, 160, 160) for r in records
                       if d.name in r["params"]]
             rec.log(f"settings/{label}", rr.Points2D(points, colors=colors, radii=0.5), static=True)
-    rec.save(str(path))
+    write_whole(rec, memory, path)
 
 
 def write_best(path: Path, task: Task, best: dict, searcher: str, total: int) -> Path:
