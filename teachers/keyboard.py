@@ -181,7 +181,10 @@ def load_keymap(path: str | Path, action_dim: int) -> KeyMap:
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: no such key-map file")
-    text = path.read_text(encoding="utf-8")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not UTF-8 text (byte {exc.start}); save the key map as UTF-8") from None
     try:
         data = json.loads(text) if path.suffix.lower() == ".json" else tomllib.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:

@@ -65,6 +65,9 @@ HUMAN = "delay=0.4,jitter=0.15,lapse=0.1,fatigue=300,threshold=0.05,onedim=1,rep
 def parse_teacher_model(text: str) -> list[TeacherModel]:
     """The models of ``--teacher-model`` (``KEY=VALUE,...`` or ``human``), or a ``ValueError`` in one line."""
     text = text.strip()
+    if not text:  # an empty --teacher-model (a shell variable left unset) is a mistake, not "no model"
+        raise ValueError("--teacher-model: expected KEY=VALUE,... or human, got an empty value (leave the flag out "
+                         "for the plain oracle)")
     if text == "human":
         text = HUMAN
     values = _values(text)

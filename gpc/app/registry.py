@@ -201,7 +201,13 @@ def credit_overrides(options: TeacherOptions, config_type: type, clock: float) -
     names = {f.name for f in dataclasses.fields(config_type)}
     if "credit_delay" not in names:
         raise CLIError(f"--credit: the {config_type.__name__} learner has no credit assignment")
-    overrides: dict[str, Any] = {"credit_delay": int(round(seconds * clock))}
+    steps = int(round(seconds * clock))
+    most = getattr(next(f for f in dataclasses.fields(config_type) if f.name == "credit_delay").metadata.get(
+        "constraint"), "high", None)
+    if most is not None and steps > most:  # said in the user's terms: seconds at the session's clock
+        raise CLIError(f"--credit-delay {seconds:g} s is {steps} steps at {clock:g} steps/s; credit reaches back at "
+                       f"most {most} steps ({most / clock:.3g} s here): give a shorter delay")
+    overrides: dict[str, Any] = {"credit_delay": steps}
     if "credit_assignment" in names:  # COACH: a window of one step at the delay
         overrides["credit_assignment"] = 1
     return overrides

@@ -47,6 +47,22 @@ def _port_free(host: str, port: int) -> bool:
     return True
 
 
+def _check_bind(host: str) -> None:
+    """An address this machine can listen on (a name it resolves, an address of one of its interfaces)."""
+    try:
+        infos = socket.getaddrinfo(host, None, type=socket.SOCK_STREAM)
+    except (socket.gaierror, UnicodeError) as exc:
+        raise ViewerError(f"--bind {host!r} is not an address or a host name this machine knows ({exc}): use "
+                          "127.0.0.1 (this machine only) or 0.0.0.0 (every interface)") from None
+    family, _, _, _, address = infos[0]
+    with socket.socket(family, socket.SOCK_STREAM) as probe:
+        try:
+            probe.bind((address[0], 0))
+        except OSError as exc:
+            raise ViewerError(f"--bind {host}: this machine has no such address ({exc.strerror or exc}): use "
+                              "127.0.0.1 (this machine only), 0.0.0.0 (every interface) or one of its own") from None
+
+
 def _listening(port: int) -> bool:
     try:
         with socket.create_connection(("127.0.0.1", port), timeout=0.2):
@@ -95,6 +111,7 @@ class ViewerProcess:
                               "--viewer serve and open the printed address in a browser, or --viewer none")
         ports = [("--port", self.port)] + ([("--web-port", self.web_port)] if self.mode == "serve" else [])
         host = self.bind
+        _check_bind(host)
         for flag, port in ports:
             if not _port_free(host, port):
                 raise ViewerError(f"port {port} on {host} is in use (another viewer or session?): pick a free "
