@@ -4,6 +4,8 @@ Read-only folders (``chattr +i``, which holds even for root), a file-size limit 
 tmpfs, existing outputs, two writers, a second signal during the save, and SIGKILL at seeded random points.
 """
 
+import contextlib
+import json
 import os
 import random
 import resource
@@ -218,3 +220,433 @@ def test_damaged_and_foreign_recordings_are_one_line(tmp_path):
     assert run.returncode == 0 and "not a recording of `gpc teach`" in run.stdout
     assert not (tmp_path / "x.npz").exists()
     shutil.rmtree(tmp_path / "recordings", ignore_errors=True)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Every command that writes: one output layer, signals to the whole group, locks that links cannot dodge.
+
+STUDY = """
+[study]
+name = "faults"
+practice_runs = 1
+recorded_runs = 1
+episodes = {episodes}
+max_steps = {max_steps}
+questionnaire = false
+[[condition]]
+env = "pendulum"
+learner = "gpc"
+"""
+
+TUNE = ["tune", "pendulum", "--trials", "1", "--seeds", "1", "--episodes", "1", "--eval-episodes", "1"]
+REPRODUCE = ["reproduce", "robustness", "--seeds", "1", "--episodes", "1", "--envs", "pendulum", "--jobs", "1"]
+
+
+def cli(capsys, *args):
+    """``gpc ARGS`` in this process: (exit code, stdout, stderr)."""
+    from gpc.app.cli import main
+
+    try:
+        code = main([str(a) for a in args])
+    except SystemExit as exc:  # argparse's refusal: one line, exit 2
+        code = exc.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def assert_refused(result, message, code=2):
+    got, out, err = result
+    assert got == code, err
+    assert "Traceback" not in out + err
+    errors = [line for line in err.splitlines() if line.startswith("gpc: error:")]
+    assert len(errors) == 1 and message in errors[0], err
+
+
+def study_protocol(folder, episodes=2, max_steps=10):
+    path = folder / "study.toml"
+    path.write_text(STUDY.format(episodes=episodes, max_steps=max_steps))
+    return path
+
+
+def finished_run(folder):
+    """A study folder with one finished run (what study report reads)."""
+    run = folder / "P1" / "01-run"
+    run.mkdir(parents=True)
+    (run / "run.json").write_text(json.dumps({
+        "study": "faults", "participant": "P1", "run": 1, "run_id": "01-run", "env": "pendulum", "learner": "gpc",
+        "label": "method A", "kind": "recorded", "repeat": 1, "seed": 0, "teacher": "oracle", "complete": True,
+        "episodes": [{"episode": 0, "return": -1.0, "steps": 5, "corrections": 1, "person_corrections": 0,
+                      "seconds": 0.1}], "returns": [-1.0], "corrections": 1, "time_taught": 0.1}))
+    return folder
+
+
+def folder_commands(tmp_path, out):
+    """Each command that writes into a folder, with ``out`` as that folder."""
+    import rerun as rr
+
+    recording = tmp_path / "foreign.rrd"
+    if not recording.exists():
+        rec = rr.RecordingStream("someone-else")
+        rec.save(str(recording))
+        rec.log("points", rr.Points2D([[0, 0]]))
+        rec.flush()
+        rec.disconnect()
+    study = finished_run(tmp_path / "study") if not (tmp_path / "study").exists() else tmp_path / "study"
+    return {
+        "reproduce": [*REPRODUCE, "--out", out],
+        "screenshot": ["screenshot", recording, "--out", out],
+        "study run": ["study", "run", study_protocol(tmp_path), "--participant", "P1", "--out", out, "--teacher",
+                      "oracle"],
+        "study report": ["study", "report", study, "--out", out],
+        "tune": [*TUNE, "--out", out],
+    }
+
+
+COMMANDS = ("reproduce", "screenshot", "study run", "study report", "tune")
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_an_out_that_is_a_file_or_immutable_is_one_line_before_any_work(tmp_path, capsys, command):
+    a_file = tmp_path / "a-file"
+    a_file.write_text("keep")
+    assert_refused(cli(capsys, *folder_commands(tmp_path, a_file)[command]), "is a file, not a folder")
+    assert a_file.read_text() == "keep"
+    assert_refused(cli(capsys, *folder_commands(tmp_path, a_file / "below")[command]), "is a file, not a folder")
+    folder = tmp_path / "locked"
+    folder.mkdir()
+    if subprocess.run(["chattr", "+i", str(folder)], capture_output=True).returncode != 0:
+        pytest.skip("chattr +i is not available here (not root, or a file system without it)")
+    try:
+        assert_refused(cli(capsys, *folder_commands(tmp_path, folder)[command]), "cannot write")
+        assert not any(folder.iterdir())
+    finally:
+        subprocess.run(["chattr", "-i", str(folder)], check=True)
+
+
+def _small_limit():
+    resource.setrlimit(resource.RLIMIT_FSIZE, (512, 512))  # `ulimit -f 1`
+
+
+@pytest.mark.parametrize("command", ["reproduce", "tune", "study report", "study run"])
+def test_a_file_size_limit_is_one_line_not_a_hang(tmp_path, command):
+    args = folder_commands(tmp_path, tmp_path / "out")[command]
+    run = subprocess.run([*GPC, *map(str, args)], capture_output=True, text=True, cwd=tmp_path, timeout=120,
+                         preexec_fn=_small_limit, env={**os.environ, "PYTHONDONTWRITEBYTECODE": "1"})
+    assert_one_line(run, 2, "file-size limit")
+
+
+@contextlib.contextmanager
+def tmpfs(folder, size):
+    folder.mkdir()
+    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(folder)],
+                                           capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a tmpfs here (needs root)")
+    try:
+        yield folder
+    finally:
+        subprocess.run(["umount", "-l", str(folder)], check=True)
+
+
+def _fill(folder):
+    with contextlib.suppress(OSError), (folder / "filler").open("wb") as fh:
+        while True:
+            fh.write(b"\0" * (1 << 20))
+            fh.flush()
+
+
+@pytest.mark.parametrize("command, started, size", [
+    ("reproduce", "[   1/", "40m"), ("tune", "trial #0", "12m"), ("study run", "run 1 done", "70m"),
+    ("teach", "episode   2/", "200m")])
+def test_a_disk_that_fills_part_way_is_one_line_naming_the_file_and_keeps_what_was_saved(tmp_path, command, started,
+                                                                                        size):
+    """The disk fills while the command runs: one line naming the file, exit 2, no hang, nothing saved lost."""
+    with tmpfs(tmp_path / "disk", size) as disk:
+        out = disk / "out"
+        args = {**folder_commands(tmp_path, out),
+                "teach": ["teach", "pendulum", "--episodes", "20", "--feedback-rate", "0.3", "--viewer", "none",
+                          "--save", out / "r.rrd", "--policy-out", out / "p.npz", "--map-every", "1"]}[command]
+        if command == "reproduce":
+            args = [*args[:3], "2", *args[4:]]  # two seeds: runs left to write once the disk is full
+        if command == "tune":
+            args = [*args[:3], "3", *args[4:]]
+        if command == "study run":
+            args[2] = study_protocol(tmp_path, episodes=3, max_steps=40)
+        out.mkdir()
+        proc = start([str(a) for a in args], tmp_path)
+        try:
+            wait_for(proc, started, timeout=120)
+            _fill(disk)
+            _, err = proc.communicate(timeout=120)
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.stdout.close()
+        assert proc.returncode == 2, err
+        assert "Traceback" not in err and "ERROR" not in err  # no Rerun log lines either
+        errors = [line for line in err.splitlines() if line.startswith("gpc: error:")]
+        assert len(errors) == 1 and str(out) in errors[0], err
+        assert "full" in errors[0] or "not enough room" in errors[0], err  # part-way, or before the next run
+        assert not list(out.rglob("*.tmp")) and not list(out.rglob(".*.tmp")) and not list(out.rglob(".*.lock"))
+        if command == "reproduce":  # the run stored before the disk filled is whole
+            assert any(json.loads(p.read_text()) for p in (out / "runs").glob("*.json"))
+        if command == "tune":
+            assert json.loads((out / "trials.jsonl").read_text().splitlines()[0])["state"] == "complete"
+        if command == "study run":
+            assert (out / "P1" / "plan.json").is_file()
+        if command == "teach":
+            assert load_learner(out / "p.npz").corrections > 0  # the last checkpoint
+
+
+def _steps_of(out):
+    return json.loads(out)["steps"]
+
+
+def test_sigterm_to_the_process_group_keeps_a_whole_recording(tmp_path):
+    """`timeout 8 gpc teach ...` or `kill -TERM -- -PGID`: the worker goes on, the recording verifies."""
+    from viz.inspect import verify_recording
+
+    recording = tmp_path / "s.rrd"
+    proc = start(["teach", "pendulum", "--episodes", "200", "--feedback-rate", "0.2", "--viewer", "none", "--save",
+                  str(recording), "--json"], tmp_path)
+    try:
+        wait_for(proc, "episode   2/200")
+        os.killpg(proc.pid, signal.SIGTERM)  # the whole group, as a terminal or `timeout` sends it
+        out, err = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert "recording saved to" in err
+    assert verify_recording(recording, _steps_of(out)) == ""
+
+
+def test_a_signal_while_waiting_for_the_dashboard_does_not_cut_the_recording(tmp_path):
+    from viz.inspect import verify_recording
+
+    recording = tmp_path / "r.rrd"
+    proc = start(["teach", "pendulum", "--episodes", "6", "--feedback-rate", "0.2", "--viewer", "none", "--save",
+                  str(recording), "--policy-out", str(tmp_path / "p.npz"), "--map-every", "1", "--map-size", "128",
+                  "--json"], tmp_path)
+    try:
+        wait_for(proc, "policy saved to")  # the loop is over: the session waits for the dashboard
+        os.killpg(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode in (0, 130) and "Traceback" not in err, err
+    assert json.loads(out)["episodes"] == 6 and verify_recording(recording, 1200) == ""
+    assert "recording saved to" in err
+
+
+def test_a_study_run_cut_by_sigterm_is_not_complete_and_the_study_stops(tmp_path):
+    """SIGTERM to the group during a run: the study stops there; a stored run is complete only with a whole
+    recording; the resumed study finishes, and `gpc replay` rebuilds a study run's policy exactly."""
+    from gpc.app.study.session import finished
+    from viz.inspect import verify_recording
+
+    protocol, out = study_protocol(tmp_path, episodes=12, max_steps=100), tmp_path / "out"
+    proc = start(["study", "run", str(protocol), "--participant", "P1", "--out", str(out), "--teacher", "oracle"],
+                 tmp_path)
+    try:
+        wait_for(proc, "Run 1 of 2")
+        time.sleep(0.3)
+        os.killpg(proc.pid, signal.SIGTERM)
+        _, err = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert "Run 2 of 2" not in err  # an interrupt stops the study
+    first = next(p for p in (out / "P1").iterdir() if p.name.startswith("01-"))
+    assert not finished(first) or verify_recording(first / "recording.rrd") == ""
+    run = run_gpc("study", "run", str(protocol), "--participant", "P1", "--out", str(out), "--teacher", "oracle",
+                  cwd=tmp_path, timeout=300)
+    assert run.returncode == 0, run.stderr
+    for folder in sorted(p for p in (out / "P1").iterdir() if p.is_dir()):
+        assert finished(folder) and verify_recording(folder / "recording.rrd") == ""
+    replay = run_gpc("replay", str(first / "recording.rrd"), "--policy-out", str(tmp_path / "x.npz"), cwd=tmp_path)
+    assert replay.returncode == 0 and "acted otherwise" not in replay.stderr, replay.stderr
+    states = np.random.default_rng(0).uniform(-3, 3, (100, 3))
+    a, b = load_learner(tmp_path / "x.npz"), load_learner(first / "policy.npz")
+    assert np.array_equal([a.act(s).action for s in states], [b.act(s).action for s in states])
+
+
+def test_links_cannot_dodge_the_lock_of_a_recording_being_written(tmp_path, capsys):
+    from gpc.app.outputs import Outputs
+
+    a, b = tmp_path / "A", tmp_path / "B"
+    a.mkdir()
+    b.mkdir()
+    recording = a / "r.rrd"
+    with Outputs() as outputs:  # what a live session holds while its worker writes the recording
+        outputs.file(recording, "the recording", in_place=True)
+        (b / "sym.rrd").symlink_to(recording)
+        os.link(recording, b / "hard.rrd")
+        for name in ("sym.rrd", "hard.rrd"):
+            assert_refused(cli(capsys, *QUICK, "--save", b / name, "--overwrite"), "another gpc session")
+        policy = tmp_path / "p.npz"
+        outputs.file(policy, "the policy")
+        (b / "p.npz").symlink_to(policy)
+        assert_refused(cli(capsys, *QUICK, "--no-record", "--policy-out", b / "p.npz", "--overwrite"),
+                       "another gpc session")
+    assert not list(tmp_path.rglob(".*.lock"))
+
+
+def test_a_search_folder_and_a_participant_have_one_writer(tmp_path, capsys):
+    from gpc.app.outputs import Outputs
+
+    search, study = tmp_path / "search", tmp_path / "study"
+    with Outputs() as outputs:
+        outputs.folder(search, "the search's folder")
+        outputs.folder(study / "P1", "P1's folder")
+        assert_refused(cli(capsys, *TUNE, "--out", search), "another gpc session")
+        assert_refused(cli(capsys, "study", "run", study_protocol(tmp_path), "--participant", "P1", "--out", study,
+                           "--teacher", "oracle"), "another gpc session")
+        assert_refused(cli(capsys, *REPRODUCE, "--out", search), "another gpc session")
+    assert not (search / "tune.json").exists() and not (study / "P1" / "plan.json").exists()
+
+
+def test_a_damaged_plan_keeps_the_guard_against_an_edited_protocol(tmp_path, capsys):
+    out = finished_run(tmp_path / "study")
+    (out / "P1" / "plan.json").write_bytes(b"{\"study\": \"faults\", \"runs\": [")
+    assert_refused(cli(capsys, "study", "run", study_protocol(tmp_path), "--participant", "P1", "--out", out,
+                       "--teacher", "oracle"), "plan.json is damaged")
+    assert (out / "P1" / "plan.json").read_bytes().endswith(b"[")
+
+
+def test_files_that_are_not_utf8_are_one_line_naming_the_file(tmp_path, capsys):
+    bad = b"\xff\xfe not utf-8 \xc3\x28"
+    preset = tmp_path / "preset.toml"
+    preset.write_bytes(bad)
+    assert_refused(cli(capsys, *QUICK, "--no-record", "--preset", preset), str(preset))
+    protocol = tmp_path / "bad.toml"
+    protocol.write_bytes(bad)
+    assert_refused(cli(capsys, "study", "plan", protocol, "--participant", "P1"), str(protocol))
+    keys = tmp_path / "keys.toml"
+    keys.write_bytes(bad)
+    assert_refused(cli(capsys, "study", "run", study_protocol(tmp_path), "--participant", "P1", "--out",
+                       tmp_path / "s", "--teacher", "terminal", "--keys", keys), "")
+    search = tmp_path / "search"
+    search.mkdir()
+    (search / "tune.json").write_bytes(bad)
+    assert_refused(cli(capsys, *TUNE, "--out", search), str(search / "tune.json"))
+    (search / "tune.json").unlink()
+    (search / "trials.jsonl").write_bytes(bad)
+    assert_refused(cli(capsys, *TUNE, "--out", search), str(search / "trials.jsonl"))
+
+
+def test_keys_that_are_not_utf8_name_the_file(tmp_path):
+    from teachers.keyboard import load_keymap
+
+    keys = tmp_path / "keys.toml"
+    keys.write_bytes(b"\xff\xfe")
+    with pytest.raises(ValueError, match=str(keys)):
+        load_keymap(keys, 1)
+
+
+@pytest.mark.parametrize("args, message", [
+    ([*TUNE, "--search-seed", "-1"], "from 0 to 4294967295"),
+    ([*TUNE, "--search-seed", str(2**32)], "from 0 to 4294967295"),
+    ([*REPRODUCE[:-1], "0"], "≥ 1"),
+    (["evaluate", "p.npz", "--fps", "-1"], "--fps"),
+    (["evaluate", "p.npz", "--fps", "nan"], "--fps"),
+    ([*QUICK, "--no-record", "--teacher-model", ""], "empty"),
+    ([*QUICK, "--no-record", "--credit", "on", "--credit-delay", "100"], "steps at"),
+    ([*QUICK, "--no-record", "--viewer", "serve", "--bind", "not-an-addr"], "not an address"),
+    (["study", "plan", "PROTOCOL", "--participant", "P1\n"], "participant ID"),
+    (["study", "plan", "PACING", "--participant", "P1"], "[pacing] lunarlandr"),
+])
+def test_bad_values_are_refused_before_anything_is_written(tmp_path, capsys, monkeypatch, args, message):
+    monkeypatch.chdir(tmp_path)
+    protocol = study_protocol(tmp_path)
+    paced = tmp_path / "paced.toml"
+    paced.write_text(protocol.read_text() + "[pacing]\nlunarlandr = 10\n")
+    if "p.npz" in args:
+        assert cli(capsys, *QUICK, "--no-record", "--policy-out", tmp_path / "p.npz")[0] == 0
+    args = [{"PROTOCOL": protocol, "PACING": paced}.get(a, a) for a in args]
+    assert_refused(cli(capsys, *args, *(["--out", tmp_path / "o"] if args[0] == "tune" else [])), message)
+    assert not (tmp_path / "o").exists() and not (tmp_path / "P1\n").exists()
+
+
+def test_an_unreachable_ray_address_is_one_line_at_once(tmp_path, capsys):
+    pytest.importorskip("ray")
+    started = time.monotonic()
+    assert_refused(cli(capsys, *TUNE, "--backend", "ray", "--address", "127.0.0.1:1", "--out", tmp_path / "o"),
+                   "cannot reach the Ray cluster")
+    assert_refused(cli(capsys, *REPRODUCE, "--backend", "ray", "--address", "ray://127.0.0.1:1", "--out",
+                       tmp_path / "o"), "cannot reach the Ray cluster")
+    assert time.monotonic() - started < 30 and not (tmp_path / "o").exists()
+
+
+def test_a_refused_or_failed_output_leaves_no_lock_or_temporary_file(tmp_path, capsys):
+    policy = tmp_path / "p.npz"
+    assert cli(capsys, *QUICK, "--no-record", "--policy-out", policy)[0] == 0
+    existing = tmp_path / "r.rrd"
+    existing.write_bytes(b"keep me")
+    assert_refused(cli(capsys, "evaluate", policy, "--episodes", "1", "--save", existing), "pass --overwrite")
+    (tmp_path / "d.rrd").mkdir()
+    assert_refused(cli(capsys, "evaluate", policy, "--episodes", "1", "--save", tmp_path / "d.rrd"), "is a folder")
+    assert_refused(cli(capsys, "evaluate", policy, "--episodes", "1", "--save", existing / "r.rrd"),
+                   "is a file, not a folder")
+    assert existing.read_bytes() == b"keep me"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.rrd", "p.npz", "r.rrd"]
+
+
+def test_policies_get_the_umasks_permissions_and_overwrite_never_widens(tmp_path, capsys):
+    policy = tmp_path / "p.npz"
+    old = os.umask(0o077)
+    try:
+        assert cli(capsys, *QUICK, "--no-record", "--policy-out", policy)[0] == 0
+    finally:
+        os.umask(old)
+    assert policy.stat().st_mode & 0o777 == 0o600
+    old = os.umask(0o022)
+    try:
+        assert cli(capsys, *QUICK, "--no-record", "--policy-out", policy, "--overwrite")[0] == 0
+        assert policy.stat().st_mode & 0o777 == 0o600  # the existing file's own bits
+        fresh = tmp_path / "q.npz"
+        assert cli(capsys, *QUICK, "--no-record", "--policy-out", fresh)[0] == 0
+        assert fresh.stat().st_mode & 0o777 == 0o644
+    finally:
+        os.umask(old)
+
+
+def test_main_turns_os_and_unexpected_errors_into_one_line(tmp_path, capsys, monkeypatch):
+    import gpc.app.cli as cli_module
+
+    def broken_disk(args):
+        raise OSError(5, "Input/output error", str(tmp_path / "x.csv"))
+
+    def bug(args):
+        raise RuntimeError("something nobody expected")
+
+    for command, message in ((broken_disk, f"{tmp_path / 'x.csv'}: an input/output error"),
+                             (bug, "internal error: RuntimeError: something nobody expected")):
+        monkeypatch.setitem(cli_module.COMMANDS, "envs", command)
+        monkeypatch.delenv("GPC_DEBUG", raising=False)
+        code, out, err = cli(capsys, "envs")
+        assert code != 0 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+        assert message in err
+        if command is bug:
+            assert code == 70 and "report" in err and "GPC_DEBUG=1" in err
+            monkeypatch.setenv("GPC_DEBUG", "1")
+            assert "Traceback" in cli(capsys, "envs")[2]
+        else:
+            assert code == 2
+
+
+def test_replay_is_exact_on_the_first_session_after_install(tmp_path):
+    """A session run while the numba kernels compile (an empty cache) replays bit for bit from the cached ones."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")}
+    policy, recording = tmp_path / "p.npz", tmp_path / "r.rrd"
+    teach = subprocess.run([*GPC, "teach", "pendulum", "--episodes", "4", "--feedback-rate", "0.5", "--viewer",
+                            "none", "--quiet", "--save", str(recording), "--policy-out", str(policy)],
+                           capture_output=True, text=True, cwd=tmp_path, env=env, timeout=300)
+    assert teach.returncode == 0, teach.stderr
+    replay = subprocess.run([*GPC, "replay", str(recording), "--policy-out", str(tmp_path / "x.npz")],
+                            capture_output=True, text=True, cwd=tmp_path, env=env, timeout=300)
+    assert replay.returncode == 0 and "acted otherwise" not in replay.stderr, replay.stderr
+    states = np.random.default_rng(1).uniform(-3, 3, (200, 3))
+    a, b = load_learner(policy), load_learner(tmp_path / "x.npz")
+    assert np.array_equal([a.act(s).action for s in states], [b.act(s).action for s in states])

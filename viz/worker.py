@@ -125,7 +125,7 @@ class BackgroundDashboard(Observer):
         # gc.collect() first: with Rerun and Box2D loaded it takes ~0.1 s, a fifth of a fast session).
         gc.freeze()
         self._process = context.Process(
-            target=_work, name="gpc-dashboard", daemon=True,
+            target=_work_or_say, name="gpc-dashboard", daemon=True,
             args=((reader, writer), self.spec, info.learner, info.episodes, info.seed, self.options, os.getpid(),
                   info.evaluation),
         )
@@ -184,13 +184,14 @@ class BackgroundDashboard(Observer):
         """
         if self._process is None or self.worker_exitcode is not None:
             return
+        if not self._deadline:  # set first: a call cut short before it must not leave a deadline in the past
+            self._deadline = time.monotonic() + self.close_timeout
         if not self._closed:
-            self._closed = True
             self._flush()
             if self._learner is not None:
                 self._learner.close_feed()
             self._outbox.put(("end",))
-            self._deadline = time.monotonic() + self.close_timeout
+            self._closed = True
         self._outbox.close(self._deadline, self._process.is_alive)
         # In short joins, so that a signal that reached another thread is still handled (see ViewerProcess.wait).
         while self._process.is_alive() and time.monotonic() < self._deadline:
@@ -305,6 +306,21 @@ def _event(packed: tuple, i: int) -> StepEvent:
     update, sources = rare.get(i, (None, ()))
     return StepEvent(episode, step, t, states[i], Action(a[0], a[1], a[2], a[3]), a[4].astype(np.int64), update,
                      float(rewards[i]), next_states[i], bool(done), sources)
+
+
+def _work_or_say(*args: Any) -> None:
+    """``_work``, with a failure (a full disk as the recording opens) one line on stderr instead of a traceback.
+
+    The session hears of it as the worker's exit code and from the recording's check (``verify_recording``).
+    """
+    try:
+        _work(*args)
+    except Exception as exc:  # noqa: BLE001  (any failure: the session goes on and reports the recording)
+        import sys
+
+        print(f"gpc: warning: the dashboard stopped: {type(exc).__name__}: {str(exc).splitlines()[0][:200]}",
+              file=sys.stderr)
+        sys.exit(1)
 
 
 def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: int, options: DashboardOptions,

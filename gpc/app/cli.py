@@ -178,7 +178,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``gpc`` console script."""
     streams = sys.stdout, sys.stderr
     sys.stdout, sys.stderr = _ClosedPipeTolerant(sys.stdout), _ClosedPipeTolerant(sys.stderr)
-    _terminate_as_interrupt()
+    previous = _terminate_as_interrupt()
+    from gpc.app.outputs import ignore_file_size_signal
+
+    ignore_file_size_signal()  # a write past `ulimit -f` is then an OSError (EFBIG) with a line, not a silent kill
     try:
         args = build_parser().parse_args(argv)
         return _command(args.command)(args)
@@ -201,6 +204,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_INTERNAL
     finally:
         sys.stdout, sys.stderr = streams
+        import signal
+
+        if previous is not None and signal.getsignal(signal.SIGTERM) is _interrupt:  # a session's SIG_IGN stays
+            signal.signal(signal.SIGTERM, previous)
 
 
 EXIT_INTERNAL = 70
@@ -211,16 +218,17 @@ def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
-def _terminate_as_interrupt() -> None:
+def _terminate_as_interrupt() -> Any:
     """SIGTERM before (or between) a command's sessions unwinds as Ctrl-C does: what was opened is closed, exit 130.
 
     A session's own handler (``StopFlag``) replaces this one while it runs. A SIGTERM its parent ignored stays
-    ignored.
+    ignored. Returns the handler to restore (None: unchanged).
     """
     import signal
 
     if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
-        signal.signal(signal.SIGTERM, _interrupt)
+        return signal.signal(signal.SIGTERM, _interrupt)
+    return None
 
 
 def _debug() -> None:

@@ -134,7 +134,7 @@ def make_folder(folder: Path, named: str) -> None:
         blocking = next((p for p in [folder, *folder.parents] if p.exists() and not p.is_dir()), folder)
         raise CLIError(f"cannot write {named}: {blocking} is a file, not a folder; choose another path") from exc
     except OSError as exc:
-        raise CLIError(f"cannot create the folder of {named}: {_reason(exc)}") from exc
+        raise CLIError(f"cannot write {named}: cannot create the folder {folder}: {_reason(exc)}") from exc
     if not folder.is_dir():
         raise CLIError(f"cannot write {named}: {folder} is not a folder; choose another path")
 
@@ -274,6 +274,7 @@ class OutputLock:
         self.paths = [p for p in paths if p is not None]
         self.folders = list(folders)
         self._held: list[tuple[Path | None, int]] = []
+        self._inodes: set[tuple[int, int]] = set()
 
     @staticmethod
     def lock_path(path: Path) -> Path:
@@ -317,11 +318,16 @@ class OutputLock:
             if create:
                 raise CLIError(f"cannot write {path}: {_reason(exc)}") from exc
             return  # unreadable: the checks that follow say why it cannot be written
+        held = os.fstat(fd)
+        if (held.st_dev, held.st_ino) in self._inodes:  # locked already (taken at acquire, held on now)
+            os.close(fd)
+            return
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             os.close(fd)
             raise _busy(path, "") from None
+        self._inodes.add((held.st_dev, held.st_ino))
         self._held.append((None, fd))
 
     def acquire(self) -> OutputLock:
@@ -354,6 +360,7 @@ class OutputLock:
                     lock.unlink(missing_ok=True)
             os.close(fd)
         self._held = []
+        self._inodes = set()
 
     def __enter__(self) -> OutputLock:
         return self.acquire()

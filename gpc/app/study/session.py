@@ -166,8 +166,11 @@ def _run_one(study: _Study, run: StudyRun, stop: StopFlag) -> dict[str, Any]:
         teacher = person if person is not None else Teaching.choose(teacher_options).build(env, spec, run.seed, clock)
         make_folder(folder, "the run's folder")
         recording = None if study.options.no_record else folder / "recording.rrd"
+        outputs, room = stack.enter_context(Outputs()), _run_bytes(study.options)  # checked before the run starts
         if recording is not None:  # written in place by the dashboard worker: the file itself is locked too
-            stack.enter_context(Outputs()).file(recording, "the run's recording", overwrite=True, in_place=True)
+            outputs.file(recording, "the run's recording", overwrite=True, in_place=True, need_bytes=room)
+        else:
+            outputs.file(folder / "policy.npz", "the run's policy", overwrite=True, need_bytes=room)
         observers, dashboard = _observers(study, run, spec, env, fps, folder)
         if person is not None:
             person.start.new_run(f"run {run.index + 1} of {len(study.runs)} · ", protocol.episodes)
