@@ -650,3 +650,21 @@ def test_replay_is_exact_on_the_first_session_after_install(tmp_path):
     states = np.random.default_rng(1).uniform(-3, 3, (200, 3))
     a, b = load_learner(policy), load_learner(tmp_path / "x.npz")
     assert np.array_equal([a.act(s).action for s in states], [b.act(s).action for s in states])
+
+
+def test_ctrl_c_to_a_reproduction_keeps_the_running_runs_and_fails_none(tmp_path):
+    """Ctrl-C in a terminal reaches the pool's workers too: they finish their run, which is kept; none 'fails'."""
+    out = tmp_path / "out"
+    proc = start([*REPRODUCE[:-1], "2", "--out", str(out)], tmp_path)  # two workers
+    try:
+        wait_for(proc, "[   1/")
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert "interrupted; finished runs are kept" in err and "failed" not in err
+    reported = 1 + err.count("final return")  # the first progress line was read by wait_for
+    stored = len(list((out / "runs").glob("*.json")))
+    assert stored == reported and stored < 18 and (out / "summary.md").is_file()

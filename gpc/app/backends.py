@@ -15,6 +15,7 @@ depend on the backend. The runs are seeded, so a run's result is the same whiche
 from __future__ import annotations
 
 import os
+import signal
 import socket
 import threading
 import time
@@ -43,6 +44,17 @@ def require_ray() -> Any:
     return ray
 
 
+def _start_worker(parent: int) -> None:
+    """A pool worker: deaf to Ctrl-C and SIGTERM, which reach the whole process group; gone with its parent.
+
+    The parent decides what a signal means (the running sessions finish and are kept, the queued ones are
+    cancelled; another Ctrl-C stops them): a worker that died of it would turn finished work into failures.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    _watch_parent(parent)
+
+
 def _watch_parent(parent: int, interval: float = 0.5) -> None:
     """In a worker: exit as soon as the process that started the pool is gone (reparented)."""
 
@@ -60,7 +72,11 @@ class Backend:
 
     name = ""
 
-    def map_unordered(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Outcome]:
+    drains = False
+    """Whether ``map_unordered`` with ``stop`` still yields what was running (else the caller stops reading)."""
+
+    def map_unordered(self, fn: Callable[[Any], Any], items: Iterable[Any],
+                      stop: Callable[[], bool] | None = None) -> Iterator[Outcome]:
         """Yield (item, result, error) per item as each finishes; closing the iterator cancels what is left."""
         raise NotImplementedError  # pragma: no cover - every backend overrides it
 
@@ -81,23 +97,42 @@ class LocalBackend(Backend):
         """E.g. "2 processes"."""
         return f"{self.jobs} process{'es' if self.jobs != 1 else ''}"
 
-    def map_unordered(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Outcome]:
-        """The items as pool tasks; leaving early cancels the queued ones and waits for the running ones."""
+    drains = True
+    """With ``stop``, the runs already running still come out (the caller keeps iterating)."""
+
+    def map_unordered(self, fn: Callable[[Any], Any], items: Iterable[Any],
+                      stop: Callable[[], bool] | None = None) -> Iterator[Outcome]:
+        """The items as pool tasks; leaving early cancels the queued ones and waits for the running ones.
+
+        Once ``stop()`` is true the queued ones are cancelled, and those running still come out as they finish.
+        """
         import multiprocessing
 
         # Spawned workers inherit one BLAS thread each: on 2 cores, oversubscription costs many times over.
         one_blas_thread(force=True)
         context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=self.jobs, mp_context=context, initializer=_watch_parent,
-                                 initargs=(os.getpid(),)) as pool:
-            futures = {pool.submit(fn, item): item for item in items}
+        pool = ProcessPoolExecutor(max_workers=self.jobs, mp_context=context, initializer=_start_worker,
+                                   initargs=(os.getpid(),))
+        futures = {pool.submit(fn, item): item for item in items}
+        try:
+            for future in as_completed(futures):
+                if future.cancelled():
+                    continue
+                error = future.exception()
+                yield futures[future], None if error else future.result(), error
+                if stop is not None and stop():
+                    for queued in futures:
+                        queued.cancel()  # only those not started: the running ones finish and are yielded
+        finally:
+            for future in futures:
+                future.cancel()
             try:
-                for future in as_completed(futures):
-                    error = future.exception()
-                    yield futures[future], None if error else future.result(), error
-            finally:
-                for future in futures:
-                    future.cancel()
+                pool.shutdown(wait=True)  # the running sessions finish (and are kept)
+            except KeyboardInterrupt:  # another Ctrl-C while waiting for them: stop them now
+                for process in list((getattr(pool, "_processes", None) or {}).values()):
+                    process.kill()
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
 
 
 class RayBackend(Backend):
@@ -137,8 +172,9 @@ class RayBackend(Backend):
             raise CLIError(f"could not start or reach Ray {where}: {str(exc).splitlines()[0]}") from exc
         return True
 
-    def map_unordered(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[Outcome]:
-        """The items as Ray tasks; leaving early cancels every task not yet finished."""
+    def map_unordered(self, fn: Callable[[Any], Any], items: Iterable[Any],
+                      stop: Callable[[], bool] | None = None) -> Iterator[Outcome]:
+        """The items as Ray tasks; leaving early cancels every task not yet finished (``stop`` is the caller's)."""
         ray = self.ray
         started = self.start()
         try:

@@ -441,7 +441,8 @@ def run_sweep(
     # Long runs first, so that the last minutes are not spent waiting on one Lunar Lander run.
     todo.sort(key=lambda r: -(r.episodes * (TASKS[r.env].episode_cost if r.env in TASKS else 1.0)))
     failures: list[str] = []
-    outcomes = (backend or LocalBackend(jobs)).map_unordered(execute, todo)
+    backend = backend or LocalBackend(jobs)
+    outcomes = backend.map_unordered(execute, todo, stop=stop)  # a pool drains: the running runs are kept
     try:
         for run, result, error in outcomes:
             if error is not None:  # one broken run must not lose the others: report, go on
@@ -453,7 +454,7 @@ def run_sweep(
             done += 1
             if progress:
                 progress(done, len(runs), result)
-            if stop and stop():
+            if stop and stop() and not backend.drains:
                 break
     finally:
         outcomes.close()  # cancels what has not finished
