@@ -110,16 +110,33 @@ def correction_ms(N: int, d: int, threshold: float, states: np.ndarray, seed: in
     return median_ms(once, len(states))
 
 
+def interleaved_ms(N: int, d: int, threshold: float, states: np.ndarray, seed: int, fast: object) -> tuple:
+    """The median time of one correction with the installed kernels and with ``fast``'s, taken in turns.
+
+    Two identical learners get the same corrections, one correction each in turn, so that a machine whose load
+    changes during the run slows both alike: the ratio is what the flags cost.
+    """
+    exact, quick = (filled_learner(N, d, threshold, np.random.default_rng(seed)) for _ in range(2))
+    times: dict[str, list[float]] = {"exact": [], "fast": []}
+    for s in states:
+        for name, learner, module in (("exact", exact, None), ("fast", quick, fast)):
+            with kernels(module):
+                started = time.perf_counter()
+                learner.correct(s, learner.act(s).action, np.array([1]))
+                times[name].append(time.perf_counter() - started)
+    return 1e3 * float(np.median(times["exact"])), 1e3 * float(np.median(times["fast"]))
+
+
 def row(N: int, d: int, repeats: int, rng: np.random.Generator, fast: object | None = None) -> dict:
     states = rng.uniform(-1, 1, size=(repeats, d))
     result: dict[str, float | int] = {"N": N, "d": d}
     seed = int(rng.integers(2**31))
     for kind, threshold in (("append", 0.0), ("replace", 1e9)):
         result[f"ours_{kind}_ms"] = correction_ms(N, d, threshold, states, seed)
-        if fast is not None:  # the same corrections with fastmath=True kernels, right after: a ratio, same load
-            with kernels(fast):
-                result[f"fastmath_{kind}_ms"] = correction_ms(N, d, threshold, states, seed)
-            result[f"exact_over_fastmath_{kind}"] = result[f"ours_{kind}_ms"] / result[f"fastmath_{kind}_ms"]
+        if fast is not None:  # the same corrections with fastmath=True kernels, in turns: a ratio at one load
+            exact_ms, fast_ms = interleaved_ms(N, d, threshold, states, seed, fast)
+            result[f"fastmath_{kind}_ms"] = fast_ms
+            result[f"exact_over_fastmath_{kind}"] = exact_ms / fast_ms
     learner = filled_learner(N, d, 0.0, rng)
     learner = filled_learner(N, d, 0.0, rng)
     sk_repeats = max(3, min(repeats, int(2000 / N)))

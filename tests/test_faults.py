@@ -525,8 +525,7 @@ def test_files_that_are_not_utf8_are_one_line_naming_the_file(tmp_path, capsys):
     assert_refused(cli(capsys, "study", "plan", protocol, "--participant", "P1"), str(protocol))
     keys = tmp_path / "keys.toml"
     keys.write_bytes(bad)
-    assert_refused(cli(capsys, "study", "run", study_protocol(tmp_path), "--participant", "P1", "--out",
-                       tmp_path / "s", "--teacher", "terminal", "--keys", keys), "")
+    assert_refused(cli(capsys, *QUICK, "--no-record", "--teacher", "keyboard", "--keys", keys), str(keys))
     search = tmp_path / "search"
     search.mkdir()
     (search / "tune.json").write_bytes(bad)
@@ -534,15 +533,6 @@ def test_files_that_are_not_utf8_are_one_line_naming_the_file(tmp_path, capsys):
     (search / "tune.json").unlink()
     (search / "trials.jsonl").write_bytes(bad)
     assert_refused(cli(capsys, *TUNE, "--out", search), str(search / "trials.jsonl"))
-
-
-def test_keys_that_are_not_utf8_name_the_file(tmp_path):
-    from teachers.keyboard import load_keymap
-
-    keys = tmp_path / "keys.toml"
-    keys.write_bytes(b"\xff\xfe")
-    with pytest.raises(ValueError, match=str(keys)):
-        load_keymap(keys, 1)
 
 
 @pytest.mark.parametrize("args, message", [

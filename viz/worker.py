@@ -129,13 +129,13 @@ class BackgroundDashboard(Observer):
             args=((reader, writer), self.spec, info.learner, info.episodes, info.seed, self.options, os.getpid(),
                   info.evaluation),
         )
-        # SIGTERM is held back across the fork: the child inherits the session's handler (a flag it never
-        # reads) until it restores the default, and a SIGTERM in between must still end it.
-        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
+        # SIGINT and SIGTERM are held back across the fork: the child inherits the session's handlers until it
+        # ignores both, and a signal in between must not run them there.
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
         try:
             self._process.start()
         finally:
-            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
         reader.close()
         atexit.register(self._kill)
         self._outbox = _Outbox(writer)
@@ -329,11 +329,11 @@ def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: i
     # Ctrl-C and SIGTERM reach the whole process group (a terminal, `timeout`, `kill -- -PGID`): the loop's
     # process handles them and ends the session, and the worker must go on to write what the session sent until
     # then and close the recording. The session ends it (SIGKILL) only if it gives up waiting; a worker whose
-    # session died closes the recording itself. (SIGTERM was blocked across the fork, so the session's handler
-    # never ran here; one sent meanwhile is discarded with the others.)
+    # session died closes the recording itself. (Both were blocked across the fork, so the session's handlers
+    # never run here; one sent meanwhile is discarded with the others.)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     # The loop comes first: where the two compete for a core (the worker's Rerun threads, a busy machine), the
     # scheduler gives the loop its time and the worker what is left.
     os.nice(10)
