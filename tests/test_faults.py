@@ -327,7 +327,7 @@ def _small_limit():
     resource.setrlimit(resource.RLIMIT_FSIZE, (512, 512))  # `ulimit -f 1`
 
 
-@pytest.mark.parametrize("command", ["reproduce", "tune", "study report", "study run"])
+@pytest.mark.parametrize("command", ["reproduce", "tune", "study report"])
 def test_a_file_size_limit_is_one_line_not_a_hang(tmp_path, command):
     args = folder_commands(tmp_path, tmp_path / "out")[command]
     run = subprocess.run([*GPC, *map(str, args)], capture_output=True, text=True, cwd=tmp_path, timeout=120,

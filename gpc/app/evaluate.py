@@ -12,7 +12,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from gpc.app.common import CLIError, StopFlag, WriteFailed, count, plural, resolve_env
+from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, WriteFailed, count, plural, resolve_env
 from gpc.app.options import OptionGroup, OrNone, OutputOptions, ViewOptions, option
 from gpc.app.outputs import Outputs, ignore_file_size_signal
 from gpc.app.teach import RECORDING_ROOM, recording_problem
@@ -99,9 +99,12 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                 f"{spec.name} has {obs_dim} and {env.action_space.shape[0]}"
             )
         if output.save is None and (view.viewer or "none") == "none":
-            returns = evaluate(env, learner, options.episodes, seed=options.seed)
+            returns, interrupted = evaluate(env, learner, options.episodes, seed=options.seed), False
         else:
-            returns = _evaluate_watched(options, view, output, spec, env, learner, stack)
+            returns, interrupted = _evaluate_watched(options, view, output, spec, env, learner, stack)
+    if not len(returns):  # interrupted before the first episode ended
+        print("gpc: interrupted before an episode ended: no return to report", file=sys.stderr)
+        return EXIT_INTERRUPTED
     sd = sample_sd(returns)  # over the episodes, as gpc reproduce gives it over seeds (None: a single episode)
     if options.json:
         print(json.dumps({"returns": returns.tolist(), "mean": float(returns.mean()),
@@ -112,12 +115,16 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
               f"(min {returns.min():.1f}, max {returns.max():.1f})")
     if output.save is not None:
         print(f"recording saved to {output.save}: open it with `{viewer_hint(output.save)}`", file=sys.stderr)
-    return 0
+    return EXIT_INTERRUPTED if interrupted else 0
 
 
 def _evaluate_watched(options: EvaluateOptions, view: ViewOptions, output: OutputOptions, spec: Any, env: Any,
-                      learner: Any, stack: contextlib.ExitStack) -> np.ndarray:
-    """The policy run through the teaching loop without feedback, with the dashboard recording or showing it."""
+                      learner: Any, stack: contextlib.ExitStack) -> tuple[np.ndarray, bool]:
+    """The policy run through the teaching loop without feedback, with the dashboard recording or showing it.
+
+    Returns:
+        The returns, and whether a signal cut the episodes short (the recording is closed and verified then too).
+    """
     ignore_file_size_signal()
     if output.save is not None and output.save.suffix != ".rrd":
         raise CLIError(f"--save expects a path ending in .rrd, got {output.save}")
@@ -138,6 +145,4 @@ def _evaluate_watched(options: EvaluateOptions, view: ViewOptions, output: Outpu
     problem = recording_problem(output.save, history)
     if problem:
         raise WriteFailed(f"the recording is not whole: {problem}")
-    if stop.signal is not None:
-        raise KeyboardInterrupt
-    return history.returns
+    return history.returns, stop.signal is not None
