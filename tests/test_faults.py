@@ -193,11 +193,10 @@ def test_sigkill_loses_at_most_the_current_episode_and_replay_recovers_the_rest(
     learner = _session_learner(cut, env)
     replay_log(cut, learner)
     states = np.random.default_rng(seed).uniform(-3, 3, (300, 3))
-    # The same policy; compared to 1e-9 rather than bit for bit, with the largest difference reported: one run
-    # in a fresh clone (numba compiling its kernels during the session) differed here, and the message says
-    # by how much if it does again.
-    np.testing.assert_allclose(np.array([learner.act(s).action for s in states]),
-                               np.array([checkpoint.act(s).action for s in states]), rtol=0, atol=1e-9)
+    # The same policy, bit for bit: the kernels use no fast-math flag that changes rounding, so a session run
+    # while numba compiled them (a fresh clone) and its replay from the cache agree exactly.
+    np.testing.assert_array_equal(np.array([learner.act(s).action for s in states]),
+                                  np.array([checkpoint.act(s).action for s in states]))
 
 
 def test_damaged_and_foreign_recordings_are_one_line(tmp_path):
