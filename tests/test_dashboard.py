@@ -235,12 +235,14 @@ def test_a_killed_session_still_leaves_a_complete_recording(tmp_path):
         pass
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
+    from viz.inspect import verify_recording
+
     deadline = time.monotonic() + 60
-    while True:  # the orphaned worker writes what reached it and the footer, then exits
-        verify = subprocess.run([RERUN, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
-        if verify.returncode == 0 or time.monotonic() > deadline:
-            break
+    # The orphaned worker writes what reached it and the footer, then exits; `rrd verify` alone passes on a file
+    # whose footer is still to come, so wait for the footer (a loaded machine takes seconds).
+    while verify_recording(path) and time.monotonic() < deadline:
         time.sleep(0.5)
+    verify = subprocess.run([RERUN, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
     assert verify.returncode == 0, verify.stderr
     run = subprocess.run([sys.executable, "-m", "gpc", "inspect", str(path)], capture_output=True, text=True,
                          timeout=120)
