@@ -64,6 +64,7 @@ __all__ = [
     "writing",
 ]
 
+
 def ignore_file_size_signal() -> None:
     """Turn SIGXFSZ (a write past ``ulimit -f``) from a silent kill into an ``OSError`` (EFBIG) we can report."""
     if hasattr(signal, "SIGXFSZ"):
@@ -99,8 +100,10 @@ _reason = reason
 def write_failed(path: Path | str, exc: OSError, what: str = "") -> WriteFailed:
     """The one-line error of a write that failed part-way: the file, why, and that what was saved before stays."""
     named = f"{what} {path}" if what else str(path)
-    return WriteFailed(f"could not write {named}: {reason(exc)}; what was saved before is kept (free some space "
-                       "or choose another disk, then run the command again)")
+    todo = {errno.ENOSPC: "free some space or choose another disk", errno.EDQUOT: "free some space or choose "
+            "another disk", errno.EFBIG: "raise the limit or choose another path"}.get(exc.errno, "fix that")
+    return WriteFailed(f"could not write {named}: {reason(exc)}; what was saved before is kept ({todo}, then run "
+                       "the command again)")
 
 
 def write_file(path: Path, content: bytes | str | Callable[[BinaryIO], None], what: str = "") -> Path:
