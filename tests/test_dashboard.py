@@ -528,23 +528,26 @@ def test_a_session_goes_on_when_the_dashboard_worker_dies(tmp_path):
     assert dashboard._outbox.broken and dashboard.worker_exitcode == -signal.SIGKILL
 
 
-def test_a_worker_given_up_on_ends_although_the_session_catches_sigterm(tmp_path):
-    """The fork inherits the session's SIGTERM handler; the worker drops it, so `terminate()` ends it (else the
-    loop's process waited for it at exit forever, as when a viewer died before taking the stream)."""
+def test_the_worker_outlives_a_sigterm_to_the_group_and_one_given_up_on_is_killed(tmp_path):
+    """SIGTERM reaches the whole process group (`timeout`, `kill -- -PGID`): the worker ignores it (the session's
+    handler never runs there) and goes on writing; a session that gives up waiting kills it (else the loop's
+    process waited for it at exit forever, as when a viewer died before taking the stream)."""
     import signal
 
     from viz.worker import BackgroundDashboard, DashboardOptions
 
     env = gpc.make_env("pendulum")
     learner = gpc.make_learner("gpc", env)
-    dashboard = BackgroundDashboard(ENVS["pendulum"], DashboardOptions(save=tmp_path / "d.rrd"))
+    dashboard = BackgroundDashboard(ENVS["pendulum"], DashboardOptions(save=tmp_path / "d.rrd"), close_timeout=0.0)
     caught = []
     previous = signal.signal(signal.SIGTERM, lambda *args: caught.append(args))  # as gpc teach's StopFlag does
     try:
         dashboard.on_session_start(gpc.loop.SessionInfo(env, learner, None, 1, 0))
         dashboard._process.terminate()
-        dashboard._process.join(10)
-        assert not dashboard._process.is_alive() and dashboard._process.exitcode == -signal.SIGTERM
+        dashboard._process.join(1.0)
+        assert dashboard._process.is_alive()
+        dashboard.close()  # no time to wait: given up on at once
+        assert not dashboard._process.is_alive() and dashboard.worker_exitcode in (0, -signal.SIGKILL)
     finally:
         signal.signal(signal.SIGTERM, previous)
         if dashboard._process.is_alive():
