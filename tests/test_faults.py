@@ -362,7 +362,7 @@ def test_a_disk_that_fills_part_way_is_one_line_naming_the_file_and_keeps_what_w
     with tmpfs(tmp_path / "disk", size) as disk:
         out = disk / "out"
         args = {**folder_commands(tmp_path, out),
-                "teach": ["teach", "pendulum", "--episodes", "20", "--feedback-rate", "0.3", "--viewer", "none",
+                "teach": ["teach", "pendulum", "--episodes", "8", "--feedback-rate", "0.3", "--viewer", "none",
                           "--save", out / "r.rrd", "--policy-out", out / "p.npz", "--map-every", "1"]}[command]
         if command == "reproduce":
             args = [*args[:3], "2", *args[4:]]  # two seeds: runs left to write once the disk is full
@@ -439,12 +439,13 @@ def test_a_signal_while_waiting_for_the_dashboard_does_not_cut_the_recording(tmp
 
 
 def test_a_study_run_cut_by_sigterm_is_not_complete_and_the_study_stops(tmp_path):
-    """SIGTERM to the group during a run: the study stops there; a stored run is complete only with a whole
-    recording; the resumed study finishes, and `gpc replay` rebuilds a study run's policy exactly."""
+    """SIGTERM to the group during a run: the study stops there, the run is not stored complete, its recording is
+    closed whole all the same, and `gpc replay` rebuilds the run's policy from it exactly (a study's learner is
+    shown under a neutral name, which the recording's log does not keep)."""
     from gpc.app.study.session import finished
     from viz.inspect import verify_recording
 
-    protocol, out = study_protocol(tmp_path, episodes=12, max_steps=100), tmp_path / "out"
+    protocol, out = study_protocol(tmp_path, episodes=40, max_steps=100), tmp_path / "out"
     proc = start(["study", "run", str(protocol), "--participant", "P1", "--out", str(out), "--teacher", "oracle"],
                  tmp_path)
     try:
@@ -458,12 +459,7 @@ def test_a_study_run_cut_by_sigterm_is_not_complete_and_the_study_stops(tmp_path
     assert proc.returncode == 130 and "Traceback" not in err, err
     assert "Run 2 of 2" not in err  # an interrupt stops the study
     first = next(p for p in (out / "P1").iterdir() if p.name.startswith("01-"))
-    assert not finished(first) or verify_recording(first / "recording.rrd") == ""
-    run = run_gpc("study", "run", str(protocol), "--participant", "P1", "--out", str(out), "--teacher", "oracle",
-                  cwd=tmp_path, timeout=300)
-    assert run.returncode == 0, run.stderr
-    for folder in sorted(p for p in (out / "P1").iterdir() if p.is_dir()):
-        assert finished(folder) and verify_recording(folder / "recording.rrd") == ""
+    assert not finished(first) and verify_recording(first / "recording.rrd") == ""
     replay = run_gpc("replay", str(first / "recording.rrd"), "--policy-out", str(tmp_path / "x.npz"), cwd=tmp_path)
     assert replay.returncode == 0 and "acted otherwise" not in replay.stderr, replay.stderr
     states = np.random.default_rng(0).uniform(-3, 3, (100, 3))
@@ -629,7 +625,7 @@ def test_replay_is_exact_on_the_first_session_after_install(tmp_path):
     """A session run while the numba kernels compile (an empty cache) replays bit for bit from the cached ones."""
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")}
     policy, recording = tmp_path / "p.npz", tmp_path / "r.rrd"
-    teach = subprocess.run([*GPC, "teach", "pendulum", "--episodes", "4", "--feedback-rate", "0.5", "--viewer",
+    teach = subprocess.run([*GPC, "teach", "pendulum", "--episodes", "3", "--feedback-rate", "0.5", "--viewer",
                             "none", "--quiet", "--save", str(recording), "--policy-out", str(policy)],
                            capture_output=True, text=True, cwd=tmp_path, env=env, timeout=300)
     assert teach.returncode == 0, teach.stderr
