@@ -640,7 +640,7 @@ def test_replay_is_exact_on_the_first_session_after_install(tmp_path):
 def test_ctrl_c_to_a_reproduction_keeps_the_running_runs_and_fails_none(tmp_path):
     """Ctrl-C in a terminal reaches the pool's workers too: they finish their run, which is kept; none 'fails'."""
     out = tmp_path / "out"
-    proc = start([*REPRODUCE[:-1], "2", "--out", str(out)], tmp_path)  # two workers
+    proc = start([*REPRODUCE, "--out", str(out)], tmp_path)
     try:
         wait_for(proc, "[   1/")
         os.killpg(proc.pid, signal.SIGINT)
