@@ -301,12 +301,14 @@ def test_a_killed_session_still_leaves_a_complete_recording(tmp_path):
         pass
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
+    from viz.inspect import verify_recording
+
     deadline = time.monotonic() + 60
-    while True:  # the orphaned worker writes what reached it and the footer, then exits
-        verify = subprocess.run([RERUN, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
-        if verify.returncode == 0 or time.monotonic() > deadline:
-            break
+    # The orphaned worker writes what reached it and the footer, then exits; `rrd verify` alone passes on a file
+    # whose footer is still to come, so wait for the footer (a loaded machine takes seconds).
+    while verify_recording(path) and time.monotonic() < deadline:
         time.sleep(0.5)
+    verify = subprocess.run([RERUN, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
     assert verify.returncode == 0, verify.stderr
     run = subprocess.run([sys.executable, "-m", "gpc", "inspect", str(path)], capture_output=True, text=True,
                          timeout=120)
@@ -602,23 +604,26 @@ def test_a_session_goes_on_when_the_dashboard_worker_dies(tmp_path):
     assert dashboard._outbox.broken and dashboard.worker_exitcode == -signal.SIGKILL
 
 
-def test_a_worker_given_up_on_ends_although_the_session_catches_sigterm(tmp_path):
-    """The fork inherits the session's SIGTERM handler; the worker drops it, so `terminate()` ends it (else the
-    loop's process waited for it at exit forever, as when a viewer died before taking the stream)."""
+def test_the_worker_outlives_a_sigterm_to_the_group_and_one_given_up_on_is_killed(tmp_path):
+    """SIGTERM reaches the whole process group (`timeout`, `kill -- -PGID`): the worker ignores it (the session's
+    handler never runs there) and goes on writing; a session that gives up waiting kills it (else the loop's
+    process waited for it at exit forever, as when a viewer died before taking the stream)."""
     import signal
 
     from viz.worker import BackgroundDashboard, DashboardOptions
 
     env = gpc.make_env("pendulum")
     learner = gpc.make_learner("gpc", env)
-    dashboard = BackgroundDashboard(ENVS["pendulum"], DashboardOptions(save=tmp_path / "d.rrd"))
+    dashboard = BackgroundDashboard(ENVS["pendulum"], DashboardOptions(save=tmp_path / "d.rrd"), close_timeout=0.0)
     caught = []
     previous = signal.signal(signal.SIGTERM, lambda *args: caught.append(args))  # as gpc teach's StopFlag does
     try:
         dashboard.on_session_start(gpc.loop.SessionInfo(env, learner, None, 1, 0))
         dashboard._process.terminate()
-        dashboard._process.join(10)
-        assert not dashboard._process.is_alive() and dashboard._process.exitcode == -signal.SIGTERM
+        dashboard._process.join(1.0)
+        assert dashboard._process.is_alive()
+        dashboard.close()  # no time to wait: given up on at once
+        assert not dashboard._process.is_alive() and dashboard.worker_exitcode in (0, -signal.SIGKILL)
     finally:
         signal.signal(signal.SIGTERM, previous)
         if dashboard._process.is_alive():

@@ -128,10 +128,10 @@ def write_curves(path: Path, cells: list, quantities: tuple[str, ...] | None = N
 
     import gpc
     from viz.inspect import CURVES_PROPERTY
+    from viz.stream import memory_stream, write_whole
 
     study_report = bool(cells) and all(getattr(c, "study", "") == "human study" for c in cells)
     title = title or ("the curves of `gpc study report`" if study_report else "the curves of `gpc reproduce`")
-    rec = rr.RecordingStream("gpc-study" if study_report else "gpc-reproduce")
     keys = [k for k, _, _ in _QUANTITIES if quantities is None or k in quantities]
     groups: dict[tuple[str, str, str], list] = {}
     for cell in cells:
@@ -190,7 +190,8 @@ def write_curves(path: Path, cells: list, quantities: tuple[str, ...] | None = N
                         for where, v in by_where.items())
     blueprint = rrb.Blueprint(rrb.Tabs(*tabs), rrb.TimePanel(state="collapsed"),
                               rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"))
-    rec.save(str(path), default_blueprint=blueprint)
+    # Made in memory and written whole at the end (a full disk: an OSError, not a file cut short).
+    rec, memory = memory_stream("gpc-study" if study_report else "gpc-reproduce", blueprint)
     rec.send_property(CURVES_PROPERTY, rr.AnyValues(header=json.dumps({
         "format": "gpc-curves", "title": title, "rerun_version": rr.__version__, "gpc_version": gpc.__version__})))
     for (study, where, key), rows in plotted.items():
@@ -213,6 +214,4 @@ def write_curves(path: Path, cells: list, quantities: tuple[str, ...] | None = N
                 if ok.any():
                     rec.send_columns(path_, indexes=[rr.TimeColumn(timeline, sequence=index[ok])],
                                      columns=rr.Scalars.columns(scalars=np.round(values[ok], 4)))
-    rec.flush()
-    rec.disconnect()
-    return path
+    return write_whole(rec, memory, path)

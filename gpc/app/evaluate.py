@@ -12,10 +12,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from gpc.app.common import CLIError, StopFlag, count, plural, resolve_env
+from gpc.app.common import EXIT_INTERRUPTED, CLIError, StopFlag, WriteFailed, count, plural, resolve_env
 from gpc.app.options import OptionGroup, OrNone, OutputOptions, ViewOptions, option
-from gpc.app.outputs import OutputLock, check_output, ignore_file_size_signal
-from gpc.app.teach import RECORDING_ROOM
+from gpc.app.outputs import Outputs, ignore_file_size_signal
+from gpc.app.teach import RECORDING_ROOM, recording_problem
 from gpc.app.watch import dashboard_for, open_viewer, viewer_hint
 from gpc.learner import PolicyFileError
 from gpc.loop import evaluate, teach
@@ -99,9 +99,12 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
                 f"{spec.name} has {obs_dim} and {env.action_space.shape[0]}"
             )
         if output.save is None and (view.viewer or "none") == "none":
-            returns = evaluate(env, learner, options.episodes, seed=options.seed)
+            returns, interrupted = evaluate(env, learner, options.episodes, seed=options.seed), False
         else:
-            returns = _evaluate_watched(options, view, output, spec, env, learner, stack)
+            returns, interrupted = _evaluate_watched(options, view, output, spec, env, learner, stack)
+    if not len(returns):  # interrupted before the first episode ended
+        print("gpc: interrupted before an episode ended: no return to report", file=sys.stderr)
+        return EXIT_INTERRUPTED
     sd = sample_sd(returns)  # over the episodes, as gpc reproduce gives it over seeds (None: a single episode)
     if options.json:
         print(json.dumps({"returns": returns.tolist(), "mean": float(returns.mean()),
@@ -112,19 +115,23 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
               f"(min {returns.min():.1f}, max {returns.max():.1f})")
     if output.save is not None:
         print(f"recording saved to {output.save}: open it with `{viewer_hint(output.save)}`", file=sys.stderr)
-    return 0
+    return EXIT_INTERRUPTED if interrupted else 0
 
 
 def _evaluate_watched(options: EvaluateOptions, view: ViewOptions, output: OutputOptions, spec: Any, env: Any,
-                      learner: Any, stack: contextlib.ExitStack) -> np.ndarray:
-    """The policy run through the teaching loop without feedback, with the dashboard recording or showing it."""
+                      learner: Any, stack: contextlib.ExitStack) -> tuple[np.ndarray, bool]:
+    """The policy run through the teaching loop without feedback, with the dashboard recording or showing it.
+
+    Returns:
+        The returns, and whether a signal cut the episodes short (the recording is closed and verified then too).
+    """
     ignore_file_size_signal()
     if output.save is not None and output.save.suffix != ".rrd":
         raise CLIError(f"--save expects a path ending in .rrd, got {output.save}")
-    stack.enter_context(OutputLock([output.save]))
-    if output.save is not None:
-        check_output(output.save, "the recording", overwrite=output.overwrite, flag="--save",
-                     need_bytes=RECORDING_ROOM)
+    outputs = stack.enter_context(Outputs())
+    if output.save is not None:  # written in place by the dashboard worker: the file itself is locked too
+        outputs.file(output.save, "the recording", overwrite=output.overwrite, flag="--save",
+                     need_bytes=RECORDING_ROOM, in_place=True)
     mode, process = open_viewer(view, "none", stack)
     if process is not None and process.url:
         print(f"the web viewer is at {process.url}", file=sys.stderr)
@@ -135,4 +142,7 @@ def _evaluate_watched(options: EvaluateOptions, view: ViewOptions, output: Outpu
     with StopFlag() as stop:
         history = teach(env, learner, _SilentTeacher(), options.episodes, seed=options.seed, observers=[dashboard],
                         stop=stop, fps=options.fps, evaluation=True)
-    return history.returns
+    problem = recording_problem(output.save, history)
+    if problem:
+        raise WriteFailed(f"the recording is not whole: {problem}")
+    return history.returns, stop.signal is not None

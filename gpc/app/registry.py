@@ -252,7 +252,13 @@ def credit_overrides(options: TeacherOptions, config_type: type, clock: float) -
             raise CLIError(f"--credit-delay auto: the {config_type.__name__} learner cannot estimate the teacher's "
                            "delay; give it in seconds (--credit-delay 0.3)")
         return {"credit_auto": True, "credit_max_delay": max(1, math.ceil(AUTO_MAX_DELAY * clock))}
-    overrides: dict[str, Any] = {"credit_delay": int(round(seconds * clock))}
+    steps = int(round(seconds * clock))
+    most = getattr(next(f for f in dataclasses.fields(config_type) if f.name == "credit_delay").metadata.get(
+        "constraint"), "high", None)
+    if most is not None and steps > most:  # said in the user's terms: seconds at the session's clock
+        raise CLIError(f"--credit-delay {seconds:g} s is {steps} steps at {clock:g} steps/s; credit reaches back at "
+                       f"most {most} steps ({most / clock:.3g} s here): give a shorter delay")
+    overrides: dict[str, Any] = {"credit_delay": steps}
     if "credit_assignment" in names:  # COACH: a window of one step at the delay
         overrides["credit_assignment"] = 1
     return overrides

@@ -22,7 +22,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -31,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from gpc.app.backends import Backend, LocalBackend
+from gpc.app.outputs import write_file
 from gpc.app.registry import AUTO_MAX_DELAY
 from gpc.envs import TASKS
 from gpc.loop import EpisodeRecord, Observer, SessionInfo, StepEvent
@@ -457,20 +457,20 @@ def run_sweep(
     # Long runs first, so that the last minutes are not spent waiting on one Lunar Lander run.
     todo.sort(key=lambda r: -(r.episodes * (TASKS[r.env].episode_cost if r.env in TASKS else 1.0)))
     failures: list[str] = []
-    outcomes = (backend or LocalBackend(jobs)).map_unordered(execute, todo)
+    backend = backend or LocalBackend(jobs)
+    outcomes = backend.map_unordered(execute, todo, stop=stop)  # a pool drains: the running runs are kept
     try:
         for run, result, error in outcomes:
             if error is not None:  # one broken run must not lose the others: report, go on
                 failures.append(f"{run.key}: {type(error).__name__}: {error}")
                 continue
-            tmp = store / f"{run.key}.json.{os.getpid()}.tmp"
-            tmp.write_text(json.dumps(result))
-            tmp.replace(store / f"{run.key}.json")
+            # Whole or not at all (a full disk: one line naming the file; the runs stored before it stay).
+            write_file(store / f"{run.key}.json", json.dumps(result), "a run's results")
             results[run.key] = result
             done += 1
             if progress:
                 progress(done, len(runs), result)
-            if stop and stop():
+            if stop and stop() and not backend.drains:
                 break
     finally:
         outcomes.close()  # cancels what has not finished
