@@ -26,7 +26,7 @@ def runs(rng, n, episodes, start, end):
 @pytest.fixture(scope="module")
 def reproduction(tmp_path_factory):
     """The robustness study's shape: 3 environments × 2 γ × 2 error rates × 3 learners, 3 seeds of 20 episodes."""
-    from gpc.app.studies import Cell
+    from gpc.app.experiments.report import Cell
 
     rng = np.random.default_rng(0)
     cells = [Cell("robustness", env, learner, "", e, g, runs(rng, 3, 20, low, low + (high - low) * skill * (1 - e)))
@@ -40,7 +40,7 @@ def reproduction(tmp_path_factory):
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
     """A pilot study's report: 2 environments, GPC against COACH, 4 participants of 12 episodes."""
-    from gpc.app.study import _Cell
+    from gpc.app.study.report import _Cell
 
     rng = np.random.default_rng(1)
     cells = []

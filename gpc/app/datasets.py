@@ -404,16 +404,25 @@ def _sources(run: _Run, h: np.ndarray, steps: np.ndarray) -> np.ndarray:
         return codes
     from viz.inspect import RecordingError, read_texts
 
+    index = {int(s): i for i, s in enumerate(steps.tolist())}
+    matched = 0
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            times, texts = read_texts(run.path, "events/feedback", "step")
+            # A line per corrected dimension in its own entity, "... [person] ..." (Rerun 0.47 layout) ...
+            for j in range(h.shape[1]):
+                times, texts = read_texts(run.path, f"events/feedback/a{j}", "step")
+                for t, text in zip(times.tolist(), texts, strict=True):
+                    row = index.get(int(t))
+                    givers = re.findall(r"\[(\w+)\]", text)
+                    if row is not None and h[row, j] != 0 and len(givers) == 1 and givers[0] in SOURCES:
+                        codes[row, j] = SOURCES[givers[0]]
+                        matched += 1
+            # ... or one line per correction naming the givers in the order of the corrected dimensions (before).
+            times, texts = read_texts(run.path, "events/feedback", "step") if not matched else ((), [])
     except RecordingError:
         return codes
-    # Each line names, in the order of the corrected dimensions, who gave each correction: "... [person] ...".
-    said = {int(t): re.findall(r"\[(\w+)\]", text) for t, text in zip(times.tolist(), texts, strict=True)}
-    index = {int(s): i for i, s in enumerate(steps.tolist())}
-    matched = 0
+    said = {int(t): re.findall(r"\[(\w+)\]", text) for t, text in zip(list(times), texts, strict=True)}
     for step, givers in said.items():
         row = index.get(step)
         if row is None:

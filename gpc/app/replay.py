@@ -122,6 +122,11 @@ def _session_learner(log: Any, env: Any) -> Any:
         raise CLIError(f"the recording's learner config cannot be used: {exc}") from exc
 
 
+ROUNDING = 1e-9
+"""The largest action difference that is rounding: a recording of another build of gpc (its compiled kernels' fast-math
+flags, its BLAS) replays to within ~1e-15 per step, while a lost step or another learner moves actions by far more."""
+
+
 def replay_log(log: Any, learner: Any, check_actions: bool = True,
                observe: Callable[[Any, Any], None] | None = None) -> dict[str, Any]:
     """Feed a session log's steps to ``learner`` in order: act on every state, correct where the teacher did.
@@ -135,13 +140,15 @@ def replay_log(log: Any, learner: Any, check_actions: bool = True,
             (``Update``, or None without one).
 
     Returns:
-        ``{"steps", "corrections", "episodes", "action_mismatches"}``.
+        ``{"steps", "corrections", "episodes", "action_mismatches", "action_max_difference"}``: the steps whose
+        action differs from the logged one in any bit, and the largest such difference.
     """
     episodes, corrected, states, actions, hs = log.split()
     if states.shape[1] != learner.observation_dim or actions.shape[1] != learner.action_dim:
         raise CLIError(f"the recording has {states.shape[1]} states and {actions.shape[1]} actions; the learner "
                        f"takes {learner.observation_dim} and {learner.action_dim}")
     mismatches = 0
+    largest = 0.0
     previous = None
     for episode, fix, s, a, h in zip(episodes.tolist(), corrected.tolist(), states, actions, hs, strict=True):
         if episode != previous:
@@ -150,11 +157,13 @@ def replay_log(log: Any, learner: Any, check_actions: bool = True,
         action = learner.act(s)
         if check_actions and not np.array_equal(action.action, a):
             mismatches += 1
+            largest = max(largest, float(np.max(np.abs(action.action - a))))
         update = learner.correct(s, a, h) if fix else None
         if observe is not None:
             observe(action, update)
     return {"steps": int(len(episodes)), "corrections": int(corrected.sum()),
-            "episodes": int(np.unique(episodes).size), "action_mismatches": mismatches}
+            "episodes": int(np.unique(episodes).size), "action_mismatches": mismatches,
+            "action_max_difference": largest}
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -198,7 +207,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
     print(f"replayed {plural(result['corrections'], 'correction')} over {plural(result['steps'], 'step')} "
           f"({plural(result['episodes'], 'episode')}{f' of {planned}, cut short' if cut else ''}) into a "
           f"{learner.name} learner: policy saved to {path}", file=sys.stderr)
-    if same and result["action_mismatches"]:
+    if same and result["action_mismatches"] and result["action_max_difference"] <= ROUNDING:
+        print(f"gpc: note: at {plural(result['action_mismatches'], 'step')} the rebuilt learner's actions differ from "
+              f"the session's by at most {result['action_max_difference']:.1e}: rounding, not a lost step (the "
+              "recording was made by a gpc whose compiled arithmetic rounded otherwise); the policy is the session's "
+              "to that precision", file=sys.stderr)
+    elif same and result["action_mismatches"]:
         print(f"gpc: warning: at {plural(result['action_mismatches'], 'step')} the rebuilt learner acted otherwise "
               "than the session's: the recording may have lost steps, and the policy differs from the session's",
               file=sys.stderr)
