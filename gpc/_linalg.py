@@ -29,6 +29,7 @@ __all__ = [
     "forward_solve",
     "kernel_row",
     "kernel_solve",
+    "link",
     "nearest_index",
     "point_solve",
     "rotate_rows",
@@ -273,3 +274,27 @@ def rotate_vector(w: np.ndarray, n: int, i: int, cc: np.ndarray, ss: np.ndarray)
         w[i + kk] = cc[kk] * a + ss[kk] * v
         v = cc[kk] * v - ss[kk] * a
     w[n - 1] = v
+
+
+_LINKED = False
+
+
+def link() -> None:
+    """Load the compiled routines that others call before those callers, once per process.
+
+    ``point_solve`` calls ``kernel_solve``, which calls ``kernel_row`` and ``forward_solve``. Loaded from numba's
+    cache, a caller runs with the callees already loaded in the process if there are any, and with copies of its
+    own if not, and the two differ in the last bits (``fastmath`` lets the compiler reorder sums): measured, a
+    process whose first call was ``point_solve`` predicted other bits than a process that compiled the routines
+    afresh or loaded ``forward_solve`` first, so the same seed gave another session at rounding level. Loaded
+    callees first, every process computes the bits a fresh compilation computes.
+    """
+    global _LINKED
+    if _LINKED:
+        return
+    U, X, v, inv_ls = np.ones((1, 1)), np.zeros((1, 1)), np.zeros(1), np.ones(1)
+    forward_solve(U, 1, v)
+    kernel_row(X, v, inv_ls, 0, 1.0, np.empty(1))
+    kernel_solve(U, X, 1, v, inv_ls, 0, 1.0)
+    point_solve(U, X, v, 1, v, inv_ls, 0, 1.0)
+    _LINKED = True

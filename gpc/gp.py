@@ -29,6 +29,7 @@ from gpc._linalg import (
     cholesky_delete,
     forward_solve,
     kernel_row,
+    link,
     nearest_index,
     point_solve,
     rotate_rows,
@@ -76,6 +77,7 @@ class OnlineGP:
     def __init__(self, kernel: Kernel, noise: float, capacity: int = 64, max_size: int | None = None) -> None:
         if not (np.isfinite(noise) and noise > 0):
             raise ValueError(f"GP noise must be a positive standard deviation, got {noise!r}")
+        link()  # the compiled routines, callees first: the same bits in every process
         self.kernel = kernel
         self.noise = float(noise)
         self._noise_var = max(self.noise**2, NOISE_FLOOR * kernel.variance)
