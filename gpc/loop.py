@@ -150,12 +150,20 @@ class History:
     budget_spent: bool = False
     """True when the step budget (``teach(total_steps=...)``) ended the session."""
     step_intervals: list[float] = field(default_factory=list)
-    """With real-time pacing: the wall seconds between consecutive steps' starts (how regular the pace was)."""
+    """With real-time pacing: the wall seconds between consecutive ``env.step`` calls (how regular the pace was)."""
+    action_lateness: list[float] = field(default_factory=list)
+    """With real-time pacing: how many seconds after its deadline each ``env.step`` came, in order (what a person
+    sees: each state is held for one period, then the action chosen for it moves the environment on)."""
 
     @property
     def returns(self) -> np.ndarray:
         """The return of every episode."""
         return np.array([e.ret for e in self.episodes])
+
+    @property
+    def action_lateness_ms(self) -> dict[str, float] | None:
+        """The lateness of the actions in milliseconds: its median ``p50``, ``p99`` and ``max`` (None unpaced)."""
+        return _percentiles_ms(self.action_lateness)
 
 
 class Observer:
@@ -202,7 +210,9 @@ def teach(
         observers: receive the session's events.
         stop: polled after every step; when it returns True the session ends after that step.
         max_steps: an optional cap on each episode's length (beyond the env's own time limit).
-        fps: pace the loop in real time at this many steps per second (for a person); None runs flat out.
+        fps: pace the loop in real time at this many steps per second (for a person); None runs flat out. Each
+            state is held for one period: the next action is chosen and the last correction learned from in that
+            time, and ``env.step`` is called at the period's end (``History.action_lateness`` says how late).
         evaluation: reset each episode as ``evaluate(env, learner, episodes, seed)`` does, for watching an
             evaluation through the loop (with a teacher that gives no feedback, the returns are ``evaluate``'s).
         total_steps: a budget in steps over the whole session (≥ 1): the episode under way when it is spent ends
@@ -256,17 +266,41 @@ def teach(
             rates: list[float] = []
             done = stopped = cut = False
             late = 0
-            deadline = time.perf_counter()
+            # Each state is held for one period, the first one too: its action is due one period after it appeared.
+            deadline = time.perf_counter() + period
             while not done:
                 if control.paused:
                     stopped = _wait_while_paused(control, should_stop)
-                    deadline = time.perf_counter()
+                    deadline = time.perf_counter() + period
                     last_step = None  # a pause is not an interval between steps
                     if stopped:
                         break
+                # The work of choosing the action and of learning from the last one is done in the period the state
+                # is held for, so that the action reaches the environment on time whatever the dictionary's size.
                 action = learner.act(state)
+                if period:
+                    wait = deadline - time.perf_counter()
+                    if wait > 0:
+                        time.sleep(wait)
+                # The teacher is asked last, at the deadline: a person's key is read as late as it can be.
                 feedback = teacher.advise(state, action)
                 h = np.asarray(feedback.h, dtype=int).reshape(-1)
+                if h.any():
+                    state = np.array(state)  # an env may write its next state into the array it returned
+                if period:
+                    now = time.perf_counter()
+                    history.action_lateness.append(now - deadline)
+                    if last_step is not None:
+                        history.step_intervals.append(now - last_step)
+                    last_step = now
+                    if now - deadline > period:  # more than a frame behind: drop the lag rather than drift
+                        late += 1
+                        deadline = now
+                    deadline += period
+                next_state, reward, terminated, truncated, _ = env.step(action.action.astype(env.action_space.dtype))
+                # Alg. 2 executes the action chosen before the feedback, so the update can follow the step: the
+                # learner sees the same calls in the same order (act, then correct, then the next act) as if it
+                # came first, and learns the same, bit for bit.
                 update = None
                 sources: tuple[str, ...] = ()
                 if h.any():
@@ -279,7 +313,6 @@ def teach(
                         CorrectionRecord(episode, global_step, np.array(state), action.action.copy(), h.copy(),
                                          update.rate.copy(), sources)
                     )
-                next_state, reward, terminated, truncated, _ = env.step(action.action.astype(env.action_space.dtype))
                 ret += float(reward)
                 t += 1
                 stopped = should_stop()
@@ -290,18 +323,6 @@ def teach(
                                                       update, float(reward), np.asarray(next_state), done, sources))
                 state = next_state
                 global_step += 1
-                if period:
-                    now = time.perf_counter()
-                    if last_step is not None:
-                        history.step_intervals.append(now - last_step)
-                    last_step = now
-                    deadline += period
-                    lag = time.perf_counter() - deadline
-                    if lag < 0:
-                        time.sleep(-lag)
-                    elif lag > period:  # more than a frame behind: drop the lag rather than drift
-                        late += 1
-                        deadline = time.perf_counter()
             record = EpisodeRecord(
                 episode=episode, ret=ret, steps=t, corrections=corrections, feedback_steps=feedback_steps,
                 dictionary_size=learner.dictionary_size(), mean_rate=float(np.mean(rates)) if rates else float("nan"),
@@ -335,6 +356,14 @@ def evaluate(env: gym.Env, learner: Learner, episodes: int = 10, seed: int = 10_
             done = terminated or truncated
         returns[episode] = ret
     return returns
+
+
+def _percentiles_ms(seconds: list[float]) -> dict[str, float] | None:
+    """p50, p99 and the largest of durations in seconds, in milliseconds (None for none)."""
+    if not seconds:
+        return None
+    ms = np.asarray(seconds, dtype=np.float64) * 1e3
+    return {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)), "max": float(ms.max())}
 
 
 def _wait_while_paused(control: SessionControl, should_stop: Callable[[], bool]) -> bool:
