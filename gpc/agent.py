@@ -241,6 +241,22 @@ class GPC(BoundedLearner):
         for gp in (*self.policies, *self.human_models):
             gp.unshare()
 
+    def share(self) -> bool:
+        """Put every GP's factor in memory that a process forked from this one sees (``OnlineGP.share``).
+
+        Before a fork, for a copy that ``follow``s this learner instead of holding factors of its own. False, and
+        nothing shared, when a GP has no budget to make room for.
+        """
+        gps = (*self.policies, *self.human_models)
+        if any(gp.max_size is None for gp in gps):
+            return False
+        return all([gp.share() for gp in gps])
+
+    def follow(self) -> None:
+        """In the forked copy of a ``share``d learner: take its changes from ``apply_feed`` and read its factors."""
+        for gp in (*self.policies, *self.human_models):
+            gp.follow()
+
     def open_feed(self) -> None:
         """Record every change of this learner from now on, for ``apply_feed`` on a copy of it as it is now.
 

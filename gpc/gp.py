@@ -13,13 +13,19 @@ A ``TrackedGrid`` keeps W, the mean and the variance for a fixed set of test inp
 change in O(N·M), instead of O(N²·M) for a fresh prediction: this is what keeps live maps cheap.
 
 A ``ChangeFeed`` records every change as the O(N) by-products the GP computes anyway (an append's new row of L
-and its entry of β; a deletion's index), and ``OnlineGP.apply`` makes the same change to a copy of the GP from
-them without any solve, bit for bit: this is how a process that draws the maps mirrors a learner it does not run.
+and its entry of β; a deletion's index and rotations), and ``OnlineGP.apply`` makes the same change to a copy of
+the GP from them without any solve, bit for bit: this is how a process that draws the maps mirrors a learner it
+does not run. The copy need not hold a factor of its own: ``share`` puts the factor in memory that a forked
+process sees, ``follow`` makes the forked copy keep only the O(N) data and its grids from the changes, and it
+reads the shared factor (to solve a grid's columns afresh) under a sequence lock, only while the factor is at the
+copy's own version.
 """
 
 from __future__ import annotations
 
 import math
+import mmap
+import os
 
 import numpy as np
 from scipy.linalg import cholesky, solve_triangular
@@ -38,7 +44,7 @@ from gpc._linalg import (
 )
 from gpc.kernels import UNDERFLOW, Kernel
 
-__all__ = ["ChangeFeed", "OnlineGP", "TrackedGrid", "load_compiled"]
+__all__ = ["ChangeFeed", "OnlineGP", "SharedFactor", "TrackedGrid", "load_compiled"]
 
 # The smallest noise variance, relative to the signal variance: it bounds the condition number of
 # K + σ_n²I by about N·1e10, which keeps near-duplicate inputs (frequent in corrective feedback) finite.
@@ -96,6 +102,8 @@ class OnlineGP:
         self._cache: tuple[int, bytes, tuple[np.ndarray, float, float]] | None = None
         self._inv_ls: np.ndarray | None = None  # the kernel's inverse length-scales, one per input dimension
         self._alpha: tuple[int, np.ndarray] | None = None  # (version, α = (K + σ_n²I)⁻¹y)
+        self._shared: SharedFactor | None = None  # the factor's block of shared memory (``share``), or None
+        self._follows = False  # a copy that takes its changes from ``apply`` and reads the shared factor
 
     # ------------------------------------------------------------------ data access
     def __len__(self) -> int:
@@ -145,10 +153,15 @@ class OnlineGP:
         return n
 
     def _store(self, x: np.ndarray, y: float, l_vec: np.ndarray, d: float, beta: float) -> None:
-        """Append a point whose new row of L (l, d) and entry of β are known; capacity must be there."""
+        """Append a point whose new row of L (l, d) and entry of β are known; capacity must be there.
+
+        A follower leaves the factor alone: the GP it follows has written that row already.
+        """
         n = self._n
-        self._L[n, :n] = l_vec
-        self._L[n, n] = d
+        if not self._follows:
+            self._begin_write()
+            self._L[n, :n] = l_vec
+            self._L[n, n] = d
         self._beta[n] = beta
         self._X[n] = x
         self._y[n] = y
@@ -156,21 +169,19 @@ class OnlineGP:
             grid._append(x, l_vec, d, n)
         self._n = n + 1
         self._changed()
+        self._end_write()
 
     def remove(self, index: int) -> None:
         """Delete observation ``index``; O(N²). Later points move down by one."""
+        if self._follows:
+            raise RuntimeError("a GP that follows a shared factor changes only through apply()")
         n = self._n
         i = self._check_index(index)
         cached = self._cache if self._cache is not None and self._cache[0] == self._version else None
+        self._begin_write()
         cc, ss = cholesky_delete(self._L.T, n, i)
-        rotate_vector(self._beta, n, i, cc, ss)
-        for grid in self._grids:
-            grid._delete(n, i, cc, ss)
-        self._beta[n - 1] = 0.0
-        self._X[i : n - 1] = self._X[i + 1 : n]
-        self._y[i : n - 1] = self._y[i + 1 : n]
-        self._n = n - 1
-        self._changed()
+        self._deleted(n, i, cc, ss)
+        self._end_write()
         if cached is not None:
             # L⁻¹k(X, x) for the point about to replace this one follows the deletion like any W = L⁻¹B
             # (the same rotations), in O(N) instead of a fresh O(N²) solve.
@@ -179,6 +190,17 @@ class OnlineGP:
             l_vec = l_vec[: n - 1]
             lb = float(l_vec @ self._beta[: n - 1])
             self._cache = (self._version, cached[1], (l_vec, float(l_vec @ l_vec), lb))
+
+    def _deleted(self, n: int, i: int, cc: np.ndarray, ss: np.ndarray) -> None:
+        """What a deletion of point i changes beside the factor, given its rotations: β, the data and the grids."""
+        rotate_vector(self._beta, n, i, cc, ss)
+        for grid in self._grids:
+            grid._delete(n, i, cc, ss)
+        self._beta[n - 1] = 0.0
+        self._X[i : n - 1] = self._X[i + 1 : n]
+        self._y[i : n - 1] = self._y[i + 1 : n]
+        self._n = n - 1
+        self._changed()
 
     def replace(self, index: int, x: np.ndarray, y: float) -> int:
         """Replace observation ``index`` by (x, y); O(N²).
@@ -190,12 +212,22 @@ class OnlineGP:
         self.remove(index)
         return self._append(x, float(y))
 
-    def set_kernel(self, kernel: Kernel) -> None:
-        """Change the kernel and refactorise: O(N³), the one change that cannot be done in O(N²)."""
+    def set_kernel(self, kernel: Kernel, whitened: np.ndarray | None = None) -> None:
+        """Change the kernel and refactorise: O(N³), the one change that cannot be done in O(N²).
+
+        A follower is given the new β = L⁻¹y (``whitened``) with the kernel: its factor is refactorised by the GP
+        it follows.
+        """
         self.kernel = kernel
         self._noise_var = max(self.noise**2, NOISE_FLOOR * kernel.variance)
         self._inv_ls = None
-        self._refactor()
+        if self._follows:
+            if whitened is None:
+                raise ValueError("a GP that follows a shared factor needs the new whitened targets with its kernel")
+            self._beta[: self._n] = whitened
+            self._changed()
+        else:
+            self._refactor()
         for grid in self._grids:
             grid.refresh()
 
@@ -321,8 +353,9 @@ class OnlineGP:
     def apply(self, changes: list[tuple]) -> None:
         """Make the changes a ``ChangeFeed`` of an identical GP recorded, in order, without solving anything.
 
-        An append costs O(N) (its row of L is given) and a deletion what ``remove`` costs; the result equals the
-        recorded GP bit for bit, tracked grids included.
+        An append costs O(N) (its row of L is given) and a deletion what ``remove`` costs, or for a follower
+        O(N) (its rotations are given, and the factor is the shared one); the result equals the recorded GP bit for
+        bit, tracked grids included.
         """
         for change in changes:
             kind = change[0]
@@ -335,11 +368,88 @@ class OnlineGP:
                 self._ensure_capacity(n + 1)
                 self._store(x, y, l_vec, d, beta)
             elif kind == "del":
-                self.remove(change[1])
+                if self._follows:
+                    _, i, cc, ss = change
+                    n = self._n
+                    i = self._check_index(i)
+                    if cc.shape != (n - 1 - i,):
+                        raise ValueError(f"a recorded deletion for a GP of {cc.size + i + 1} points, applied to "
+                                         f"one of {n}")
+                    self._deleted(n, i, cc, ss)
+                else:
+                    self.remove(change[1])
             elif kind == "kernel":
-                self.set_kernel(change[1])
+                self.set_kernel(change[1], change[2] if self._follows else None)
             else:
                 raise ValueError(f"unknown recorded change {kind!r}")
+
+    # ------------------------------------------------------------------ a factor shared with a forked process
+    def share(self) -> bool:
+        """Move the factor into memory that a process forked from this one sees (``SharedFactor``).
+
+        Room is made for the GP's budget (``max_size``) at once, so that the factor never moves while it is
+        shared; pages not written to take no memory. Every change of the factor then happens under a sequence
+        lock that a follower reads (``follow``). False, and nothing changes, for a GP without a budget.
+        """
+        if self._follows or self.max_size is None:
+            return False
+        n = self._n
+        cap = max(self.max_size, n)
+        if self._shared is None:
+            block = SharedFactor(cap)
+            block.factor[:n, :n] = self._L[:n, :n]
+            self._L = block.factor
+            for name in ("_y", "_beta"):
+                grown = np.zeros(cap)
+                grown[:n] = getattr(self, name)[:n]
+                setattr(self, name, grown)
+            if self._dim is not None:
+                X = np.empty((cap, self._X.shape[1]))
+                X[:n] = self._X[:n]
+                self._X = X
+            self._cap = cap
+            for grid in self._grids:
+                grid._grow(cap)
+            self._shared = block
+        self._shared.header[:] = (0, self._version, 1)
+        return True
+
+    def follow(self) -> None:
+        """Take every change from ``apply`` from now on and read the factor from the GP this one was forked from.
+
+        For the copy of a ``share``d GP in a forked process: it keeps its data, its whitened targets and its
+        tracked grids current from the changes alone (O(N) each, plus what the grids cost) and never writes the
+        factor. It reads the factor only to solve grid columns afresh, and only while the factor is at its own
+        version (the sequence lock: a change under way, or one it has not been given yet, makes it wait).
+        """
+        if self._shared is None:
+            raise ValueError("follow() needs a GP whose factor is shared (share() before the fork)")
+        self._follows = True
+        self._cache = None
+
+    def _begin_write(self) -> None:
+        if self._shared is not None:
+            self._shared.header[0] += 1  # odd: a change under way
+
+    def _end_write(self) -> None:
+        if self._shared is not None and not self._follows:
+            header = self._shared.header
+            header[1] = self._version
+            header[0] += 1  # even again, with the version the factor now has
+
+    def _read_begin(self) -> int | None:
+        """A token for reading the factor now, or None while a follower's factor is not at its own version."""
+        if not self._follows:
+            return 0
+        header = self._shared.header
+        seq = int(header[0])
+        if seq & 1 or int(header[1]) != self._version or not header[2]:
+            return None
+        return seq
+
+    def _read_valid(self, token: int) -> bool:
+        """Whether the factor stayed as it was since ``_read_begin`` gave ``token`` (what was read is whole)."""
+        return not self._follows or int(self._shared.header[0]) == token
 
     def _compiled_inv_ls(self) -> np.ndarray | None:
         """The inverse length-scales per input dimension if the compiled path knows the kernel, else None."""
@@ -396,16 +506,28 @@ class OnlineGP:
         pay for copying each page it touches in one step: measured here, 0.28 s for a 200 MB array. Copying
         once, right after the fork, pays that before the session starts and leaves the child the only user of
         the old pages, which it then writes without copies.
+
+        A shared factor (``share``) becomes this process's own again: a follower reads it no more.
         """
         n, cap = self._n, self._cap
         L = np.zeros((cap, cap), order="F")  # untouched zero pages cost nothing until written
         L[:n, :n] = self._L[:n, :n]
         self._L = L
         self._y, self._beta, self._X = self._y.copy(), self._beta.copy(), self._X.copy()
+        if self._shared is not None:
+            if not self._follows:
+                self._shared.header[2] = 0  # detached: a follower's reads fail from now on
+            self._shared = None
+        self._follows = False
 
     def _ensure_capacity(self, size: int) -> None:
         if size <= self._cap:
             return
+        if self._shared is not None:  # beyond the budget it was shared for: the factor moves, and is no longer shared
+            if self._follows:
+                raise ValueError(f"a GP that follows a shared factor of {self._cap} points cannot hold {size}")
+            self._shared.header[2] = 0
+            self._shared = None
         cap = max(2 * self._cap, size)
         if self.max_size is not None:
             cap = max(min(cap, self.max_size), size)
@@ -425,14 +547,15 @@ class OnlineGP:
 
     def _refactor(self) -> None:
         n = self._n
+        self._begin_write()
         self._changed()
-        if n == 0:
-            return
-        K = self.kernel(self._X[:n]) + self._noise_var * np.eye(n)
-        L = cholesky(K, lower=True, check_finite=False)
-        L[np.abs(L) < UNDERFLOW] = 0.0  # as the online updates do (see gpc.kernels.UNDERFLOW)
-        self._L[:n, :n] = L
-        self._beta[:n] = solve_triangular(self._L[:n, :n], self._y[:n], lower=True, check_finite=False)
+        if n:
+            K = self.kernel(self._X[:n]) + self._noise_var * np.eye(n)
+            L = cholesky(K, lower=True, check_finite=False)
+            L[np.abs(L) < UNDERFLOW] = 0.0  # as the online updates do (see gpc.kernels.UNDERFLOW)
+            self._L[:n, :n] = L
+            self._beta[:n] = solve_triangular(self._L[:n, :n], self._y[:n], lower=True, check_finite=False)
+        self._end_write()
 
 
 def _solve_lower(L: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -465,11 +588,16 @@ class TrackedGrid:
 
     Create it with ``OnlineGP.track(X)``; read ``mean`` and ``std`` at any time.
 
-    σ comes from W = L⁻¹K(X, X*) in float32 (Σ W² per column), which halves the memory each change streams.
-    The mean is not taken from W: Wᵀβ in float32 loses digits where inputs nearly coincide (β is large there
-    and a new row of W is a difference of nearly equal terms). It is K(X*, X)·α with α = L⁻ᵀβ instead, from
-    the kernel rows k(x_i, X*) kept in float64 — exact, and only computed when read. Each point's row sits in
-    a slot that a deletion frees, so deleting moves no data.
+    It holds W = L⁻¹K(X, X*) and Σ W² per column: mean = Wᵀβ and var = k(x*, x*) − Σ W². A grid with the mean
+    keeps W in float64: where inputs nearly coincide β is large and a new row of W is a difference of nearly equal
+    terms, and Wᵀβ in float32 loses digits there (in float64 it agrees with K(X*, X)·α to the same ~1e-13 of the
+    action range). A grid of σ only keeps W in float32, which halves the memory each change streams (σ to about
+    1e-6 of the prior σ). W has a row for every point the GP may hold, taken from memory as zeros that cost
+    nothing until written: its memory follows N, and growing never copies it.
+
+    A grid of a GP that follows a shared factor (``OnlineGP.follow``) solves columns afresh (``refresh``,
+    ``move``) only while it can read that factor at its own version, a block of columns at a time: the columns
+    it could not solve yet are solved when ``complete`` is next asked, and until then the grid is incomplete.
     """
 
     def __init__(self, gp: OnlineGP, X: np.ndarray, with_mean: bool = True) -> None:
@@ -478,13 +606,13 @@ class TrackedGrid:
         self.inputs = np.atleast_2d(np.asarray(X, dtype=np.float64)).copy()
         self.inputs.flags.writeable = False
         M = self.inputs.shape[0]
+        self._dtype = np.float64 if self.with_mean else np.float32
+        self._tiny = UNDERFLOW if self.with_mean else _FLUSH32
         self._prior_var = gp.kernel.diag(self.inputs)
-        self._W = np.zeros((gp._cap, M), dtype=np.float32)
+        rows = gp._cap if gp.max_size is None else max(gp.max_size, gp._cap)
+        self._W = np.zeros((rows, M), dtype=self._dtype)  # zero pages: the rows beyond N take no memory
         self._sumsq = np.zeros(M)
-        # Kernel rows by slot, the slot of each point (in the GP's order) and the free slots.
-        self._K = np.zeros((gp._cap if self.with_mean else 0, M))
-        self._slots: list[int] = []
-        self._free: list[int] = []
+        self._unsolved = np.arange(0)
         self._mean: np.ndarray | None = None  # computed on demand
         self._changes = 0
         self._pending: list[tuple] = []
@@ -499,14 +627,7 @@ class TrackedGrid:
         if self._mean is None:
             gp = self._gp
             n = gp._n
-            if n == 0:
-                self._mean = np.zeros(self.inputs.shape[0])
-            else:
-                alpha = gp._weights()
-                used = len(self._slots) + len(self._free)  # slots are handed out from 0 up
-                by_slot = np.zeros(used)
-                by_slot[self._slots] = alpha
-                self._mean = by_slot @ self._K[:used]
+            self._mean = self._W[:n].T @ gp._beta[:n] if n else np.zeros(self.inputs.shape[0])
         return self._mean.copy()
 
     @property
@@ -515,69 +636,113 @@ class TrackedGrid:
         self._sync()
         return np.sqrt(np.clip(self._prior_var - self._sumsq, 0.0, self._prior_var))
 
+    @property
+    def nbytes(self) -> int:
+        """The memory its N rows of W take (what grows with the GP)."""
+        return self._gp._n * self._W.shape[1] * self._W.itemsize
+
+    def complete(self) -> bool:
+        """Solve what is left unsolved while the factor can be read; True when every column is current."""
+        if not self._unsolved.size:
+            return True
+        self._sync()  # first the changes so far: the columns solved now are at the GP's version
+        solved = self._solve_columns(self._unsolved, self.inputs[self._unsolved])
+        self._unsolved = self._unsolved[solved:]
+        return not self._unsolved.size
+
     def refresh(self) -> None:
-        """Recompute everything from the GP's factor: O(N²·M)."""
+        """Recompute everything from the GP's factor: O(N²·M) (a follower's grid: see ``complete``)."""
         self._pending = []
         gp = self._gp
-        n = gp._n
         self._prior_var = gp.kernel.diag(self.inputs)
         if self._W.shape[0] < gp._cap:
             self._grow(gp._cap)
-        self._W[:] = 0.0
-        self._slots, self._free = list(range(n)), []
-        if n:
-            self._solve_columns(np.arange(self.inputs.shape[0]), self.inputs)
-        self._recompute_moments(n)
+        self._mean = None
+        self._changes = 0
+        self._sumsq = np.zeros(self.inputs.shape[0])
+        self._unsolved = np.arange(self.inputs.shape[0])
+        self.complete()
 
-    def move(self, index: np.ndarray, X: np.ndarray) -> None:
+    def move(self, index: np.ndarray, X: np.ndarray) -> np.ndarray:
         """Track new inputs at the points ``index`` (the others keep theirs): O(N²) per point moved.
 
         For inputs that drift (σ_h at the policy's action, whose points move where the policy changed): the
         points that stay are kept current by the GP's changes as before, and only the moved ones are solved.
+
+        Returns:
+            The points that moved: all of ``index``, or for a follower's grid those it could solve now (the others
+            keep their inputs, still exact for them, and may be moved later).
         """
         index = np.asarray(index, dtype=np.int64).reshape(-1)
-        if not index.size:
-            return
-        self._sync()
-        gp = self._gp
-        n = gp._n
         X = np.atleast_2d(np.asarray(X, dtype=np.float64))
+        self._sync()  # the changes so far first: the columns solved now are at the GP's version
+        if not index.size or not self.complete():
+            return index[:0]
+        solved = self._solve_columns(index, X) if self._gp._n else index.size
+        moved = index[:solved]
         inputs = self.inputs.copy()
-        inputs[index] = X
+        inputs[moved] = X[:solved]
         inputs.flags.writeable = False
         self.inputs = inputs
-        self._prior_var[index] = gp.kernel.diag(X)
+        self._prior_var[moved] = self._gp.kernel.diag(X[:solved])
         self._mean = None
-        if not n:
-            return
-        self._solve_columns(index, X)
+        return moved
 
-    def _solve_columns(self, index: np.ndarray, X: np.ndarray) -> None:
-        """Solve the columns ``index`` of W (and set their kernel rows) for the inputs X, a block at a time.
+    def keep(self, columns: np.ndarray) -> None:
+        """Track only the inputs ``columns`` (a subset of these) from now on: nothing is solved again."""
+        columns = np.asarray(columns, dtype=np.int64).reshape(-1)
+        self._sync()
+        n = self._gp._n
+        W = np.zeros((self._W.shape[0], columns.size), dtype=self._dtype)
+        W[:n] = self._W[:n, columns]
+        self._W = W
+        self._sumsq = self._sumsq[columns]
+        self._prior_var = self._prior_var[columns]
+        position = np.full(self.inputs.shape[0], -1)
+        position[columns] = np.arange(columns.size)
+        unsolved = position[self._unsolved]
+        self._unsolved = unsolved[unsolved >= 0]
+        inputs = self.inputs[columns]
+        inputs.flags.writeable = False
+        self.inputs = inputs
+        self._mean = None
+
+    def _solve_columns(self, index: np.ndarray, X: np.ndarray) -> int:
+        """Solve the columns ``index`` of W for the inputs X, a block at a time; how many (from the first) were.
 
         The kernel's temporaries and the solve are N × block in float64: blocks of at most ``_BLOCK_BYTES``
         keep them small beside the grid (at N = 5000, the 1024 columns of the σ_h map at once took ~200 MB),
-        and each still reads L once for hundreds of columns.
+        and each still reads L once for hundreds of columns. A follower's grid stops at the first block for which
+        the shared factor was not at its version or changed while it was read.
         """
         gp = self._gp
         n = gp._n
-        L = gp._L[:n, :n]
+        if not n:
+            self._sumsq[index] = 0.0
+            return index.size
         block = max(1, _BLOCK_BYTES // (8 * n))
+        done = 0
         for start in range(0, index.size, block):
+            token = gp._read_begin()
+            if token is None:
+                break
             cols, Xb = index[start : start + block], X[start : start + block]
-            Ks = gp.kernel(gp._X[:n], Xb)
-            if self.with_mean:
-                used = len(self._slots) + len(self._free)  # by slot: a refresh's slots are the GP's order
-                if used == n and self._slots == list(range(n)):
-                    self._K[:n, cols] = Ks
-                else:
-                    by_slot = np.zeros((used, cols.size))
-                    by_slot[self._slots] = Ks
-                    self._K[:used, cols] = by_slot
-            W = _flushed(_solve_lower(L, Ks))
+            try:
+                with np.errstate(all="ignore"):  # a factor read while it changed may hold anything
+                    Ks = gp.kernel(gp._X[:n], Xb)
+                    W = _solve_lower(gp._L[:n, :n], Ks)
+            except (np.linalg.LinAlgError, ValueError):
+                if gp._read_valid(token):
+                    raise
+                break
+            if not gp._read_valid(token):
+                break
             del Ks
+            W = _flushed(W) if self._dtype is np.float32 else W
             self._W[:n, cols] = W
             self._sumsq[cols] = np.einsum("ij,ij->j", W, W, dtype=np.float64)
+            done = start + cols.size
+        return done
 
     def _recompute_moments(self, n: int) -> None:
         W = self._W[:n]
@@ -613,26 +778,23 @@ class TrackedGrid:
         if self._changes >= _GRID_REFRESH_EVERY:
             self._recompute_moments(self._gp._n)
 
-    def _new_slot(self) -> int:
-        slot = self._free.pop() if self._free else len(self._slots)
-        self._slots.append(slot)
-        return slot
-
     def _replay_appends(self, adds: list) -> None:
         n0 = adds[0][4]
         b = len(adds)
         gp = self._gp
         inv_ls = gp._compiled_inv_ls()
         M = self._W.shape[1]
+        if self._W.shape[0] < n0 + b:  # a GP without a budget grew
+            self._grow(max(gp._cap, n0 + b))
         if inv_ls is not None and (b - 1) * n0 * M <= _ONE_BY_ONE:
             # One append (the common case: a read after every correction), or a few on a small grid: the new
             # row of W is (k(x, X*) − W[:n]ᵀl) / d, the kernel row in one compiled pass and the product in
             # BLAS. The batched form below reads W once for all of them but pays for several numpy calls.
+            k = np.empty(M)
             for _, x, l_vec, d, n in adds:
-                k = self._K[self._new_slot()] if self.with_mean else np.empty(M)
                 kernel_row(self.inputs, x, inv_ls, gp.kernel.code, float(gp.kernel.variance), k)
-                r = k - l_vec.astype(np.float32) @ self._W[:n] if n else k
-                store_row(self._W[n], r, d, self._sumsq, _FLUSH32)
+                r = k - (l_vec if self.with_mean else l_vec.astype(np.float32)) @ self._W[:n] if n else k
+                store_row(self._W[n], r, d, self._sumsq, self._tiny)
             self._changes += b
             return
         X = np.array([a[1] for a in adds])
@@ -642,42 +804,70 @@ class TrackedGrid:
             L_bb[t, :t] = a[2][n0 : n0 + t]
             L_bb[t, t] = a[3]
         R = gp.kernel(X, self.inputs)
-        if self.with_mean:
-            for t in range(b):
-                self._K[self._new_slot()] = R[t]
         if n0:
-            R -= _flushed(L_ba) @ self._W[:n0]
-        W_b = _flushed(solve_triangular(L_bb, R, lower=True, check_finite=False))
+            R -= (_flushed(L_ba) if self._dtype is np.float32 else L_ba) @ self._W[:n0]
+        W_b = solve_triangular(L_bb, R, lower=True, check_finite=False)
+        W_b = _flushed(W_b) if self._dtype is np.float32 else W_b
         self._W[n0 : n0 + b] = W_b
         self._sumsq += np.einsum("ij,ij->j", W_b, W_b, dtype=np.float64)
         self._changes += b
 
     def _replay_delete(self, n: int, i: int, cc: np.ndarray, ss: np.ndarray) -> None:
-        rotate_rows(self._W, n, i, cc, ss, _FLUSH32)
+        rotate_rows(self._W, n, i, cc, ss, self._tiny)
         # The rotations are orthogonal over rows i..n-1, so the sums only lose the row that falls off.
         dropped = self._W[n - 1].astype(np.float64)
         self._sumsq -= dropped * dropped
         self._W[n - 1] = 0.0
-        if self.with_mean:
-            self._free.append(self._slots.pop(i))
         self._changes += 1
 
     def _grow(self, cap: int) -> None:
-        W = np.zeros((cap, self._W.shape[1]), dtype=np.float32)
-        W[: self._W.shape[0]] = self._W
+        if cap <= self._W.shape[0]:
+            return
+        W = np.zeros((cap, self._W.shape[1]), dtype=self._dtype)
+        n = self._gp._n
+        W[:n] = self._W[:n]
         self._W = W
-        if self.with_mean:
-            K = np.zeros((cap, self._K.shape[1]))
-            K[: self._K.shape[0]] = self._K
-            self._K = K
+
+
+class SharedFactor:
+    """A block of memory that processes forked from this one see: a sequence lock and a factor L ``(cap, cap)``.
+
+    The block has no name (a ``memfd`` on Linux, else an anonymous shared mapping): nothing is left in
+    ``/dev/shm`` or anywhere else however the processes end, and the kernel frees it when the last process that
+    maps it exits or drops it. Its pages take memory once written, and once for all the processes that map it.
+
+    ``header`` holds [sequence, version, live]: the owner makes the sequence odd while it changes the factor and
+    even when done, with the GP's version (its count of changes) beside it; live is 0 once the owner stopped
+    sharing. A reader that saw the same even sequence before and after reading, at its own version, read a whole
+    factor. (The stores and loads are plain: x86-64 keeps them in program order, which the lock relies on.)
+    """
+
+    HEADER_BYTES = 64
+
+    def __init__(self, cap: int) -> None:
+        size = self.HEADER_BYTES + 8 * cap * cap
+        if hasattr(os, "memfd_create"):
+            fd = os.memfd_create("gpc-factor", os.MFD_CLOEXEC)
+            try:
+                os.ftruncate(fd, size)
+                self.buffer = mmap.mmap(fd, size, flags=mmap.MAP_SHARED, prot=mmap.PROT_READ | mmap.PROT_WRITE)
+            finally:
+                os.close(fd)  # the mapping keeps the memory; no descriptor is left to inherit or leak
+        else:
+            self.buffer = mmap.mmap(-1, size, flags=mmap.MAP_SHARED)
+        self.header = np.ndarray((3,), dtype=np.int64, buffer=self.buffer)
+        self.factor = np.ndarray((cap, cap), dtype=np.float64, buffer=self.buffer, offset=self.HEADER_BYTES,
+                                 order="F")
 
 
 class ChangeFeed:
     """The changes of an ``OnlineGP`` since the last ``drain``, for ``OnlineGP.apply`` on a copy.
 
     Create it with ``OnlineGP.feed()``. An append is recorded as (x, y, the new row l of L, its diagonal d, the
-    new entry of β): what the GP computed for it, O(N) numbers. A deletion is its index (the copy repeats the
-    O(N²) downdate, which is exact and needs no solve). A new kernel is the kernel.
+    new entry of β): what the GP computed for it, O(N) numbers. A deletion is its index and the cosines and sines
+    of its rotations (a copy with a factor of its own repeats the O(N²) downdate, which is exact and needs no
+    solve; a follower of a shared factor applies the rotations to its β and grids, O(N) each). A new kernel is
+    the kernel and the new β.
     """
 
     def __init__(self, gp: OnlineGP) -> None:
@@ -700,11 +890,15 @@ class ChangeFeed:
         self._changes.append(("add", x.copy(), float(gp._y[n]), np.array(l_vec[:n]), float(d), float(gp._beta[n])))
 
     def _delete(self, n: int, i: int, cc: np.ndarray, ss: np.ndarray) -> None:
-        self._changes.append(("del", i))
+        self._changes.append(("del", i, cc, ss))  # the rotations are new arrays of each deletion's own
 
     def refresh(self) -> None:
         """The GP's kernel changed (and it refactorised)."""
-        self._changes.append(("kernel", self._gp.kernel))
+        gp = self._gp
+        self._changes.append(("kernel", gp.kernel, gp._beta[: gp._n].copy()))
+
+    def _complete(self) -> bool:
+        return True
 
     def _grow(self, cap: int) -> None:
         pass

@@ -182,8 +182,8 @@ def test_no_subnormal_floats_reach_the_factor_or_the_grids():
     assert np.all(np.isfinite(grid.std)) and np.all(np.isfinite(with_mean.mean))  # both replayed
     f64, f32 = np.finfo(np.float64).tiny, np.finfo(np.float32).tiny
     batch = _solve_lower(gp.factor, kernel(gp.inputs, grid.inputs))  # what predict() uses for many inputs
-    for name, array, tiny in (("factor", gp.factor, f64), ("grid", grid._W, f32), ("grid", with_mean._W, f32),
-                              ("batched solve", batch, f64)):
+    for name, array, tiny in (("factor", gp.factor, f64), ("grid", grid._W, f32),
+                              ("grid with the mean", with_mean._W, f64), ("batched solve", batch, f64)):
         assert not np.any((array != 0) & (np.abs(array) < tiny)), f"subnormal values in the {name}"
     Xs = grid.inputs
     ref_mean, ref_std = dense_posterior(kernel, 0.07, gp.inputs, gp.targets, Xs)
@@ -322,3 +322,98 @@ def test_grids_solved_a_block_of_columns_at_a_time_are_exact(monkeypatch):
     mean, std = gp.predict(probe)
     np.testing.assert_allclose(grid.std, std, atol=1e-6)
     np.testing.assert_allclose(grid.mean, mean, atol=1e-9)
+
+
+def forked_follower(gp):
+    """The copy of a shared GP that a forked process holds, made in this process: its own data, the same factor."""
+    import copy
+
+    follower = copy.copy(gp)
+    follower._X, follower._y, follower._beta = gp._X.copy(), gp._y.copy(), gp._beta.copy()
+    follower._grids, follower._cache = [], None
+    follower.follow()
+    return follower
+
+
+def test_a_follower_of_a_shared_factor_keeps_up_from_the_changes_alone():
+    """A GP whose factor is shared, and a copy that follows it: fed the recorded changes (appends, replacements,
+    a kernel change), the copy's data and β equal the GP's bit for bit, its grids are exact, and it never wrote
+    the factor (it has none of its own)."""
+    rng = np.random.default_rng(8)
+    gp = OnlineGP(Matern(1.3, 0.7), 0.05, capacity=4, max_size=90)
+    for x in rng.normal(size=(20, 2)):
+        gp.add(x, float(rng.normal()))
+    assert gp.share() and gp._L.shape == (90, 90)
+    follower = forked_follower(gp)
+    assert np.shares_memory(follower._L, gp._L)
+    probe = rng.normal(size=(25, 2))
+    means, sigmas = follower.track(probe), follower.track(probe, with_mean=False)
+    feed = gp.feed()
+    for step in range(150):
+        x = rng.normal(size=2)
+        if len(gp) >= 90:
+            gp.replace(gp.nearest(x), x, float(rng.normal()))
+        else:
+            gp.add(x, float(rng.normal()))
+        if step == 100:
+            gp.set_kernel(Matern(0.9, 0.5))
+        if step % 9 == 0:  # read the grids between changes, as the maps do
+            follower.apply(feed.drain())
+            assert means.complete() and sigmas.complete()
+    follower.apply(feed.drain())
+    assert len(follower) == len(gp) == 90 and follower._version == gp._version
+    np.testing.assert_array_equal(follower.inputs, gp.inputs)
+    np.testing.assert_array_equal(follower.targets, gp.targets)
+    np.testing.assert_array_equal(follower.whitened_targets, gp.whitened_targets)
+    mean, std = gp.predict(probe)
+    assert means.complete()
+    np.testing.assert_allclose(means.mean, mean, atol=1e-9)
+    np.testing.assert_allclose(means.std, std, atol=1e-9)
+    np.testing.assert_allclose(sigmas.std, std, atol=1e-5)
+    with pytest.raises(RuntimeError, match="only through apply"):
+        follower.remove(0)
+
+
+def test_a_follower_reads_the_shared_factor_only_at_its_own_version():
+    """Columns are solved afresh only while the factor is at the follower's version and no change is under way;
+    a grid that could not be solved is incomplete until it can, and a move keeps the points it could not solve."""
+    rng = np.random.default_rng(4)
+    gp = OnlineGP(SquaredExponential(1.0, 0.8), 0.1, max_size=50)
+    for x in rng.normal(size=(30, 2)):
+        gp.add(x, float(rng.normal()))
+    gp.share()
+    follower = forked_follower(gp)
+    feed = gp.feed()
+    gp.add(rng.normal(size=2), 0.3)  # the factor is one change ahead of the follower
+    probe = rng.normal(size=(12, 2))
+    grid = follower.track(probe, with_mean=False)
+    assert not grid.complete()
+    follower.apply(feed.drain())
+    assert grid.complete()
+    np.testing.assert_allclose(grid.std, gp.predict(probe)[1], atol=1e-5)
+    gp._shared.header[0] += 1  # a change under way
+    moved = grid.move(np.array([1, 5]), probe[[1, 5]] + 0.5)
+    assert moved.size == 0 and np.array_equal(grid.inputs, probe)
+    gp._shared.header[0] += 1
+    moved = grid.move(np.array([1, 5]), probe[[1, 5]] + 0.5)
+    assert list(moved) == [1, 5]
+    probe[[1, 5]] += 0.5
+    np.testing.assert_allclose(grid.std, gp.predict(probe)[1], atol=1e-5)
+    gp.unshare()  # the owner stops sharing: a follower can read no more
+    assert not follower.track(probe).complete()
+
+
+def test_a_grid_kept_on_a_subset_of_its_inputs_stays_exact():
+    rng = np.random.default_rng(2)
+    gp = OnlineGP(Matern(1.0, 0.6), 0.05, max_size=40)
+    for x in rng.normal(size=(30, 2)):
+        gp.add(x, float(rng.normal()))
+    probe = rng.normal(size=(16, 2))
+    grid = gp.track(probe)
+    grid.keep(np.arange(0, 16, 2))
+    for x in rng.normal(size=(20, 2)):
+        gp.replace(gp.nearest(x), x, float(rng.normal())) if len(gp) >= 40 else gp.add(x, 1.0)
+    mean, std = gp.predict(probe[::2])
+    np.testing.assert_allclose(grid.mean, mean, atol=1e-9)
+    np.testing.assert_allclose(grid.std, std, atol=1e-9)
+    assert grid.nbytes == len(gp) * 8 * 8
