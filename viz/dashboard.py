@@ -22,7 +22,7 @@ import rerun as rr
 
 from gpc.loop import EpisodeRecord, History, Observer, SessionInfo, StepEvent
 from viz.frames import encode_jpeg, scene_for
-from viz.maps import LearnerMaps
+from viz.maps import MAP_MEMORY, LearnerMaps
 from viz.scales import Scale, scale_for
 
 __all__ = ["RerunDashboard"]
@@ -60,6 +60,7 @@ class RerunDashboard(Observer):
         recentre_budget: in a session paced in real time, the largest fraction of the wall time that re-centring
             the slice may take (None: re-centre at every episode's start, so that the recording follows the
             session's clock alone). Re-centring costs O(N²·M): at 3000-point dictionaries about ten seconds.
+        map_memory: the most bytes the maps' grids may take (``LearnerMaps``; None: no limit).
     """
 
     def __init__(
@@ -75,6 +76,7 @@ class RerunDashboard(Observer):
         blind: bool = False,
         cue_threshold: float | None = None,
         recentre_budget: float | None = None,
+        map_memory: int | None = MAP_MEMORY,
     ) -> None:
         if map_size < 4 or frame_every < 1 or map_every < 1:
             raise ValueError("map_size must be ≥ 4, frame_every ≥ 1 and map_every ≥ 1")
@@ -89,6 +91,7 @@ class RerunDashboard(Observer):
         self.blind = bool(blind)
         self.cue_threshold = cue_threshold
         self.recentre_budget = recentre_budget
+        self.map_memory = map_memory
         self._recentre_due = 0.0
         self._cue_on = False
         # Set by a live worker that has fallen behind the loop: due map states are skipped (the next one drawn
@@ -125,7 +128,7 @@ class RerunDashboard(Observer):
         k = info.learner.action_low.size
         self._started = time.perf_counter()
         self._feedback = [[] for _ in range(k)]
-        self._maps = LearnerMaps(info.learner, self.spec, self.map_size)
+        self._maps = LearnerMaps(info.learner, self.spec, self.map_size, memory=self.map_memory)
         self.log_static(info)
         if self._scene is not None:
             self._scene.log_static(self.rec)
@@ -146,7 +149,7 @@ class RerunDashboard(Observer):
             base = np.asarray(self.spec.to_view(np.array(self._corrected)), dtype=np.float64).mean(axis=0)
             started = time.perf_counter()
             self._maps.close()
-            self._maps = LearnerMaps(self._learner, self.spec, self.map_size, base=base)
+            self._maps = LearnerMaps(self._learner, self.spec, self.map_size, base=base, memory=self.map_memory)
             if self.recentre_budget is not None:
                 took = time.perf_counter() - started
                 self._recentre_due = time.perf_counter() + took / max(self.recentre_budget, 1e-6)
@@ -486,8 +489,16 @@ class RerunDashboard(Observer):
                               columns=rr.Scalars.columns(scalars=np.array(values, dtype=np.float64)))
 
     def log_maps(self) -> None:
-        """Policy, uncertainty and learning-rate maps with trajectory and dictionary overlays."""
+        """Policy, uncertainty and learning-rate maps with trajectory and dictionary overlays.
+
+        Maps whose grids are not all current yet (a learner that follows shared factors: ``LearnerMaps.ready``)
+        wait: they stay due, and are drawn at the next chance.
+        """
         if self._maps is None:
+            return
+        frames = self._maps.frames(force_human=True)
+        if frames is None:
+            self._maps_dirty = True
             return
         self._stamp()
         self.log_marks()
@@ -497,7 +508,6 @@ class RerunDashboard(Observer):
         self.map_states += 1
         maps = self._maps
         learner = self._learner
-        frames = maps.frames(force_human=True)
         for j, frame in enumerate(frames):
             lo, hi = float(learner.action_low[j]), float(learner.action_high[j])
             scales = self.map_scales(j)

@@ -3,7 +3,8 @@
 The slice spans two view coordinates of the env's preset (others held at ``EnvSpec.slice_base``) and
 stays fixed for a session, so the policy's mean and σ_p on it are maintained by the GPs themselves
 (``OnlineGP.track``) in O(N·M) per correction. σ_h(s, P(s)) cannot be tracked (its inputs move with the
-policy), so it is computed exactly on every other grid point, no more often than a time budget allows.
+policy), so it is computed exactly on every other grid point, no more often than a time budget allows. Under a
+memory budget the grids thin out as the dictionaries grow (``LearnerMaps``).
 """
 
 from __future__ import annotations
@@ -13,7 +14,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["LearnerMaps", "MapFrame", "SliceGrid"]
+__all__ = ["MAP_MEMORY", "LearnerMaps", "MapFrame", "SliceGrid"]
+
+MAP_MEMORY = 128 << 20
+"""The dashboard's budget for the maps' tracked grids, in bytes (``LearnerMaps``): beyond it they thin out (every
+other point), which large dictionaries reach (64 × 64 maps of 3000-point policies and 5000-point human models
+would take 320 MB; 1000-point ones take 90 MB)."""
 
 
 class SliceGrid:
@@ -78,16 +84,22 @@ class MapFrame:
 class LearnerMaps:
     """Keeps a learner's maps over a slice; works for GPC (all maps) and for learners with only a policy.
 
+    A GP's maps are tracked grids (``OnlineGP.track``): every grid point holds N numbers, so their memory grows
+    with the dictionaries. With a ``memory`` budget they are tracked on every ``stride``-th point of the slice
+    (1, 2, 4, …) so that they fit it, and drawn at the full size as blocks: the grids thin out, by keeping every
+    other point of those they have (nothing is solved again), before their memory grows past the budget.
+
     Args:
         learner: the learner; GPC exposes ``policies`` and ``human_models`` (``OnlineGP`` each).
         spec: the env's ``EnvSpec``.
         size: grid points per side.
         human_budget: the largest fraction of wall time the σ_h map may take (it is recomputed from scratch).
         base: the view coordinates off the slice are held at (None: the spec's).
+        memory: the most bytes the tracked grids may take (None: no limit).
     """
 
     def __init__(self, learner: object, spec: object, size: int = 64, human_budget: float = 0.03,
-                 base: np.ndarray | None = None) -> None:
+                 base: np.ndarray | None = None, memory: int | None = None) -> None:
         self.learner = learner
         self.spec = spec
         obs_dim = int(learner.observation_dim)
@@ -96,7 +108,7 @@ class LearnerMaps:
         self.k = learner.action_low.size
         self.is_gp = bool(learner.has_gp_maps)
         self.human_budget = float(human_budget)
-        self._coarse = self.grid.coarse_index()
+        self.memory = None if memory is None else int(memory)
         self._human_cache: list[np.ndarray | None] = [None] * self.k
         self._human_due = 0.0
         self.human_seconds = 0.0
@@ -118,18 +130,53 @@ class LearnerMaps:
         self.action_axes = [
             np.linspace(learner.action_high[j], learner.action_low[j], self.action_rows) for j in range(self.k)
         ]
+        self.stride = 1
+        if self.is_gp and self.memory is not None:
+            while self.stride < size // 4 and self._bytes(self.stride) > self.memory:
+                self.stride *= 2
+        self._index()
         self._tracked: list = []
         if self.is_gp:
             for j in range(self.k):
                 policy = learner.policies[j]
-                z = np.column_stack([
-                    np.tile(self.line_states, (self.action_rows, 1)), np.repeat(self.action_axes[j], size)
-                ])
+                line = self.line_states[self._line]
+                z = np.column_stack([np.tile(line, (self._levels.size, 1)),
+                                     np.repeat(self.action_axes[j][self._levels], line.shape[0])])
                 self._tracked.append((
-                    policy.track(self.grid.states),
-                    policy.track(self.line_states),
+                    policy.track(self.grid.states[self._fine]),
+                    policy.track(line),
                     learner.human_models[j].track(z, with_mean=False),
                 ))
+
+    def _index(self) -> None:
+        """The points tracked at the current stride: the fine grid's, the line's, the action levels', σ_h's."""
+        size, s = self.grid.size, self.stride
+        full = np.arange(size * size).reshape(size, size)
+        self._fine_shape = full[::s, ::s].shape
+        self._fine = full[::s, ::s].ravel()
+        self._line = np.arange(size)[::s]
+        self._levels = np.arange(self.action_rows)[::s]
+        # σ_h on every other point of the fine grid (twice the stride): its points move with the policy and are
+        # solved again, so it costs what the fine grid would cost per point moved.
+        self._coarse_in_fine = np.arange(self._fine.size).reshape(self._fine_shape)[::2, ::2].ravel()
+        self._coarse_shape = full[:: 2 * s, :: 2 * s].shape
+        self._coarse = self._fine[self._coarse_in_fine]
+
+    def _bytes(self, stride: int) -> int:
+        """The memory the tracked grids take at a stride, at the GPs' sizes now."""
+        size = self.grid.size
+        side, levels, coarse = (len(range(0, n, step)) for n, step in
+                                ((size, stride), (self.action_rows, stride), (size, 2 * stride)))
+        fine = side * side + side
+        human = side * levels + coarse * coarse
+        return sum(8 * len(p) * fine + 4 * len(h) * human
+                   for p, h in zip(self.learner.policies, self.learner.human_models, strict=True))
+
+    @property
+    def nbytes(self) -> int:
+        """The memory the tracked grids take now."""
+        grids = [g for track in self._tracked for g in track] + [t for t in self._human_tracks if t is not None]
+        return sum(g.nbytes for g in grids)
 
     def close(self) -> None:
         """Stop the GPs from maintaining this object's grids."""
@@ -144,8 +191,12 @@ class LearnerMaps:
                 self.learner.human_models[j].untrack(sa)
         self._tracked = []
 
-    def frames(self, force_human: bool = False) -> list[MapFrame]:
-        """The maps of every action dimension now."""
+    def ready(self) -> bool:
+        """Whether every grid is current (a grid of a learner that follows shared factors may still be solving)."""
+        return all(g.complete() for track in self._tracked for g in track)
+
+    def frames(self, force_human: bool = False) -> list[MapFrame] | None:
+        """The maps of every action dimension now, or None while the grids are not all current (see ``ready``)."""
         size = self.grid.size
         shape = (size, size)
         if not self.is_gp:
@@ -154,70 +205,106 @@ class LearnerMaps:
             nan = np.full(shape, np.nan, dtype=np.float32)
             return [MapFrame(mean[:, j].reshape(shape).astype(np.float32), nan, None, None, None,
                              curve[:, j].astype(np.float32)) for j in range(self.k)]
+        self._fit_memory()
+        if not self.ready():
+            return None
         now = time.perf_counter()
-        refresh_human = force_human or now >= self._human_due
+        refresh_human = force_human or now >= self._human_due or any(h is None for h in self._human_cache)
         if refresh_human:
             self._refresh_human()
             self._human_due = time.perf_counter() + self.human_seconds / max(self.human_budget, 1e-6)
+            if any(h is None for h in self._human_cache):
+                return None
         out = []
         cfg = self.learner.config
+        s = self.stride
         for j, (fine, line, sa) in enumerate(self._tracked):
             low, high = self.learner.action_low[j], self.learner.action_high[j]
-            mean = np.clip(fine.mean, low, high)
-            std_p = fine.std
+            mean = _spread(np.clip(fine.mean, low, high).reshape(self._fine_shape), s, shape)
+            std_p = _spread(fine.std.reshape(self._fine_shape), s, shape)
             human = self._human_cache[j]
-            if not cfg.adaptive_rate:  # the ablation's constant rate: that is what a correction would use
-                rate = np.full(shape, cfg.fixed_rate)
-            else:
-                rate = std_p.reshape(shape) + human + cfg.constant_rate if human is not None else None
+            # The ablation's constant rate is what a correction would use there.
+            rate = np.full(shape, cfg.fixed_rate) if not cfg.adaptive_rate else std_p + human + cfg.constant_rate
             out.append(MapFrame(
-                policy=mean.reshape(shape).astype(np.float32),
-                policy_std=std_p.reshape(shape).astype(np.float32),
-                human_std=None if human is None else human.astype(np.float32),
-                learning_rate=None if rate is None else rate.astype(np.float32),
-                state_action=sa.std.reshape(self.action_rows, size).astype(np.float32),
-                policy_curve=np.clip(line.mean, low, high).astype(np.float32),
+                policy=mean.astype(np.float32),
+                policy_std=std_p.astype(np.float32),
+                human_std=human.astype(np.float32),
+                learning_rate=rate.astype(np.float32),
+                state_action=_spread(sa.std.reshape(self._levels.size, self._line.size), s,
+                                     (self.action_rows, size)).astype(np.float32),
+                policy_curve=np.repeat(np.clip(line.mean, low, high), s)[:size].astype(np.float32),
             ))
         return out
 
+    def _fit_memory(self) -> None:
+        """Thin the grids out (every other point of each) while they take more than the memory budget."""
+        while (self.memory is not None and self.is_gp and self.stride < self.grid.size // 4
+               and self.nbytes > self.memory):
+            old_fine, old_coarse = self._fine_shape, self._coarse_shape
+            old_levels, old_line = self._levels.size, self._line.size
+            self.stride *= 2
+            self._index()
+            keep_fine = np.arange(old_fine[0] * old_fine[1]).reshape(old_fine)[::2, ::2].ravel()
+            keep_line = np.arange(old_line)[::2]
+            keep_sa = np.arange(old_levels * old_line).reshape(old_levels, old_line)[::2, ::2].ravel()
+            keep_coarse = np.arange(old_coarse[0] * old_coarse[1]).reshape(old_coarse)[::2, ::2].ravel()
+            for fine, line, sa in self._tracked:
+                fine.keep(keep_fine)
+                line.keep(keep_line)
+                sa.keep(keep_sa)
+            for j, track in enumerate(self._human_tracks):
+                if track is not None:
+                    track.keep(keep_coarse)
+                    self._human_coarse[j] = self._human_coarse[j][keep_coarse]
+                    self._human_actions[j] = self._human_actions[j][keep_coarse]
+                    self._human_cache[j] = _spread(self._human_coarse[j].reshape(self._coarse_shape),
+                                                   2 * self.stride, (self.grid.size, self.grid.size))
+
     def _refresh_human(self) -> None:
-        """σ_h(s, P(s)) on every other grid point.
+        """σ_h(s, P(s)) on every other point of the policy's grid.
 
         Each human model keeps σ current at the (s, a) pairs it was last read at (a σ-only tracked grid: every
         change of the model costs O(N·M), exact to float32); a refresh moves to the policy's current action
         only the points where it moved by more than ``_MOVED`` of its range, and solves those (O(N²) each).
         Every ``_FULL_EVERY``-th refresh moves every point whose action changed at all, so the small moves
-        below ``_MOVED`` never accumulate.
+        below ``_MOVED`` never accumulate. A grid of a learner that follows shared factors moves the points it
+        can solve now; the others keep σ_h at their last action, exact for it, and move at a later refresh.
         """
         started = time.perf_counter()
         size = self.grid.size
         coarse_states = self.grid.states[self._coarse]
-        half = (size + 1) // 2
         self._human_refreshes += 1
         full_due = self._human_refreshes % _FULL_EVERY == 1
         for j, (fine, _, _) in enumerate(self._tracked):
             gp = self.learner.human_models[j]
             low, high = self.learner.action_low[j], self.learner.action_high[j]
-            actions = np.clip(fine.mean[self._coarse], low, high)
+            actions = np.clip(fine.mean[self._coarse_in_fine], low, high)
             track = self._human_tracks[j]
             if track is None:
                 track = self._human_tracks[j] = gp.track(np.column_stack([coarse_states, actions]),
                                                          with_mean=False)
-                kept = actions
+                self._human_actions[j] = actions
                 self.human_points_solved += actions.size
-            else:
-                kept = self._human_actions[j]
-                moved = np.abs(actions - kept) > (0.0 if full_due else _MOVED * (high - low))
-                if moved.any():
-                    kept = kept.copy()
-                    kept[moved] = actions[moved]
-                    track.move(np.flatnonzero(moved), np.column_stack([coarse_states[moved], actions[moved]]))
-                    self.human_points_solved += int(moved.sum())
+            if not track.complete():
+                continue
+            kept = self._human_actions[j]
+            moved = np.flatnonzero(np.abs(actions - kept) > (0.0 if full_due else _MOVED * (high - low)))
+            if moved.size:
+                moved = track.move(moved, np.column_stack([coarse_states[moved], actions[moved]]))
+                kept = kept.copy()
+                kept[moved] = actions[moved]
+                self.human_points_solved += int(moved.size)
             std = track.std
             self._human_coarse[j], self._human_actions[j] = std, kept
-            square = std.reshape(half, half)
-            self._human_cache[j] = np.repeat(np.repeat(square, 2, axis=0), 2, axis=1)[:size, :size]
+            self._human_cache[j] = _spread(std.reshape(self._coarse_shape), 2 * self.stride, (size, size))
         self.human_seconds = time.perf_counter() - started
+
+
+def _spread(values: np.ndarray, factor: int, shape: tuple[int, int]) -> np.ndarray:
+    """A map of every ``factor``-th point drawn at ``shape``: each value fills its factor × factor block."""
+    if factor > 1:
+        values = np.repeat(np.repeat(values, factor, axis=0), factor, axis=1)
+    return values[: shape[0], : shape[1]]
 
 
 # σ_h(s, P(s)) is re-solved where P(s) moved by more than this fraction of the action's range (a colour step of
