@@ -574,3 +574,60 @@ def test_closing_never_waits_long_for_a_viewer_that_went_away(tmp_path, monkeypa
     assert time.monotonic() - started < 30
     assert "did not reach every sink" in capsys.readouterr().err
     assert summarize(tmp_path / "gone.rrd")["episodes"] == 1  # the file is whole
+
+
+def _mapped_factors(pid) -> int:
+    """How many shared factor blocks (``gpc.gp.SharedFactor``) process ``pid`` maps."""
+    return Path(f"/proc/{pid}/maps").read_text().count("memfd:gpc-factor")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="memfd and /proc are Linux's")
+def test_a_live_worker_follows_the_learners_factors_where_they_are(tmp_path):
+    """In a paced session the worker keeps no factors of its own: it maps the learner's, and its copy still
+    equals the learner at the end; the session learns what it learns without the dashboard, bit for bit."""
+    from viz.worker import SHARES_FACTORS, BackgroundDashboard, DashboardOptions
+
+    if not SHARES_FACTORS:
+        pytest.skip("factors are shared on x86-64 only")
+
+    def session(observers):
+        env = gpc.make_env("pendulum")
+        learner = gpc.make_learner("gpc", env)
+        teacher = OracleTeacher.for_env("pendulum", env, feedback_rate=0.3, seed=0)
+        history = gpc.teach(env, learner, teacher, 2, seed=0, observers=observers, fps=400)
+        env.close()
+        return history, learner
+
+    replica, stats = tmp_path / "replica.npz", tmp_path / "stats.json"
+    seen = []
+
+    class Probe(gpc.Observer):
+        def on_step(self, event):
+            if event.step == 100:
+                seen.append((_mapped_factors(os.getpid()), _mapped_factors(self.worker._process.pid)))
+
+    worker = BackgroundDashboard(ENVS["pendulum"], DashboardOptions(save=tmp_path / "s.rrd", replica_out=replica,
+                                                                    stats_out=stats, live=True))
+    probe = Probe()
+    probe.worker = worker
+    history, learner = session([worker, probe])
+    plain, alone = session([])
+    assert worker.shared and worker.worker_exitcode == 0
+    assert seen == [(2, 2)]  # a policy and a human model, mapped by both processes
+    assert __import__("json").loads(stats.read_text())["shared"]
+    np.testing.assert_array_equal(history.returns, plain.returns)
+    copy = gpc.load_learner(replica)
+    assert copy.corrections == learner.corrections == len(history.corrections) > 0
+    for mine, theirs, other in zip((*copy.policies, *copy.human_models), (*learner.policies, *learner.human_models),
+                                   (*alone.policies, *alone.human_models), strict=True):
+        np.testing.assert_array_equal(mine.factor, theirs.factor)
+        np.testing.assert_array_equal(mine.whitened_targets, theirs.whitened_targets)
+        np.testing.assert_array_equal(mine.inputs, theirs.inputs)
+        np.testing.assert_array_equal(theirs.factor, other.factor)
+    for s in np.random.default_rng(0).uniform(-1, 1, size=(20, 3)):
+        np.testing.assert_array_equal(copy.act(s).action, learner.act(s).action)
+    summary = summarize(tmp_path / "s.rrd")
+    assert summary["corrections"] == len(history.corrections) and summary["entities"]["/maps/policy/a0"]["rows"] >= 2
+    del learner, copy, worker, probe, mine, theirs  # (the worker's Process object keeps its arguments)
+    __import__("gc").collect()
+    assert _mapped_factors(os.getpid()) == 0  # the block goes with the last learner that holds it

@@ -46,12 +46,15 @@ class ReplayLog(Observer):
             and when the session ends, however it ends (the worker closes the recording when the loop dies).
         session: what the command line made of the session (preset, teacher, γ, e, ...), kept in the header
             for whoever opens the recording later (``gpc inspect`` shows it).
+        initial_policy: the taught learner's policy file as the session starts, written before (by a process
+            whose copy of the learner follows shared factors, which may have changed already); None: saved here.
     """
 
     def __init__(self, rec: Any, spec: Any, batch: int = 256, corrections: int = 5,
-                 session: dict | None = None) -> None:
+                 session: dict | None = None, initial_policy: Path | None = None) -> None:
         self.rec = rec
         self.spec = spec
+        self.initial_policy = initial_policy
         self.session = dict(session or {})
         self.batch = int(batch)
         self.corrections = int(corrections)
@@ -74,7 +77,9 @@ class ReplayLog(Observer):
             "evaluation": bool(info.evaluation), "session": self.session,
         }
         blob = np.zeros(0, dtype=np.uint8)
-        if learner.corrections:
+        if learner.corrections and self.initial_policy is not None:
+            blob = np.fromfile(self.initial_policy, dtype=np.uint8)
+        elif learner.corrections:
             with tempfile.TemporaryDirectory() as folder:
                 path = learner.save(Path(folder) / "initial.npz")
                 blob = np.frombuffer(path.read_bytes(), dtype=np.uint8)

@@ -3,9 +3,14 @@
 The loop's process only queues the steps it already has (a few hundred bytes each); the worker, on the other
 core, makes the same changes in the same order to its own copy of the learner, so the copy equals the learner.
 A learner that can feed its changes (GPC: ``open_feed``) sends what each correction computed, the new rows of
-its factors (O(N) numbers), and the copy applies them without a solve; any other learner's corrections are
-repeated (its updates are deterministic). The worker steps its own copy of the environment with the same seeds and
-actions to render frames, and runs ``RerunDashboard`` on them. The loop never waits for it: in a session paced
+its factors and a deletion's rotations (O(N) numbers), and the copy applies them without a solve; any other
+learner's corrections are repeated (its updates are deterministic). In a session paced in real time the copy
+holds no factors of its own: the learner's live in memory both processes map (``GPC.share``, before the fork),
+and the copy reads them under a sequence lock, only to solve map points afresh (``GPC.follow``). An unpaced
+session's worker lags the loop by far, and the factors it needs are those of the past: it keeps its own.
+
+The worker steps its own copy of the environment with the same seeds and actions to render frames, and runs
+``RerunDashboard`` on them. The loop never waits for it: in a session paced
 in real time a worker that falls behind skips intermediate map states (never steps or corrections) and
 catches up; in an unpaced session it keeps every map state, and the session waits for it at the end.
 
@@ -25,9 +30,11 @@ import json
 import multiprocessing
 import os
 import pickle
+import platform
 import select
 import signal
 import struct
+import tempfile
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -39,6 +46,11 @@ import numpy as np
 from gpc.gp import load_compiled
 from gpc.loop import RESET_ROLES, EpisodeRecord, History, Observer, SessionInfo, StepEvent, episode_seed
 from gpc.protocols import Action
+from viz.maps import MAP_MEMORY
+
+# The sequence lock over a shared factor relies on stores and loads staying in program order between cores, which
+# x86-64 guarantees and weaker memory models (ARM, POWER) do not without barriers Python cannot issue.
+SHARES_FACTORS = platform.machine().lower() in ("x86_64", "amd64")
 
 __all__ = ["BackgroundDashboard", "DashboardOptions"]
 
@@ -62,8 +74,11 @@ class DashboardOptions:
         replica_out: save the worker's replica of the learner here at the end (a check that it equals the
             learner), or None.
         stats_out: write the worker's measurements here as JSON at the end (each correction's delay until a
-            map state showing it was logged, in seconds; map states drawn), or None.
+            map state showing it was logged, in seconds; map states drawn; whether it read shared factors), or None.
         session: what the command line made of the session (JSON-able), for the recording's header.
+        map_memory: the most bytes the maps' grids may take before they thin out (``viz.maps.LearnerMaps``).
+        share: in a live session, read the learner's factors from memory it shares with the loop's process
+            instead of keeping copies (where the learner can: GPC, on x86-64).
     """
 
     save: Any = None
@@ -80,6 +95,8 @@ class DashboardOptions:
     replica_out: Any = None
     stats_out: Any = None
     session: Any = None
+    map_memory: Any = MAP_MEMORY
+    share: bool = True
 
 
 class BackgroundDashboard(Observer):
@@ -110,12 +127,26 @@ class BackgroundDashboard(Observer):
         self._times: list[float] = []  # when each buffered step happened (for the maps' latency)
         self._feeds: list[Any] = []  # each buffered step's learner changes (mirroring learners), or None
         self._learner: Any = None  # the learner whose changes are fed to the worker (GPC), or None
+        self.shared = False  # whether the worker reads the learner's factors where they are (set at the fork)
+        self._initial: Path | None = None  # a continued policy's starting point, written before the fork
         self._last_flush = 0.0
         self._closed = False
         self.worker_exitcode: int | None = None
 
     def on_session_start(self, info: SessionInfo) -> None:
-        """Fork the worker: it starts with an exact copy of the learner, as it is before the first step."""
+        """Fork the worker: it starts with an exact copy of the learner, as it is before the first step.
+
+        In a live session a learner that can (``share``) moves its factors into memory the worker maps too, and
+        the worker's copy follows them instead of holding its own; a continued policy's starting point, which
+        the recording keeps, is then written here, before the loop can change the factors.
+        """
+        learner = info.learner
+        self.shared = bool(self.options.live and self.options.share and SHARES_FACTORS and hasattr(learner, "follow")
+                           and learner.share())
+        if self.shared and learner.corrections:
+            fd, name = tempfile.mkstemp(prefix="gpc-initial-", suffix=".npz")
+            os.close(fd)
+            self._initial = learner.save(name)
         context = multiprocessing.get_context("fork")
         reader, writer = context.Pipe(duplex=False)
         # What is alive now lives on in both processes: out of the collector's sight, its pages stay shared
@@ -125,7 +156,7 @@ class BackgroundDashboard(Observer):
         self._process = context.Process(
             target=_work, name="gpc-dashboard", daemon=True,
             args=((reader, writer), self.spec, info.learner, info.episodes, info.seed, self.options, os.getpid(),
-                  info.evaluation),
+                  info.evaluation, self.shared, self._initial),
         )
         # SIGTERM is held back across the fork: the child inherits the session's handler (a flag it never
         # reads) until it restores the default, and a SIGTERM in between must still end it.
@@ -138,7 +169,8 @@ class BackgroundDashboard(Observer):
         self._outbox = _Outbox(writer)
         # The loop's learner moves to pages of its own, so that its updates never wait for copies of pages it
         # shares with the worker (at 3000/5000 points the first deletion after the fork stalled a step > 100 ms).
-        if hasattr(info.learner, "unshare"):
+        # Shared factors are no copies: both processes map the same pages, and writing them copies nothing.
+        if hasattr(info.learner, "unshare") and not self.shared:
             info.learner.unshare()
         # After the fork: the worker's copy must not record its own changes.
         if hasattr(info.learner, "open_feed"):
@@ -191,6 +223,8 @@ class BackgroundDashboard(Observer):
             self._process.terminate()
             self._process.join(5)
         self.worker_exitcode = self._process.exitcode
+        if self._initial is not None:
+            self._initial.unlink(missing_ok=True)
 
     def _flush(self, now: float | None = None) -> None:
         if self._buffer:
@@ -295,7 +329,7 @@ def _event(packed: tuple, i: int) -> StepEvent:
 
 
 def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: int, options: DashboardOptions,
-          parent: int, evaluation: bool = False) -> None:
+          parent: int, evaluation: bool = False, shared: bool = False, initial: Path | None = None) -> None:
     """The worker's main loop: replay every message into the replica, the env copy and the dashboard."""
     # Ctrl-C reaches the whole process group: the loop's process handles it and ends the session, and the
     # worker must go on to write what the session sent until then.
@@ -312,6 +346,8 @@ def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: i
     # the pipe with no writer, so reading it ends (EOFError) instead of waiting forever.
     inbox, writer = pipe
     writer.close()
+    if shared:  # before anything reads it: the factors are the loop's, and change under the worker's feet
+        learner.follow()
     from gpc.envs import make_env
     from viz.blueprint import make_blueprint
     from viz.dashboard import RerunDashboard
@@ -329,7 +365,8 @@ def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: i
     dashboard = RerunDashboard(spec, rec, map_size=options.map_size, map_every=options.map_every,
                                frame_every=options.frame_every, teacher_label=options.teacher_label,
                                keys_text=options.keys_text, blind=options.blind,
-                               cue_threshold=options.cue_threshold, recentre_budget=0.1 if options.live else None)
+                               cue_threshold=options.cue_threshold, recentre_budget=0.1 if options.live else None,
+                               map_memory=options.map_memory)
 
     class _Teacher:  # what the explanation panel reads of the session's teacher
         control = None
@@ -339,7 +376,7 @@ def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: i
     dashboard.on_session_start(info)
     from viz.replaylog import ReplayLog  # the recording is also the session's log, for `gpc replay`
 
-    log = ReplayLog(rec, spec, session=options.session)
+    log = ReplayLog(rec, spec, session=options.session, initial_policy=initial)
     log.on_session_start(info)  # before the replica learns: its config and starting policy
     # A learner that feeds its changes is mirrored from them; another is replayed, and if its corrections
     # depend on what it acted on (credit assignment) it must see every act.
@@ -428,4 +465,4 @@ def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: i
             learner.save(options.replica_out)
         if options.stats_out is not None:
             Path(options.stats_out).write_text(json.dumps({"map_latency_s": latencies,
-                                                          "map_states": dashboard.map_states}))
+                                                          "map_states": dashboard.map_states, "shared": shared}))
