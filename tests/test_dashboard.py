@@ -631,3 +631,39 @@ def test_a_live_worker_follows_the_learners_factors_where_they_are(tmp_path):
     del learner, copy, worker, probe, mine, theirs  # (the worker's Process object keeps its arguments)
     __import__("gc").collect()
     assert _mapped_factors(os.getpid()) == 0  # the block goes with the last learner that holds it
+
+
+def test_maps_over_their_memory_budget_thin_out_and_stay_exact():
+    """Under a memory budget the grids are tracked on every other point (drawn as 2 x 2 blocks), thinned again
+    as the dictionaries grow; at the points tracked the maps are the learner's, as at full size."""
+    env = gpc.make_env("lunarlander")
+    learner = gpc.make_learner("gpc", env)
+    full = LearnerMaps(learner, ENVS["lunarlander"], size=16)
+    maps = LearnerMaps(learner, ENVS["lunarlander"], size=16, memory=200_000)
+    assert maps.stride == 1  # an empty learner's maps fit at full size
+    teacher = OracleTeacher.for_env("lunarlander", env, feedback_rate=0.5, seed=2)
+    strides = []
+
+    class Draw(gpc.Observer):
+        def on_step(self, event):
+            if event.update is not None:
+                maps.frames(force_human=True)
+                strides.append(maps.stride)
+
+    gpc.teach(env, learner, teacher, 3, seed=2, observers=[Draw()], max_steps=100)
+    env.close()
+    assert strides[0] == 1 and strides[-1] >= 2 and maps.nbytes <= 200_000 < full._bytes(1)
+    frames, exact = maps.frames(force_human=True), full.frames(force_human=True)
+    s = maps.stride
+    mean, std = learner.predict_policy(maps.grid.states)
+    for j in range(2):
+        np.testing.assert_allclose(frames[j].policy[::s, ::s].ravel(), mean[maps._fine, j], atol=1e-5)
+        np.testing.assert_allclose(frames[j].policy_std[::s, ::s].ravel(), std[maps._fine, j], atol=1e-6)
+        # each value fills its block, and the blocks are the full maps' values at their corners
+        np.testing.assert_array_equal(frames[j].policy, np.repeat(np.repeat(frames[j].policy[::s, ::s], s, 0), s, 1))
+        np.testing.assert_allclose(frames[j].policy[::s, ::s], exact[j].policy[::s, ::s], atol=1e-5)
+        np.testing.assert_allclose(frames[j].state_action[::s, ::s], exact[j].state_action[::s, ::s], atol=1e-5)
+        z = np.column_stack([maps.grid.states[maps._coarse], maps._human_actions[j]])  # σ_h where it was last moved
+        np.testing.assert_allclose(maps._human_coarse[j], learner.human_models[j].predict(z)[1], atol=1e-5)
+    maps.close()
+    full.close()
