@@ -109,6 +109,7 @@ class RerunDashboard(Observer):
         self._columns_sent = 0.0  # when the queued per-step columns were last sent (wall clock)
         self._pending_time: tuple[int, int] | None = None
         self._maps_dirty = True
+        self._maps_waiting = False
         self._trajectory: list[np.ndarray] = []
         self._feedback: list[list[tuple[np.ndarray, int]]] = []
         self._query: list[tuple[int, int, float, np.ndarray]] = []
@@ -228,6 +229,11 @@ class RerunDashboard(Observer):
             self.log_maps()  # every episode's end shows the maps it left
         if len(self._episodes) >= 64:
             self.log_episodes()
+
+    @property
+    def maps_waiting(self) -> bool:
+        """Whether a map state is due that could not be drawn yet because its grids were not all current."""
+        return self._maps_waiting
 
     def catch_up(self) -> None:
         """Draw the maps now if corrections came since they were last drawn (after skipping while behind)."""
@@ -497,6 +503,7 @@ class RerunDashboard(Observer):
         if self._maps is None:
             return
         frames = self._maps.frames(force_human=True)
+        self._maps_waiting = frames is None
         if frames is None:
             self._maps_dirty = True
             return

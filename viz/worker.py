@@ -388,9 +388,19 @@ def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: i
     try:
         while True:
             try:
-                if not inbox.poll(1.0):
+                # Maps that wait for their grids (a copy that follows shared factors solves them between the
+                # loop's corrections) are drawn in the time the worker would otherwise wait for a message.
+                waiting = dashboard.maps_waiting
+                if not inbox.poll(0.05 if waiting else 1.0):
                     if os.getppid() != parent:  # the loop's process died: keep what came, close the file
                         break
+                    if waiting and options.live:
+                        drawn = dashboard.map_states
+                        dashboard.catch_up()
+                        if dashboard.map_states != drawn and pending:
+                            now = time.perf_counter()
+                            latencies.extend(now - t for t in pending)
+                            pending.clear()
                     continue
                 message = inbox.recv()
             except (EOFError, OSError, pickle.UnpicklingError):  # the loop's process died while sending
