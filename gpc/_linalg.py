@@ -24,7 +24,6 @@ from gpc.kernels import UNDERFLOW
 
 __all__ = [
     "KERNEL_CODES",
-    "backward_solve",
     "cholesky_delete",
     "forward_solve",
     "kernel_row",
@@ -76,20 +75,6 @@ def forward_solve(U: np.ndarray, n: int, b: np.ndarray) -> np.ndarray:  # pragma
         for t in range(j + 1, n):
             x[t] -= U[j, t] * v
         j += 1
-    return x
-
-
-@njit(cache=True, nogil=True, fastmath=True)
-def backward_solve(U: np.ndarray, n: int, b: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
-    """Solve L[:n, :n]ᵀ x = b[:n] for x, given U = Lᵀ: row j of U is a contiguous dot product."""
-    x = np.empty(n)
-    for j in range(n - 1, -1, -1):
-        row = U[j, j + 1 : n]
-        tail = x[j + 1 : n]
-        acc = 0.0
-        for t in range(row.size):
-            acc += row[t] * tail[t]
-        x[j] = (b[j] - acc) / U[j, j]
     return x
 
 

@@ -31,7 +31,6 @@ import numpy as np
 from scipy.linalg import cholesky, solve_triangular
 
 from gpc._linalg import (
-    backward_solve,
     cholesky_delete,
     forward_solve,
     kernel_row,
@@ -101,7 +100,6 @@ class OnlineGP:
         # The latest single-point solve: (version, input bytes, (l, l·l, l·β)) with l = L⁻¹k(X, x).
         self._cache: tuple[int, bytes, tuple[np.ndarray, float, float]] | None = None
         self._inv_ls: np.ndarray | None = None  # the kernel's inverse length-scales, one per input dimension
-        self._alpha: tuple[int, np.ndarray] | None = None  # (version, α = (K + σ_n²I)⁻¹y)
         self._shared: SharedFactor | None = None  # the factor's block of shared memory (``share``), or None
         self._follows = False  # a copy that takes its changes from ``apply`` and reads the shared factor
 
@@ -487,12 +485,6 @@ class OnlineGP:
             entry = (l_vec, float(l_vec @ l_vec), float(l_vec @ self._beta[:n]))
         self._cache = (self._version, key, entry)
         return entry
-
-    def _weights(self) -> np.ndarray:
-        """α = (K + σ_n²I)⁻¹y = L⁻ᵀβ ``(N,)``, computed once per change of the data (O(N²))."""
-        if self._alpha is None or self._alpha[0] != self._version:
-            self._alpha = (self._version, backward_solve(self._L.T, self._n, self._beta))
-        return self._alpha[1]
 
     def _changed(self) -> None:
         self._version += 1
@@ -896,9 +888,6 @@ class ChangeFeed:
         """The GP's kernel changed (and it refactorised)."""
         gp = self._gp
         self._changes.append(("kernel", gp.kernel, gp._beta[: gp._n].copy()))
-
-    def _complete(self) -> bool:
-        return True
 
     def _grow(self, cap: int) -> None:
         pass

@@ -51,3 +51,25 @@ def test_replay_of_a_continued_policy_starts_from_it_and_other_learners_get_the_
     assert other.returncode == 0 and "would have acted otherwise" in other.stderr, other.stderr
     coach = load_learner(tmp_path / "c.npz")
     assert coach.name == "coach" and coach.corrections == read_session(tmp_path / "r.rrd").corrections
+
+
+def test_replay_of_a_paced_session_whose_worker_read_the_learners_factors(tmp_path):
+    """A paced session's worker follows the learner's shared factors; a continued policy's starting point is then
+    written before the fork, and the recording still rebuilds the saved policy exactly."""
+    import tempfile
+    from pathlib import Path
+
+    def initial_files():
+        return set(Path(tempfile.gettempdir()).glob("gpc-initial-*"))
+
+    assert run_gpc("teach", "pendulum", "--episodes", "1", "--feedback-rate", "0.3", "--policy-out", "p.npz",
+                   "--no-record", "--quiet", cwd=tmp_path).returncode == 0
+    before = initial_files()
+    run = run_gpc("teach", "pendulum", "--episodes", "1", "--feedback-rate", "0.3", "--policy-in", "p.npz",
+                  "--policy-out", "p.npz", "--save", "r.rrd", "--viewer", "none", "--quiet", "--seed", "1",
+                  "--fps", "400", cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert initial_files() <= before  # the starting point's file went with the session
+    assert run_gpc("replay", "r.rrd", "--policy-out", "q.npz", cwd=tmp_path).returncode == 0
+    saved, rebuilt = load_learner(tmp_path / "p.npz"), load_learner(tmp_path / "q.npz")
+    assert rebuilt.corrections == saved.corrections and same_actions(saved, rebuilt, 3)
