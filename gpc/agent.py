@@ -241,16 +241,24 @@ class GPC(BoundedLearner):
         for gp in (*self.policies, *self.human_models):
             gp.unshare()
 
-    def share(self) -> bool:
+    def share(self, snapshot_bytes: int = 0) -> bool:
         """Put every GP's factor in memory that a process forked from this one sees (``OnlineGP.share``).
 
-        Before a fork, for a copy that ``follow``s this learner instead of holding factors of its own. False, and
-        nothing shared, when a GP has no budget to make room for.
+        Before a fork, for a copy that ``follow``s this learner instead of holding factors of its own. When the
+        factors take at most ``snapshot_bytes`` together, they are also kept as they are for the copy, which builds
+        its first maps from them at once (``release`` after the fork). False, and nothing shared, when a GP has no
+        budget to make room for.
         """
         gps = (*self.policies, *self.human_models)
         if any(gp.max_size is None for gp in gps):
             return False
-        return all([gp.share() for gp in gps])
+        snapshot = sum(8 * len(gp) ** 2 for gp in gps) <= snapshot_bytes
+        return all([gp.share(snapshot) for gp in gps])
+
+    def release(self) -> None:
+        """After the fork: leave the snapshot ``share`` kept to the copy (see ``OnlineGP.release``)."""
+        for gp in (*self.policies, *self.human_models):
+            gp.release()
 
     def follow(self) -> None:
         """In the forked copy of a ``share``d learner: take its changes from ``apply_feed`` and read its factors."""

@@ -102,6 +102,8 @@ class OnlineGP:
         self._inv_ls: np.ndarray | None = None  # the kernel's inverse length-scales, one per input dimension
         self._shared: SharedFactor | None = None  # the factor's block of shared memory (``share``), or None
         self._follows = False  # a copy that takes its changes from ``apply`` and reads the shared factor
+        self._snapshot: np.ndarray | None = None  # the factor as shared, for a follower's first grids
+        self._snapshot_version = -1
 
     # ------------------------------------------------------------------ data access
     def __len__(self) -> int:
@@ -382,17 +384,28 @@ class OnlineGP:
                 raise ValueError(f"unknown recorded change {kind!r}")
 
     # ------------------------------------------------------------------ a factor shared with a forked process
-    def share(self) -> bool:
+    def share(self, snapshot: bool = False) -> bool:
         """Move the factor into memory that a process forked from this one sees (``SharedFactor``).
 
         Room is made for the GP's budget (``max_size``) at once, so that the factor never moves while it is
         shared; pages not written to take no memory. Every change of the factor then happens under a sequence
         lock that a follower reads (``follow``). False, and nothing changes, for a GP without a budget.
+
+        ``snapshot`` keeps the factor as it is now in memory of this process's own, for the forked copy: it reads
+        that until its first change, so that it builds its grids at once whatever the owner does meanwhile (the
+        owner drops its reference with ``release`` after the fork, and the pages are the copy's alone). For
+        small factors: the snapshot is the factor's size again.
+
+        The factor stays there until ``unshare``: a process forked from this one later maps it too, and a change
+        of the GP made there would be made here as well (a forked copy that changes it must ``unshare`` first).
         """
         if self._follows or self.max_size is None:
             return False
         n = self._n
         cap = max(self.max_size, n)
+        self._snapshot = None
+        if snapshot:
+            self._snapshot = np.array(self._L[:n, :n], order="F") if self._shared else self._L
         if self._shared is None:
             block = SharedFactor(cap)
             block.factor[:n, :n] = self._L[:n, :n]
@@ -412,6 +425,10 @@ class OnlineGP:
         self._shared.header[:] = (0, self._version, 1)
         return True
 
+    def release(self) -> None:
+        """After the fork: drop this process's reference to the snapshot ``share(snapshot=True)`` kept."""
+        self._snapshot = None
+
     def follow(self) -> None:
         """Take every change from ``apply`` from now on and read the factor from the GP this one was forked from.
 
@@ -424,6 +441,7 @@ class OnlineGP:
             raise ValueError("follow() needs a GP whose factor is shared (share() before the fork)")
         self._follows = True
         self._cache = None
+        self._snapshot_version = self._version
 
     def _begin_write(self) -> None:
         if self._shared is not None:
@@ -435,10 +453,18 @@ class OnlineGP:
             header[1] = self._version
             header[0] += 1  # even again, with the version the factor now has
 
+    def _readable_factor(self) -> np.ndarray:
+        """The factor to read: a follower's snapshot while it is at the snapshot's version, else the factor."""
+        if self._snapshot is not None:
+            if self._version == self._snapshot_version:
+                return self._snapshot
+            self._snapshot = None  # the first change made it stale: its pages go back to the system
+        return self._L
+
     def _read_begin(self) -> int | None:
         """A token for reading the factor now, or None while a follower's factor is not at its own version."""
-        if not self._follows:
-            return 0
+        if not self._follows or self._readable_factor() is not self._L:
+            return -1
         header = self._shared.header
         seq = int(header[0])
         if seq & 1 or int(header[1]) != self._version or not header[2]:
@@ -447,7 +473,7 @@ class OnlineGP:
 
     def _read_valid(self, token: int) -> bool:
         """Whether the factor stayed as it was since ``_read_begin`` gave ``token`` (what was read is whole)."""
-        return not self._follows or int(self._shared.header[0]) == token
+        return token < 0 or int(self._shared.header[0]) == token
 
     def _compiled_inv_ls(self) -> np.ndarray | None:
         """The inverse length-scales per input dimension if the compiled path knows the kernel, else None."""
@@ -605,6 +631,7 @@ class TrackedGrid:
         self._W = np.zeros((rows, M), dtype=self._dtype)  # zero pages: the rows beyond N take no memory
         self._sumsq = np.zeros(M)
         self._unsolved = np.arange(0)
+        self._block: int | None = None  # a follower's columns per solve, once the factor changed during one
         self._mean: np.ndarray | None = None  # computed on demand
         self._changes = 0
         self._pending: list[tuple] = []
@@ -712,28 +739,34 @@ class TrackedGrid:
         if not n:
             self._sumsq[index] = 0.0
             return index.size
-        block = max(1, _BLOCK_BYTES // (8 * n))
+        largest = max(1, _BLOCK_BYTES // (8 * n))
         done = 0
-        for start in range(0, index.size, block):
+        while done < index.size:
+            # A follower's block halves each time the factor changed while it was solved, and doubles back after
+            # each that was not: blocks come to fit between the changes, however slowly this process runs.
+            block = min(largest, self._block or largest)
             token = gp._read_begin()
             if token is None:
                 break
-            cols, Xb = index[start : start + block], X[start : start + block]
+            cols, Xb = index[done : done + block], X[done : done + block]
             try:
                 with np.errstate(all="ignore"):  # a factor read while it changed may hold anything
                     Ks = gp.kernel(gp._X[:n], Xb)
-                    W = _solve_lower(gp._L[:n, :n], Ks)
+                    W = _solve_lower(gp._readable_factor()[:n, :n], Ks)
+                whole = gp._read_valid(token)
             except (np.linalg.LinAlgError, ValueError):
                 if gp._read_valid(token):
                     raise
+                whole = False
+            if not whole:
+                self._block = max(1, block // 2)
                 break
-            if not gp._read_valid(token):
-                break
+            self._block = min(largest, 2 * block) if self._block else None
             del Ks
             W = _flushed(W) if self._dtype is np.float32 else W
             self._W[:n, cols] = W
             self._sumsq[cols] = np.einsum("ij,ij->j", W, W, dtype=np.float64)
-            done = start + cols.size
+            done += cols.size
         return done
 
     def _recompute_moments(self, n: int) -> None:

@@ -417,3 +417,56 @@ def test_a_grid_kept_on_a_subset_of_its_inputs_stays_exact():
     np.testing.assert_allclose(grid.mean, mean, atol=1e-9)
     np.testing.assert_allclose(grid.std, std, atol=1e-9)
     assert grid.nbytes == len(gp) * 8 * 8
+
+
+def test_a_followers_blocks_shrink_until_they_fit_between_the_factors_changes(monkeypatch):
+    """While the owner changes the factor during every solve of a block, the block halves; solved blocks double it
+    back, and the grid is complete and exact once the blocks fit."""
+    import gpc.gp
+
+    rng = np.random.default_rng(6)
+    gp = OnlineGP(Matern(1.0, 0.8), 0.1, max_size=40)
+    for x in rng.normal(size=(30, 2)):
+        gp.add(x, float(rng.normal()))
+    gp.share()
+    follower = forked_follower(gp)
+    monkeypatch.setattr(gpc.gp, "_BLOCK_BYTES", 8 * 30 * 16)  # 16 columns a block at 30 points
+    solve, busy = gpc.gp._solve_lower, [3]
+
+    def interrupted(L, B):  # the owner changes the factor (and changes it back) while each of 3 blocks is solved
+        if busy[0]:
+            busy[0] -= 1
+            gp._shared.header[0] += 2
+        return solve(L, B)
+
+    monkeypatch.setattr(gpc.gp, "_solve_lower", interrupted)
+    probe = rng.normal(size=(40, 2))
+    grid = follower.track(probe)
+    assert not grid.complete() and not grid.complete() and grid._block == 2  # 16 → 8 → 4 → 2 columns
+    assert grid.complete() and grid._block == 16
+    mean, std = gp.predict(probe)
+    np.testing.assert_allclose(grid.mean, mean, atol=1e-9)
+    np.testing.assert_allclose(grid.std, std, atol=1e-9)
+
+
+def test_a_follower_reads_a_snapshot_of_small_factors_until_its_first_change():
+    """share(snapshot=True) leaves the factor as it was to the fork's copy: its grids are built from it although the
+    owner changed the factor since; its first change drops the snapshot, and it reads the shared factor after."""
+    rng = np.random.default_rng(12)
+    gp = OnlineGP(Matern(1.0, 0.7), 0.05, max_size=60)
+    for x in rng.normal(size=(30, 2)):
+        gp.add(x, float(rng.normal()))
+    before = gp.predict(probe := rng.normal(size=(10, 2)))
+    gp.share(snapshot=True)
+    follower = forked_follower(gp)
+    gp.release()
+    assert gp._snapshot is None and follower._snapshot is not None
+    feed = gp.feed()
+    gp.replace(4, rng.normal(size=2), 0.2)  # the owner moves on before the copy builds its grid
+    grid = follower.track(probe)
+    assert grid.complete()
+    np.testing.assert_allclose(grid.mean, before[0], atol=1e-9)
+    follower.apply(feed.drain())
+    assert follower._snapshot is None or follower._readable_factor() is follower._L
+    np.testing.assert_allclose(grid.mean, gp.predict(probe)[0], atol=1e-9)
+    assert follower.track(probe).complete()  # from the shared factor, at the follower's version

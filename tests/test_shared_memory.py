@@ -37,7 +37,10 @@ def maps_block(pid) -> bool:
 
 
 def shm() -> set[str]:
-    return set(os.listdir("/dev/shm")) if os.path.isdir("/dev/shm") else set()
+    """The named segments in /dev/shm, but semaphores: other processes on the machine make and drop those (a session
+    makes none: its pipe is an os.pipe)."""
+    names = os.listdir("/dev/shm") if os.path.isdir("/dev/shm") else []
+    return {name for name in names if not name.startswith("sem.")}
 
 
 def wait_until(condition, timeout=30.0) -> bool:

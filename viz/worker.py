@@ -51,6 +51,9 @@ from viz.maps import MAP_MEMORY
 # The sequence lock over a shared factor relies on stores and loads staying in program order between cores, which
 # x86-64 guarantees and weaker memory models (ARM, POWER) do not without barriers Python cannot issue.
 SHARES_FACTORS = platform.machine().lower() in ("x86_64", "amd64")
+SNAPSHOT_BYTES = 64 << 20
+"""Factors up to this size together are also left to the worker as they are at the fork (``GPC.share``): it builds
+its first maps from them at once, instead of between the loop's corrections, for at most this much memory more."""
 
 __all__ = ["BackgroundDashboard", "DashboardOptions"]
 
@@ -142,7 +145,7 @@ class BackgroundDashboard(Observer):
         """
         learner = info.learner
         self.shared = bool(self.options.live and self.options.share and SHARES_FACTORS and hasattr(learner, "follow")
-                           and learner.share())
+                           and learner.share(SNAPSHOT_BYTES))
         if self.shared and learner.corrections:
             fd, name = tempfile.mkstemp(prefix="gpc-initial-", suffix=".npz")
             os.close(fd)
@@ -172,6 +175,8 @@ class BackgroundDashboard(Observer):
         # Shared factors are no copies: both processes map the same pages, and writing them copies nothing.
         if hasattr(info.learner, "unshare") and not self.shared:
             info.learner.unshare()
+        elif self.shared:
+            info.learner.release()  # the snapshot of small factors is the worker's alone now
         # After the fork: the worker's copy must not record its own changes.
         if hasattr(info.learner, "open_feed"):
             self._learner = info.learner
