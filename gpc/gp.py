@@ -90,6 +90,9 @@ class OnlineGP:
         self._dim: int | None = None
         self.max_size = None if max_size is None else max(int(max_size), 1)
         self._cap = max(int(capacity), 1) if self.max_size is None else min(max(int(capacity), 1), self.max_size)
+        # The room the arrays have: the capacity, or while the factor is shared its whole budget. The capacity is
+        # kept as if it were not shared (it decides how LAPACK is handed the factor: see ``_factor_view``).
+        self._room = self._cap
         self._X = np.empty((0, 0))
         self._y = np.empty(self._cap)
         # Column-major, so that each column of L (each row of Lᵀ, what ``gpc._linalg`` works on) is contiguous.
@@ -291,7 +294,7 @@ class OnlineGP:
                 W[:, j] = self._solve_cached(X[j])[0]
         else:
             Ks = self.kernel(self._X[:n], X)
-            W = _solve_lower(self._L[:n, :n], Ks)
+            W = _solve_lower(self._factor_view(), Ks)
         mean = W.T @ self._beta[:n]
         var = np.clip(prior_var - np.einsum("ij,ij->j", W, W), 0.0, prior_var)
         return mean, np.sqrt(var)
@@ -337,7 +340,7 @@ class OnlineGP:
             x = np.asarray(x, dtype=np.float64).reshape(-1)
         if self._dim is None:
             self._dim = x.size
-            self._X = np.empty((self._cap, self._dim))
+            self._X = np.empty((self._room, self._dim))
         elif x.size != self._dim:
             raise ValueError(f"expected an input of dimension {self._dim}, got one of dimension {x.size}")
         if not math.isfinite(x.dot(x)) and not np.isfinite(x).all():
@@ -418,9 +421,7 @@ class OnlineGP:
                 X = np.empty((cap, self._X.shape[1]))
                 X[:n] = self._X[:n]
                 self._X = X
-            self._cap = cap
-            for grid in self._grids:
-                grid._grow(cap)
+            self._room = cap
             self._shared = block
         self._shared.header[:] = (0, self._version, 1)
         return True
@@ -531,7 +532,8 @@ class OnlineGP:
         L = np.zeros((cap, cap), order="F")  # untouched zero pages cost nothing until written
         L[:n, :n] = self._L[:n, :n]
         self._L = L
-        self._y, self._beta, self._X = self._y.copy(), self._beta.copy(), self._X.copy()
+        self._y, self._beta, self._X = self._y[:cap].copy(), self._beta[:cap].copy(), self._X[:cap].copy()
+        self._room = cap
         if self._shared is not None:
             if not self._follows:
                 self._shared.header[2] = 0  # detached: a follower's reads fail from now on
@@ -541,14 +543,19 @@ class OnlineGP:
     def _ensure_capacity(self, size: int) -> None:
         if size <= self._cap:
             return
-        if self._shared is not None:  # beyond the budget it was shared for: the factor moves, and is no longer shared
-            if self._follows:
-                raise ValueError(f"a GP that follows a shared factor of {self._cap} points cannot hold {size}")
-            self._shared.header[2] = 0
-            self._shared = None
         cap = max(2 * self._cap, size)
         if self.max_size is not None:
             cap = max(min(cap, self.max_size), size)
+        if cap <= self._room:  # a shared factor has room for its budget: the capacity grows, nothing moves
+            for grid in self._grids:
+                grid._grow(cap)
+            self._cap = cap
+            return
+        if self._shared is not None:  # beyond the budget it was shared for: the factor moves, and is no longer shared
+            if self._follows:
+                raise ValueError(f"a GP that follows a shared factor of {self._room} points cannot hold {size}")
+            self._shared.header[2] = 0
+            self._shared = None
         L = np.zeros((cap, cap), order="F")
         L[: self._n, : self._n] = self._L[: self._n, : self._n]
         self._L = L
@@ -561,7 +568,18 @@ class OnlineGP:
         self._X = X
         for grid in self._grids:
             grid._grow(cap)
-        self._cap = cap
+        self._cap = self._room = cap
+
+    def _factor_view(self) -> np.ndarray:
+        """L[:n, :n] laid out for LAPACK as it is when the factor is not shared, so that the bits do not change.
+
+        scipy hands LAPACK a whole (Fortran-ordered) factor as it is and a corner of a larger one transposed, and
+        the two solves round differently; a full GP's factor is whole, and a shared one is always a corner of
+        the room made for its budget, so it is copied whole where an unshared one would be.
+        """
+        n = self._n
+        L = self._L[:n, :n]
+        return np.asfortranarray(L) if n == self._cap else L
 
     def _refactor(self) -> None:
         n = self._n
@@ -572,7 +590,7 @@ class OnlineGP:
             L = cholesky(K, lower=True, check_finite=False)
             L[np.abs(L) < UNDERFLOW] = 0.0  # as the online updates do (see gpc.kernels.UNDERFLOW)
             self._L[:n, :n] = L
-            self._beta[:n] = solve_triangular(self._L[:n, :n], self._y[:n], lower=True, check_finite=False)
+            self._beta[:n] = solve_triangular(self._factor_view(), self._y[:n], lower=True, check_finite=False)
         self._end_write()
 
 

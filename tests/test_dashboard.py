@@ -582,7 +582,8 @@ def _mapped_factors(pid) -> int:
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="memfd and /proc are Linux's")
-def test_a_live_worker_follows_the_learners_factors_where_they_are(tmp_path):
+@pytest.mark.parametrize("learner_name", ["gpc", "gpc-ns"])
+def test_a_live_worker_follows_the_learners_factors_where_they_are(tmp_path, learner_name):
     """In a paced session the worker keeps no factors of its own: it maps the learner's, and its copy still
     equals the learner at the end; the session learns what it learns without the dashboard, bit for bit."""
     from viz.worker import SHARES_FACTORS, BackgroundDashboard, DashboardOptions
@@ -592,7 +593,7 @@ def test_a_live_worker_follows_the_learners_factors_where_they_are(tmp_path):
 
     def session(observers):
         env = gpc.make_env("pendulum")
-        learner = gpc.make_learner("gpc", env)
+        learner = gpc.make_learner(learner_name, env, rebuild_tolerance=0.0)  # GPC-NS: a new kernel every time
         teacher = OracleTeacher.for_env("pendulum", env, feedback_rate=0.3, seed=0)
         history = gpc.teach(env, learner, teacher, 2, seed=0, observers=observers, fps=400)
         env.close()

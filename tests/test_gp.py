@@ -470,3 +470,23 @@ def test_a_follower_reads_a_snapshot_of_small_factors_until_its_first_change():
     assert follower._snapshot is None or follower._readable_factor() is follower._L
     np.testing.assert_allclose(grid.mean, gp.predict(probe)[0], atol=1e-9)
     assert follower.track(probe).complete()  # from the shared factor, at the follower's version
+
+
+def test_a_shared_factor_gives_the_bits_an_unshared_one_gives():
+    """scipy hands LAPACK a whole factor as it is and a corner of a larger one transposed, which round differently;
+    a shared factor is always a corner of its budget's room, and must still refactorise to the unshared bits,
+    at N = capacity too."""
+    rng = np.random.default_rng(3)
+    gps = [OnlineGP(SquaredExponential(0.7, 2.0), 0.1, capacity=64, max_size=500) for _ in range(2)]
+    gps[1].share()
+    probe = rng.normal(size=(20, 3))
+    for _ in range(130):  # through capacities 64 and 128, a new kernel at every size
+        x, y = rng.normal(size=3), float(rng.normal())
+        for gp in gps:
+            gp.add(x, y)
+            gp.set_kernel(SquaredExponential(0.7, 2.0 + 1e-3 * len(gp)))
+        np.testing.assert_array_equal(gps[1].whitened_targets, gps[0].whitened_targets, err_msg=f"N = {len(gp)}")
+        if len(gp) in (63, 64, 65, 128):
+            np.testing.assert_array_equal(gps[1].predict(probe)[1], gps[0].predict(probe)[1])
+    assert gps[0]._cap == gps[1]._cap == 256 and gps[1]._L.shape == (500, 500)
+    np.testing.assert_array_equal(gps[1].factor, gps[0].factor)

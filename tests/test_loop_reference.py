@@ -4,8 +4,8 @@
 corrected between ``act`` and ``env.step``: every step's action and feedback, every correction's learning rate,
 the returns, and the final policy's predictions at fixed states. The loop now steps the env first and corrects in
 the time it would sleep; Alg. 2 executes the action chosen before the feedback, so nothing the learner sees may
-change. Regenerate the file only for a change that is meant to change learning:
-``python tests/test_loop_reference.py --write``.
+change. Nor may a paced session's sharing of the factors with its dashboard worker (``GPC.share``). Regenerate
+the file only for a change that is meant to change learning: ``python tests/test_loop_reference.py --write``.
 """
 
 import sys
@@ -45,11 +45,14 @@ class _Steps(gpc.Observer):
         self.std.append(np.concatenate([event.action.policy_std, event.action.human_std]))
 
 
-def run(name):
-    """One session of ``SESSIONS``: the arrays the reference file keeps for it."""
+def run(name, shared=False):
+    """One session of ``SESSIONS``: the arrays the reference file keeps for it (``shared``: with the learner's
+    factors in shared memory, as a paced session's dashboard worker reads them)."""
     env_name, learner_name, overrides, teacher_options, keywords, models = SESSIONS[name]
     env = gpc.make_env(env_name)
     learner = gpc.make_learner(learner_name, env, **overrides)
+    if shared:
+        assert learner.share()
     teacher = OracleTeacher.for_env(env_name, env, seed=0, **teacher_options)
     if models:
         teacher = ModelledTeacher(teacher, models, fps=keywords.get("fps") or 50.0, seed=0)
@@ -75,11 +78,12 @@ def run(name):
     return {f"{name}/{key}": value for key, value in out.items()}
 
 
-@pytest.mark.parametrize("name", sorted(SESSIONS))
-def test_the_rescheduled_loop_learns_what_the_old_one_learned(name):
+@pytest.mark.parametrize("name, shared", [(name, False) for name in sorted(SESSIONS)]
+                         + [(name, True) for name in sorted(SESSIONS) if SESSIONS[name][1] != "coach"])
+def test_the_rescheduled_loop_learns_what_the_old_one_learned(name, shared):
     with np.load(REFERENCE) as stored:
         expected = {key: stored[key] for key in stored.files if key.startswith(f"{name}/")}
-    got = run(name)
+    got = run(name, shared)
     assert sorted(got) == sorted(expected)
     assert expected[f"{name}/correction_steps"].size > 5  # the session did learn something
     for key, value in expected.items():
