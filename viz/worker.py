@@ -383,6 +383,8 @@ def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: i
 
     log = ReplayLog(rec, spec, session=options.session, initial_policy=initial)
     log.on_session_start(info)  # before the replica learns: its config and starting policy
+    if initial is not None:  # read: it goes now, whatever happens to the loop's process later
+        initial.unlink(missing_ok=True)
     # A learner that feeds its changes is mirrored from them; another is replayed, and if its corrections
     # depend on what it acted on (credit assignment) it must see every act.
     mirrors = hasattr(learner, "apply_feed")
