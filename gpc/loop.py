@@ -178,6 +178,13 @@ class Observer:
     def on_step(self, event: StepEvent) -> None:
         """After every step (and after the learner's update, if any)."""
 
+    def on_wait(self) -> None:
+        """With real-time pacing: the next action is chosen and the loop waits for its deadline (every step).
+
+        What an observer does here is done while the loop has nothing to do, instead of while it acts or learns
+        (a process fed from here competes with the loop's O(N²) work for memory bandwidth less).
+        """
+
     def on_episode_end(self, record: EpisodeRecord) -> None:
         """When an episode ends (or is interrupted)."""
 
@@ -279,6 +286,7 @@ def teach(
                 # is held for, so that the action reaches the environment on time whatever the dictionary's size.
                 action = learner.act(state)
                 if period:
+                    _emit(observers, "on_wait")
                     wait = deadline - time.perf_counter()
                     if wait > 0:
                         time.sleep(wait)

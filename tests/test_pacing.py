@@ -97,18 +97,31 @@ def clock(monkeypatch):
     return clock
 
 
+class Waits(gpc.Observer):
+    def __init__(self, log, clock):
+        self.log, self.clock, self.at = log, clock, []
+
+    def on_wait(self):
+        self.log.append("wait")
+        self.at.append(self.clock.now)
+
+
 def session(clock, act_cost, correct_cost, fps=10.0, steps=8, every=2):
     log = []
     env = LoggedEnv(gpc.make_env("pendulum"), log)
     learner = SlowLearner(clock, log, act_cost, correct_cost)
-    history = gpc.teach(env, learner, EveryOther(log, every), 1, seed=0, max_steps=steps, fps=fps)
+    waits = Waits(log, clock)
+    history = gpc.teach(env, learner, EveryOther(log, every), 1, seed=0, max_steps=steps, fps=fps, observers=[waits])
     return history, log
 
 
 def test_the_correction_follows_the_step_and_precedes_the_next_action(clock):
+    """And observers hear when the loop, its next action chosen, waits for the deadline."""
     _, log = session(clock, 0.01, 0.02, steps=4)
-    assert log == ["act", "advise", "step", "act", "advise", "step", "correct",
-                   "act", "advise", "step", "act", "advise", "step", "correct"]
+    assert log == ["act", "wait", "advise", "step", "act", "wait", "advise", "step", "correct",
+                   "act", "wait", "advise", "step", "act", "wait", "advise", "step", "correct"]
+    _, log = session(clock, 0.01, 0.02, steps=4, fps=None)
+    assert "wait" not in log
 
 
 def test_work_that_fits_in_the_period_makes_no_action_late(clock):

@@ -131,6 +131,8 @@ class BackgroundDashboard(Observer):
         self._feeds: list[Any] = []  # each buffered step's learner changes (mirroring learners), or None
         self._learner: Any = None  # the learner whose changes are fed to the worker (GPC), or None
         self.shared = False  # whether the worker reads the learner's factors where they are (set at the fork)
+        self._paced = False  # whether the loop says when it waits (``on_wait`` came)
+        self._due = False  # a correction waits to be sent
         self._initial: Path | None = None  # a continued policy's starting point, written before the fork
         self._last_flush = 0.0
         self._closed = False
@@ -189,17 +191,29 @@ class BackgroundDashboard(Observer):
         self._outbox.put(("episode", episode, np.array(state)))
 
     def on_step(self, event: StepEvent) -> None:
-        """Buffer the step; send the buffer every ``flush_seconds`` (and after a correction, when live)."""
+        """Buffer the step; send the buffer every ``flush_seconds`` (and after a correction, when live).
+
+        In a session paced in real time a correction goes when the loop next waits (``on_wait``), right after it
+        chose the next action: the worker's work on it then runs while the loop sleeps, not while it acts.
+        """
         now = time.perf_counter()
         self._buffer.append(event)
         self._times.append(now)
         self._feeds.append(self._learner.read_feed() if self._learner is not None and event.update is not None
                            else None)
+        if event.update is not None and self.options.live:
+            self._due = True
         # A live session's correction goes at once, to reach the maps soon; an unpaced one's wait for the batch
         # (every message has a fixed cost in both processes, and an unpaced session corrects every few ms).
-        if ((event.update is not None and self.options.live) or now - self._last_flush >= self.flush_seconds
+        if ((self._due and not self._paced) or now - self._last_flush >= self.flush_seconds
                 or len(self._buffer) >= 512):
             self._flush(now)
+
+    def on_wait(self) -> None:
+        """The paced loop has chosen its next action and waits: send what a correction made due."""
+        self._paced = True
+        if self._due:
+            self._flush()
 
     def on_episode_end(self, record: EpisodeRecord) -> None:
         """Queued in order with the steps."""
@@ -235,6 +249,7 @@ class BackgroundDashboard(Observer):
         if self._buffer:
             self._outbox.put(("steps", _pack(self._buffer), self._times, self._feeds))
             self._buffer, self._times, self._feeds = [], [], []
+        self._due = False
         self._last_flush = time.perf_counter() if now is None else now
 
 
