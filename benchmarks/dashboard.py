@@ -155,7 +155,7 @@ def lunar_paced(points: int, human_points: int, seconds: float, fps: float, dash
         "lateness_ms": {"p50": round(float(np.percentile(late, 50)), 2),
                         "p99": round(float(np.percentile(late, 99)), 2), "max": round(float(late.max()), 1)},
         "interval_ms": {"p50": round(float(np.percentile(ms, 50)), 1), "p99": round(float(np.percentile(ms, 99)), 1),
-                        "max": round(float(ms.max()), 1), "over_1.5_periods": int(np.sum(ms > 1.5 * period))},
+                        "max": round(float(ms.max()), 1), "long_intervals": int(np.sum(ms > 1.5 * period))},
         "act_ms_p50": round(1e3 * float(np.median(timed.acts)), 1),
         "correct_ms_p50": round(1e3 * float(np.median(timed.corrections)), 1) if timed.corrections else None,
         "peak_pss_mb": round(sampler.peak_mb, 0),
@@ -332,7 +332,7 @@ def main() -> None:
     print("| measurement | recorded | not recorded | target |")
     print("|---|---|---|---|")
     ratios = [p["ratio"] for p in pendulum]
-    print(f"| Pendulum, 30 episodes unpaced, recorded / not (medians of five alternations; {len(pendulum)} runs) | "
+    print(f"| Pendulum, 30 episodes unpaced, recorded / not (medians of five alternations; runs: {len(pendulum)}) | "
           f"{', '.join(f'{r:g}×' for r in ratios)} | {_span([p['plain_s'] for p in pendulum])} s "
           f"(recorded {_span([p['recorded_s'] for p in pendulum])} s) | {TARGETS['pendulum']} |")
     print(f"| Pendulum recording | {size_mb:.1f} MB | | ≤ 50 MB |")
@@ -344,16 +344,17 @@ def main() -> None:
             return _span([_dig(r, path) for r in rows])
 
         target = TARGETS.get(f"lateness_{fps}", "")
-        print(f"| Lunar Lander {sizes} at {fps} steps/s: action lateness p50 / p99 / max (ms; {len(runs)} runs) | "
+        print(f"| Lunar Lander {sizes} at {fps} steps/s: action lateness p50 / p99 / max (ms; runs: {len(runs)}) | "
               f"{spans(rec, 'lateness_ms.p50')} / {spans(rec, 'lateness_ms.p99')} / {spans(rec, 'lateness_ms.max')} | "
               f"{spans(plain, 'lateness_ms.p50')} / {spans(plain, 'lateness_ms.p99')} / "
               f"{spans(plain, 'lateness_ms.max')} | {target} |")
-        print(f"| … step intervals p50 / p99 / max (ms), over 1.5 periods | {spans(rec, 'interval_ms.p50')} / "
+        print(f"| … step intervals p50 / p99 / max (ms), and how many were over 1.5 periods | "
+              f"{spans(rec, 'interval_ms.p50')} / "
               f"{spans(rec, 'interval_ms.p99')} / {spans(rec, 'interval_ms.max')}, "
-              f"{spans(rec, 'interval_ms.over_1.5_periods')} of {rec[0]['steps']} | "
+              f"{spans(rec, 'interval_ms.long_intervals')} of {rec[0]['steps']} | "
               f"{spans(plain, 'interval_ms.p50')} / "
               f"{spans(plain, 'interval_ms.p99')} / {spans(plain, 'interval_ms.max')}, "
-              f"{spans(plain, 'interval_ms.over_1.5_periods')} | |")
+              f"{spans(plain, 'interval_ms.long_intervals')} | |")
         print(f"| … act / correct in the loop (median ms) | {spans(rec, 'act_ms_p50')} / "
               f"{spans(rec, 'correct_ms_p50')} | {spans(plain, 'act_ms_p50')} / {spans(plain, 'correct_ms_p50')} | |")
         ratio = [r["peak_pss_mb"] / p["peak_pss_mb"] for r, p in zip(rec, plain, strict=True)]
