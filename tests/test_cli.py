@@ -204,6 +204,16 @@ def test_set_takes_a_list_as_it_is_shown_and_as_people_write_it():
         parse_setting(GPCConfig, "policy_weights", "abc")
 
 
+def test_a_paced_session_says_how_punctual_its_actions_were(tmp_path):
+    run = gpc_cli("teach", "pendulum", "--episodes", "1", "--fps", "200", "--max-steps", "40", "--no-record",
+                  "--quiet", "--json", cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    result = json.loads(run.stdout)
+    late = result["action_lateness_ms"]
+    assert set(late) == {"p50", "p99", "max"} and 0 <= late["p50"] <= late["p99"] <= late["max"] < 1000
+    assert result["step_interval_ms"]["p50"] == pytest.approx(5.0, abs=4.0)
+
+
 def test_evaluate_can_record_a_saved_policy_flying(tmp_path):
     policy = tmp_path / "p.npz"
     assert gpc_cli("teach", "pendulum", "--episodes", "1", "--quiet", "--no-record", "--policy-out", str(policy),

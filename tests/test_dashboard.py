@@ -777,3 +777,97 @@ def test_the_curves_are_wide_and_carry_a_legend_only_where_there_are_series_to_t
                  for view in blueprint["/" + row]["ContainerBlueprint:contents"]
                  if blueprint.get(f"/{view}/PlotLegend", {}).get("PlotLegend:visible")}
         assert shown == legends
+
+
+def _mapped_factors(pid) -> int:
+    """How many shared factor blocks (``gpc.gp.SharedFactor``) process ``pid`` maps."""
+    return Path(f"/proc/{pid}/maps").read_text().count("memfd:gpc-factor")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="memfd and /proc are Linux's")
+@pytest.mark.parametrize("learner_name", ["gpc", "gpc-ns"])
+def test_a_live_worker_follows_the_learners_factors_where_they_are(tmp_path, learner_name):
+    """In a paced session the worker keeps no factors of its own: it maps the learner's, and its copy still
+    equals the learner at the end; the session learns what it learns without the dashboard, bit for bit."""
+    from viz.worker import SHARES_FACTORS, BackgroundDashboard, DashboardOptions
+
+    if not SHARES_FACTORS:
+        pytest.skip("factors are shared on x86-64 only")
+
+    def session(observers):
+        env = gpc.make_env("pendulum")
+        learner = gpc.make_learner(learner_name, env, rebuild_tolerance=0.0)  # GPC-NS: a new kernel every time
+        teacher = OracleTeacher.for_env("pendulum", env, feedback_rate=0.3, seed=0)
+        history = gpc.teach(env, learner, teacher, 2, seed=0, observers=observers, fps=400)
+        env.close()
+        return history, learner
+
+    replica, stats = tmp_path / "replica.npz", tmp_path / "stats.json"
+    seen = []
+
+    class Probe(gpc.Observer):
+        def on_step(self, event):
+            if event.step == 100:
+                seen.append((_mapped_factors(os.getpid()), _mapped_factors(self.worker._process.pid)))
+
+    worker = BackgroundDashboard(ENVS["pendulum"], DashboardOptions(save=tmp_path / "s.rrd", replica_out=replica,
+                                                                    stats_out=stats, live=True))
+    probe = Probe()
+    probe.worker = worker
+    history, learner = session([worker, probe])
+    plain, alone = session([])
+    assert worker.shared and worker.worker_exitcode == 0
+    assert seen == [(2, 2)]  # a policy and a human model, mapped by both processes
+    assert __import__("json").loads(stats.read_text())["shared"]
+    np.testing.assert_array_equal(history.returns, plain.returns)
+    copy = gpc.load_learner(replica)
+    assert copy.corrections == learner.corrections == len(history.corrections) > 0
+    for mine, theirs, other in zip((*copy.policies, *copy.human_models), (*learner.policies, *learner.human_models),
+                                   (*alone.policies, *alone.human_models), strict=True):
+        np.testing.assert_array_equal(mine.factor, theirs.factor)
+        np.testing.assert_array_equal(mine.whitened_targets, theirs.whitened_targets)
+        np.testing.assert_array_equal(mine.inputs, theirs.inputs)
+        np.testing.assert_array_equal(theirs.factor, other.factor)
+    for s in np.random.default_rng(0).uniform(-1, 1, size=(20, 3)):
+        np.testing.assert_array_equal(copy.act(s).action, learner.act(s).action)
+    summary = summarize(tmp_path / "s.rrd")
+    assert summary["corrections"] == len(history.corrections) and summary["entities"]["/maps/policy/a0"]["rows"] >= 2
+    del learner, copy, worker, probe, mine, theirs  # (the worker's Process object keeps its arguments)
+    __import__("gc").collect()
+    assert _mapped_factors(os.getpid()) == 0  # the block goes with the last learner that holds it
+
+
+def test_maps_over_their_memory_budget_thin_out_and_stay_exact():
+    """Under a memory budget the grids are tracked on every other point (drawn as 2 x 2 blocks), thinned again
+    as the dictionaries grow; at the points tracked the maps are the learner's, as at full size."""
+    env = gpc.make_env("lunarlander")
+    learner = gpc.make_learner("gpc", env)
+    full = LearnerMaps(learner, ENVS["lunarlander"], size=16)
+    maps = LearnerMaps(learner, ENVS["lunarlander"], size=16, memory=200_000)
+    assert maps.stride == 1  # an empty learner's maps fit at full size
+    teacher = OracleTeacher.for_env("lunarlander", env, feedback_rate=0.5, seed=2)
+    strides = []
+
+    class Draw(gpc.Observer):
+        def on_step(self, event):
+            if event.update is not None:
+                maps.frames(force_human=True)
+                strides.append(maps.stride)
+
+    gpc.teach(env, learner, teacher, 3, seed=2, observers=[Draw()], max_steps=100)
+    env.close()
+    assert strides[0] == 1 and strides[-1] >= 2 and maps.nbytes <= 200_000 < full._bytes(1)
+    frames, exact = maps.frames(force_human=True), full.frames(force_human=True)
+    s = maps.stride
+    mean, std = learner.predict_policy(maps.grid.states)
+    for j in range(2):
+        np.testing.assert_allclose(frames[j].policy[::s, ::s].ravel(), mean[maps._fine, j], atol=1e-5)
+        np.testing.assert_allclose(frames[j].policy_std[::s, ::s].ravel(), std[maps._fine, j], atol=1e-6)
+        # each value fills its block, and the blocks are the full maps' values at their corners
+        np.testing.assert_array_equal(frames[j].policy, np.repeat(np.repeat(frames[j].policy[::s, ::s], s, 0), s, 1))
+        np.testing.assert_allclose(frames[j].policy[::s, ::s], exact[j].policy[::s, ::s], atol=1e-5)
+        np.testing.assert_allclose(frames[j].state_action[::s, ::s], exact[j].state_action[::s, ::s], atol=1e-5)
+        z = np.column_stack([maps.grid.states[maps._coarse], maps._human_actions[j]])  # σ_h where it was last moved
+        np.testing.assert_allclose(maps._human_coarse[j], learner.human_models[j].predict(z)[1], atol=1e-5)
+    maps.close()
+    full.close()

@@ -25,7 +25,7 @@ import rerun as rr
 from gpc.loop import EpisodeRecord, History, Observer, SessionInfo, StepEvent
 from viz.blueprint import action_names, axis_title, short_label
 from viz.frames import encode_jpeg, scene_for
-from viz.maps import LearnerMaps
+from viz.maps import MAP_MEMORY, LearnerMaps
 from viz.scales import Scale, scale_for
 
 __all__ = ["RerunDashboard"]
@@ -63,6 +63,7 @@ class RerunDashboard(Observer):
         recentre_budget: in a session paced in real time, the largest fraction of the wall time that re-centring
             the slice may take (None: re-centre at every episode's start, so that the recording follows the
             session's clock alone). Re-centring costs O(N²·M): at 3000-point dictionaries about ten seconds.
+        map_memory: the most bytes the maps' grids may take (``LearnerMaps``; None: no limit).
     """
 
     def __init__(
@@ -78,6 +79,7 @@ class RerunDashboard(Observer):
         blind: bool = False,
         cue_threshold: float | None = None,
         recentre_budget: float | None = None,
+        map_memory: int | None = MAP_MEMORY,
     ) -> None:
         if map_size < 4 or frame_every < 1 or map_every < 1:
             raise ValueError("map_size must be ≥ 4, frame_every ≥ 1 and map_every ≥ 1")
@@ -92,6 +94,7 @@ class RerunDashboard(Observer):
         self.blind = bool(blind)
         self.cue_threshold = cue_threshold
         self.recentre_budget = recentre_budget
+        self.map_memory = map_memory
         self._recentre_due = 0.0
         self._cue_on = False
         # Set by a live worker that has fallen behind the loop: due map states are skipped (the next one drawn
@@ -109,6 +112,7 @@ class RerunDashboard(Observer):
         self._columns_sent = 0.0  # when the queued per-step columns were last sent (wall clock)
         self._pending_time: tuple[int, int] | None = None
         self._maps_dirty = True
+        self._maps_waiting = False
         self._trajectory: list[np.ndarray] = []
         self._feedback: list[list[tuple[np.ndarray, int]]] = []
         self._query: list[tuple[int, int, float, np.ndarray]] = []
@@ -131,7 +135,7 @@ class RerunDashboard(Observer):
         self._started = time.perf_counter()
         self._feedback = [[] for _ in range(k)]
         self._events = [[] for _ in range(k)]
-        self._maps = LearnerMaps(info.learner, self.spec, self.map_size)
+        self._maps = LearnerMaps(info.learner, self.spec, self.map_size, memory=self.map_memory)
         # Before the static parts: the first slice (logged with them) is on the timelines from step 0.
         self._set_time(step=0, episode=0)
         self.log_static(info)
@@ -153,7 +157,7 @@ class RerunDashboard(Observer):
             base = np.asarray(self.spec.to_view(np.array(self._corrected)), dtype=np.float64).mean(axis=0)
             started = time.perf_counter()
             self._maps.close()
-            self._maps = LearnerMaps(self._learner, self.spec, self.map_size, base=base)
+            self._maps = LearnerMaps(self._learner, self.spec, self.map_size, base=base, memory=self.map_memory)
             if self.recentre_budget is not None:
                 took = time.perf_counter() - started
                 self._recentre_due = time.perf_counter() + took / max(self.recentre_budget, 1e-6)
@@ -233,6 +237,11 @@ class RerunDashboard(Observer):
             self.log_maps()  # every episode's end shows the maps it left
         if len(self._episodes) >= 64:
             self.log_episodes()
+
+    @property
+    def maps_waiting(self) -> bool:
+        """Whether a map state is due that could not be drawn yet because its grids were not all current."""
+        return self._maps_waiting
 
     def catch_up(self) -> None:
         """Draw the maps now if corrections came since they were last drawn (after skipping while behind)."""
@@ -528,8 +537,17 @@ class RerunDashboard(Observer):
                               columns=rr.Scalars.columns(scalars=np.array(values, dtype=np.float64)))
 
     def log_maps(self) -> None:
-        """Policy, uncertainty and learning-rate maps with trajectory and dictionary overlays."""
+        """Policy, uncertainty and learning-rate maps with trajectory and dictionary overlays.
+
+        Maps whose grids are not all current yet (a learner that follows shared factors: ``LearnerMaps.ready``)
+        wait: they stay due, and are drawn at the next chance.
+        """
         if self._maps is None:
+            return
+        frames = self._maps.frames(force_human=True)
+        self._maps_waiting = frames is None
+        if frames is None:
+            self._maps_dirty = True
             return
         self._stamp()
         self.log_marks()
@@ -539,7 +557,6 @@ class RerunDashboard(Observer):
         self.map_states += 1
         maps = self._maps
         learner = self._learner
-        frames = maps.frames(force_human=True)
         for j, frame in enumerate(frames):
             lo, hi = float(learner.action_low[j]), float(learner.action_high[j])
             scales = self.map_scales(j)

@@ -3,9 +3,14 @@
 The loop's process only queues the steps it already has (a few hundred bytes each); the worker, on the other
 core, makes the same changes in the same order to its own copy of the learner, so the copy equals the learner.
 A learner that can feed its changes (GPC: ``open_feed``) sends what each correction computed, the new rows of
-its factors (O(N) numbers), and the copy applies them without a solve; any other learner's corrections are
-repeated (its updates are deterministic). The worker steps its own copy of the environment with the same seeds and
-actions to render frames, and runs ``RerunDashboard`` on them. The loop never waits for it: in a session paced
+its factors and a deletion's rotations (O(N) numbers), and the copy applies them without a solve; any other
+learner's corrections are repeated (its updates are deterministic). In a session paced in real time the copy
+holds no factors of its own: the learner's live in memory both processes map (``GPC.share``, before the fork),
+and the copy reads them under a sequence lock, only to solve map points afresh (``GPC.follow``). An unpaced
+session's worker lags the loop by far, and the factors it needs are those of the past: it keeps its own.
+
+The worker steps its own copy of the environment with the same seeds and actions to render frames, and runs
+``RerunDashboard`` on them. The loop never waits for it: in a session paced
 in real time a worker that falls behind skips intermediate map states (never steps or corrections) and
 catches up; in an unpaced session it keeps every map state, and the session waits for it at the end.
 
@@ -26,9 +31,11 @@ import json
 import multiprocessing
 import os
 import pickle
+import platform
 import select
 import signal
 import struct
+import tempfile
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -40,6 +47,14 @@ import numpy as np
 from gpc.gp import load_compiled
 from gpc.loop import RESET_ROLES, EpisodeRecord, History, Observer, SessionInfo, StepEvent, episode_seed
 from gpc.protocols import Action
+from viz.maps import MAP_MEMORY
+
+# The sequence lock over a shared factor relies on stores and loads staying in program order between cores, which
+# x86-64 guarantees and weaker memory models (ARM, POWER) do not without barriers Python cannot issue.
+SHARES_FACTORS = platform.machine().lower() in ("x86_64", "amd64")
+SNAPSHOT_BYTES = 64 << 20
+"""Factors up to this size together are also left to the worker as they are at the fork (``GPC.share``): it builds
+its first maps from them at once, instead of between the loop's corrections, for at most this much memory more."""
 
 __all__ = ["BackgroundDashboard", "DashboardOptions"]
 
@@ -63,8 +78,11 @@ class DashboardOptions:
         replica_out: save the worker's replica of the learner here at the end (a check that it equals the
             learner), or None.
         stats_out: write the worker's measurements here as JSON at the end (each correction's delay until a
-            map state showing it was logged, in seconds; map states drawn), or None.
+            map state showing it was logged, in seconds; map states drawn; whether it read shared factors), or None.
         session: what the command line made of the session (JSON-able), for the recording's header.
+        map_memory: the most bytes the maps' grids may take before they thin out (``viz.maps.LearnerMaps``).
+        share: in a live session, read the learner's factors from memory it shares with the loop's process
+            instead of keeping copies (where the learner can: GPC, on x86-64).
     """
 
     save: Any = None
@@ -81,6 +99,8 @@ class DashboardOptions:
     replica_out: Any = None
     stats_out: Any = None
     session: Any = None
+    map_memory: Any = MAP_MEMORY
+    share: bool = True
 
 
 class BackgroundDashboard(Observer):
@@ -111,13 +131,29 @@ class BackgroundDashboard(Observer):
         self._times: list[float] = []  # when each buffered step happened (for the maps' latency)
         self._feeds: list[Any] = []  # each buffered step's learner changes (mirroring learners), or None
         self._learner: Any = None  # the learner whose changes are fed to the worker (GPC), or None
+        self.shared = False  # whether the worker reads the learner's factors where they are (set at the fork)
+        self._paced = False  # whether the loop says when it waits (``on_wait`` came)
+        self._due = False  # a correction waits to be sent
+        self._initial: Path | None = None  # a continued policy's starting point, written before the fork
         self._last_flush = 0.0
         self._closed = False
         self._deadline = 0.0
         self.worker_exitcode: int | None = None
 
     def on_session_start(self, info: SessionInfo) -> None:
-        """Fork the worker: it starts with an exact copy of the learner, as it is before the first step."""
+        """Fork the worker: it starts with an exact copy of the learner, as it is before the first step.
+
+        In a live session a learner that can (``share``) moves its factors into memory the worker maps too, and
+        the worker's copy follows them instead of holding its own; a continued policy's starting point, which
+        the recording keeps, is then written here, before the loop can change the factors.
+        """
+        learner = info.learner
+        self.shared = bool(self.options.live and self.options.share and SHARES_FACTORS and hasattr(learner, "follow")
+                           and learner.share(SNAPSHOT_BYTES))
+        if self.shared and learner.corrections:
+            fd, name = tempfile.mkstemp(prefix="gpc-initial-", suffix=".npz")
+            os.close(fd)
+            self._initial = learner.save(name)
         context = multiprocessing.get_context("fork")
         reader, writer = context.Pipe(duplex=False)
         # What is alive now lives on in both processes: out of the collector's sight, its pages stay shared
@@ -127,7 +163,7 @@ class BackgroundDashboard(Observer):
         self._process = context.Process(
             target=_work_or_say, name="gpc-dashboard", daemon=True,
             args=((reader, writer), self.spec, info.learner, info.episodes, info.seed, self.options, os.getpid(),
-                  info.evaluation),
+                  info.evaluation, self.shared, self._initial),
         )
         # SIGINT and SIGTERM are held back across the fork: the child inherits the session's handlers until it
         # ignores both, and a signal in between must not run them there.
@@ -141,8 +177,11 @@ class BackgroundDashboard(Observer):
         self._outbox = _Outbox(writer)
         # The loop's learner moves to pages of its own, so that its updates never wait for copies of pages it
         # shares with the worker (at 3000/5000 points the first deletion after the fork stalled a step > 100 ms).
-        if hasattr(info.learner, "unshare"):
+        # Shared factors are no copies: both processes map the same pages, and writing them copies nothing.
+        if hasattr(info.learner, "unshare") and not self.shared:
             info.learner.unshare()
+        elif self.shared:
+            info.learner.release()  # the snapshot of small factors is the worker's alone now
         # After the fork: the worker's copy must not record its own changes.
         if hasattr(info.learner, "open_feed"):
             self._learner = info.learner
@@ -155,17 +194,29 @@ class BackgroundDashboard(Observer):
         self._outbox.put(("episode", episode, np.array(state)))
 
     def on_step(self, event: StepEvent) -> None:
-        """Buffer the step; send the buffer every ``flush_seconds`` (and after a correction, when live)."""
+        """Buffer the step; send the buffer every ``flush_seconds`` (and after a correction, when live).
+
+        In a session paced in real time a correction goes when the loop next waits (``on_wait``), right after it
+        chose the next action: the worker's work on it then runs while the loop sleeps, not while it acts.
+        """
         now = time.perf_counter()
         self._buffer.append(event)
         self._times.append(now)
         self._feeds.append(self._learner.read_feed() if self._learner is not None and event.update is not None
                            else None)
+        if event.update is not None and self.options.live:
+            self._due = True
         # A live session's correction goes at once, to reach the maps soon; an unpaced one's wait for the batch
         # (every message has a fixed cost in both processes, and an unpaced session corrects every few ms).
-        if ((event.update is not None and self.options.live) or now - self._last_flush >= self.flush_seconds
+        if ((self._due and not self._paced) or now - self._last_flush >= self.flush_seconds
                 or len(self._buffer) >= 512):
             self._flush(now)
+
+    def on_wait(self) -> None:
+        """The paced loop has chosen its next action and waits: send what a correction made due."""
+        self._paced = True
+        if self._due:
+            self._flush()
 
     def on_episode_end(self, record: EpisodeRecord) -> None:
         """Queued in order with the steps."""
@@ -198,6 +249,8 @@ class BackgroundDashboard(Observer):
             self._process.join(0.25)
         self._kill()
         self.worker_exitcode = self._process.exitcode
+        if self._initial is not None:
+            self._initial.unlink(missing_ok=True)
         atexit.unregister(self._kill)
 
     def _kill(self) -> None:
@@ -210,6 +263,7 @@ class BackgroundDashboard(Observer):
         if self._buffer:
             self._outbox.put(("steps", _pack(self._buffer), self._times, self._feeds))
             self._buffer, self._times, self._feeds = [], [], []
+        self._due = False
         self._last_flush = time.perf_counter() if now is None else now
 
 
@@ -324,7 +378,7 @@ def _work_or_say(*args: Any) -> None:
 
 
 def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: int, options: DashboardOptions,
-          parent: int, evaluation: bool = False) -> None:
+          parent: int, evaluation: bool = False, shared: bool = False, initial: Path | None = None) -> None:
     """The worker's main loop: replay every message into the replica, the env copy and the dashboard."""
     # Ctrl-C and SIGTERM reach the whole process group (a terminal, `timeout`, `kill -- -PGID`): the loop's
     # process handles them and ends the session, and the worker must go on to write what the session sent until
@@ -341,6 +395,8 @@ def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: i
     # the pipe with no writer, so reading it ends (EOFError) instead of waiting forever.
     inbox, writer = pipe
     writer.close()
+    if shared:  # before anything reads it: the factors are the loop's, and change under the worker's feet
+        learner.follow()
     from gpc.envs import make_env
     from viz.blueprint import make_blueprint
     from viz.dashboard import RerunDashboard
@@ -358,7 +414,8 @@ def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: i
     dashboard = RerunDashboard(spec, rec, map_size=options.map_size, map_every=options.map_every,
                                frame_every=options.frame_every, teacher_label=options.teacher_label,
                                keys_text=options.keys_text, blind=options.blind,
-                               cue_threshold=options.cue_threshold, recentre_budget=0.1 if options.live else None)
+                               cue_threshold=options.cue_threshold, recentre_budget=0.1 if options.live else None,
+                               map_memory=options.map_memory)
 
     class _Teacher:  # what the explanation panel reads of the session's teacher
         control = None
@@ -368,8 +425,10 @@ def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: i
     dashboard.on_session_start(info)
     from viz.replaylog import ReplayLog  # the recording is also the session's log, for `gpc replay`
 
-    log = ReplayLog(rec, spec, session=options.session)
+    log = ReplayLog(rec, spec, session=options.session, initial_policy=initial)
     log.on_session_start(info)  # before the replica learns: its config and starting policy
+    if initial is not None:  # read: it goes now, whatever happens to the loop's process later
+        initial.unlink(missing_ok=True)
     # A learner that feeds its changes is mirrored from them; another is replayed, and if its corrections
     # depend on what it acted on (credit assignment) it must see every act.
     mirrors = hasattr(learner, "apply_feed")
@@ -380,9 +439,19 @@ def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: i
     try:
         while True:
             try:
-                if not inbox.poll(1.0):
+                # Maps that wait for their grids (a copy that follows shared factors solves them between the
+                # loop's corrections) are drawn in the time the worker would otherwise wait for a message.
+                waiting = dashboard.maps_waiting
+                if not inbox.poll(0.05 if waiting else 1.0):
                     if os.getppid() != parent:  # the loop's process died: keep what came, close the file
                         break
+                    if waiting and options.live:
+                        drawn = dashboard.map_states
+                        dashboard.catch_up()
+                        if dashboard.map_states != drawn and pending:
+                            now = time.perf_counter()
+                            latencies.extend(now - t for t in pending)
+                            pending.clear()
                     continue
                 message = inbox.recv()
             except (EOFError, OSError, pickle.UnpicklingError):  # the loop's process died while sending
@@ -457,4 +526,4 @@ def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: i
             learner.save(options.replica_out)
         if options.stats_out is not None:
             Path(options.stats_out).write_text(json.dumps({"map_latency_s": latencies,
-                                                          "map_states": dashboard.map_states}))
+                                                          "map_states": dashboard.map_states, "shared": shared}))

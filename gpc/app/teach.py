@@ -549,7 +549,9 @@ def _session_json(history: Any, eval_returns: Any, late: int, fps: float | None,
     if fps is not None and intervals.size:
         paced = {"step_interval_ms": {"p50": float(np.percentile(intervals, 50)),
                                       "p99": float(np.percentile(intervals, 99)), "max": float(intervals.max()),
-                                      "over_30": int(np.sum(intervals > 30.0))}}
+                                      "over_30": int(np.sum(intervals > 30.0))},
+                 # How late each env.step came after its period's deadline (Alg. 2 acts before it learns).
+                 "action_lateness_ms": history.action_lateness_ms}
     return {
         **(settings or {}),
         "episodes": len(history.episodes),
