@@ -207,3 +207,57 @@ def test_a_scripted_participant_completes_a_two_condition_study(xvfb, tmp_path):
     rows = list(csv.DictReader((tmp_path / "out" / "runs.csv").open()))
     assert [int(r["run"]) for r in rows] == [1, 2, 3, 4] and all(r["preference"] == "5" for r in rows
                                                                  if r["kind"] == "recorded")
+
+
+def test_the_papers_protocol_has_no_credit_assignment_unless_asked():
+    from pathlib import Path
+
+    from gpc.app.study import load_protocol
+    from gpc.app.study.protocol import DEFAULT_INSTRUCTIONS
+
+    example = load_protocol(Path(__file__).resolve().parents[1] / "docs" / "study-example.toml")
+    assert example.envs == ["pendulum", "cartpole", "lunarlander"] and not example.credit  # the paper's three tasks
+    assert "as fast as possible" in example.instructions and example.instructions == DEFAULT_INSTRUCTIONS.strip()
+    off = {c.learner: dict(c.settings) for c in example.conditions if c.env == "cartpole"}
+    assert off == {"gpc": {"credit_delay": 0}, "coach": {"credit_delay": 0, "credit_assignment": 0}}
+    on = protocol(3, credit=True)
+    assert all(not c.settings for c in on.conditions)  # the session's default for a person then applies
+    mine = parse_protocol({"study": {"name": "t"}, "condition": [{"env": "pendulum", "learner": "gpc",
+                                                                   "settings": {"credit_delay": 4}}]})
+    assert dict(mine.conditions[0].settings) == {"credit_delay": 4}  # a condition's own settings win
+
+
+def test_the_report_says_whether_credit_was_on_and_gives_ages_only_in_aggregate(tmp_path):
+    from gpc.app.study import report
+
+    def row(participant, learner, credit_settings, teacher="person"):
+        episodes = [{"episode": i, "return": -500.0 + 100 * i, "corrections": 3, "person_corrections": 3}
+                    for i in range(3)]
+        return {"study": "t", "participant": participant, "run": 1 if learner == "gpc" else 2,
+                "run_id": f"0{1 if learner == 'gpc' else 2}-pendulum-{learner}", "env": "pendulum",
+                "learner": learner, "label": "method A" if learner == "gpc" else "method B", "kind": "recorded",
+                "repeat": 1, "seed": 0, "teacher": teacher,
+                "condition": {"env": "pendulum", "learner": learner, "preset": "tuned", "settings": credit_settings},
+                "episodes": episodes, "returns": [e["return"] for e in episodes], "corrections": 9,
+                "time_taught": 30.0, "complete": True, "questionnaire": None}
+
+    def write(rows):
+        for r in rows:
+            folder = tmp_path / r["participant"] / r["run_id"]
+            folder.mkdir(parents=True, exist_ok=True)
+            (folder / "run.json").write_text(json.dumps(r))
+
+    write([row(p, "gpc", {"credit_delay": 0}) for p in ("P1", "P2", "P3")]
+          + [row(p, "coach", {"credit_delay": 0, "credit_assignment": 0}) for p in ("P1", "P2", "P3")])
+    (tmp_path / "participants.toml").write_text('[P1]\nage = 31\nbackground = "Design"\n[P2]\nage = 22\n'
+                                                'background = "design"\n[P3]\nbackground = "biology"\n')
+    summary = report(tmp_path)["summary"].read_text()
+    assert "Credit assignment: off in every run of a person" in summary
+    assert "age 22–31 (median 26.5; given by 2 of 3)" in summary
+    assert "background biology (1), design (2) (given by 3 of 3)" in summary
+    assert "31" not in summary.replace("22–31", "") and "P1 (" not in summary  # never beside an ID
+    write([row("P1", "gpc", {})])  # P1's GPC run credited as the session does for a person by default
+    assert "Credit assignment: **on** in 1 of 6 runs of a person" in report(tmp_path)["summary"].read_text()
+    (tmp_path / "participants.toml").write_text("[P1]\nage = 300\n")
+    with pytest.raises(ValueError, match=r"participants.toml: \[P1\] age must be"):
+        report(tmp_path)

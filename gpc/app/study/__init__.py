@@ -1,8 +1,8 @@
-"""``gpc study plan|run|report``: the paper's human study (Sec. IV-C, V-D) as a protocol anyone can run.
+"""``gpc study plan|run|report``: the paper's human study (Sec. IV-B, V-C) as a protocol anyone can run.
 
 In the paper, participants teach every learner on every environment four times, two practice ("dummy") runs
 to get acquainted and then two recorded runs, single blind: they are not told which algorithm they teach.
-Fig. 9 is the average return of the recorded runs. Here a TOML protocol (docs/study-example.toml) says what
+Fig. 10 is the average return of the recorded runs. Here a TOML protocol (docs/study-example.toml) says what
 the study is; ``plan`` prints the order a participant meets the runs (the learners counterbalanced with a
 balanced Latin square within each environment, shown only as "method A", "method B"); ``run`` walks a person
 (or, to pilot it, the oracle) through the runs and stores each under ``OUT/<participant>/``, resuming at the

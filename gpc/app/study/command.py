@@ -20,7 +20,7 @@ __all__ = ["add_study", "cmd_study"]
 def add_study(sub: Any) -> None:
     """The ``study`` subcommand and its ``plan``, ``run`` and ``report``."""
     parser = sub.add_parser("study", help="plan, run and report a human-teacher study",
-                            description="A human-teacher study as in the paper (Sec. IV-C): see docs/study.md.")
+                            description="A human-teacher study as in the paper (Sec. IV-B): see docs/study.md.")
     actions = parser.add_subparsers(dest="study_command", required=True, parser_class=type(parser))
     p = actions.add_parser("plan", help="print the order a participant meets the runs")
     StudyRunOptions.add_to(p, only=("protocol", "participant"))

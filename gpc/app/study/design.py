@@ -1,7 +1,7 @@
 """The order a participant meets the runs, and the blinding: a balanced Latin square and neutral labels.
 
 Environment by environment (the protocol's order); within one, the learners in the participant's row of a
-balanced Latin square (Williams 1949); per learner, the practice runs and then the recorded ones (Sec. IV-C).
+balanced Latin square (Williams 1949); per learner, the practice runs and then the recorded ones (Sec. IV-B).
 The learners are shown only as "method A", "method B", ... (single blind).
 """
 
@@ -115,7 +115,7 @@ def plan(protocol: Protocol, participant: str) -> list[StudyRun]:
 
     Environment by environment (the protocol's order); within one, the learners in the participant's row of a
     balanced Latin square; per learner, ``practice_runs`` practice runs and then ``recorded_runs`` recorded
-    ones (Sec. IV-C: two "dummy" runs to get acquainted, then two recorded runs).
+    ones (Sec. IV-B: two "dummy" runs to get acquainted, then two recorded runs).
     """
     row = participant_index(protocol, participant)
     labels = blind_labels(protocol)

@@ -17,8 +17,9 @@ from typing import Any
 from gpc.app.options import OrNone, Text, read_table
 from gpc.settings import Boolean, Constraint, Integer, Options, Real, SettingError, Settings, parse_setting, setting
 
-__all__ = ["DEFAULT_INSTRUCTIONS", "PARTICIPANT_ID", "PREFERENCE", "TLX_SCALES", "Condition", "ParticipantIDs",
-           "Protocol", "load_protocol", "parse_protocol"]
+__all__ = ["DEFAULT_INSTRUCTIONS", "PARTICIPANTS_FILE", "PARTICIPANT_ID", "PREFERENCE", "TLX_SCALES", "Condition",
+           "Participant", "ParticipantIDs", "Protocol", "credit_off", "load_participants", "load_protocol",
+           "parse_protocol"]
 
 # NASA-TLX raw scales (Hart & Staveland 1988; "raw TLX": the unweighted mean of the six), 0–100.
 TLX_SCALES = (
@@ -36,10 +37,13 @@ PREFERENCE = ("preference", "How much did you like teaching with {label}?", "not
 
 DEFAULT_INSTRUCTIONS = """\
 You will teach a controller by correcting it. Watch the agent; when an action should be larger, press the
-key for "more", when it should be smaller, the key for "less". Each press is one correction. You will teach
-with different methods, shown only as "method A", "method B", ...: we do not tell you how they differ.
-Each method starts with practice runs to get acquainted; the runs after them are recorded.
+key for "more", when it should be smaller, the key for "less". Each press is one correction. Your goal is
+to make it learn its task as fast as possible: to have it doing the task well in as few episodes as you can.
+You will teach with different methods, shown only as "method A", "method B", ...: we do not tell you how
+they differ. Each method starts with practice runs to get acquainted; the runs after them are recorded.
 Space pauses and resumes, Backspace ends the episode, Escape ends the session (you can continue later)."""
+# The goal is the paper's (Sec. IV-B): its participants taught "with the objective to achieve convergence as fast
+# as possible".
 
 PARTICIPANT_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 """What a participant ID may be: letters, digits, '_', '-' or '.', starting with a letter or digit."""
@@ -105,6 +109,10 @@ class Protocol(Settings):
         participants: optional: the participant IDs in the order they take part (their Latin-square rows).
         feedback_rate: the simulated participant's γ (piloting with the oracle).
         error_rate: the simulated participant's error rate e.
+        credit: credit assignment for a person's corrections (applied to the state they reacted to, a reaction
+            delay earlier; GPC's and COACH's own, as ``gpc teach --credit on``). Off by default: the paper's
+            study had none (Sec. II-A: "this study will not exploit this feature"). Off, every condition
+            gets ``credit_delay = 0`` (and COACH ``credit_assignment = 0``) unless its settings say otherwise.
     """
 
     name: str = setting("", Text(), "the study's name")
@@ -124,6 +132,7 @@ class Protocol(Settings):
     participants: tuple[str, ...] = setting((), ParticipantIDs(), "the participant IDs in their order")
     feedback_rate: float = setting(0.05, Real(0.0, 1.0), "the simulated participant's γ")
     error_rate: float = setting(0.0, Real(0.0, 1.0), "the simulated participant's e")
+    credit: bool = setting(False, Boolean(), "credit assignment for a person's corrections (the paper's: off)")
 
     @property
     def envs(self) -> list[str]:
@@ -168,11 +177,25 @@ def parse_protocol(data: Mapping[str, Any]) -> Protocol:
             raise ValueError(f"[pacing] {env} must be a number of steps per second in (0, 200], got {fps!r}") \
                 from None
     conditions = _conditions(data.get("condition", []))
+    if not values.get("credit", False):
+        # The session gives a person's learner credit assignment unless its settings say otherwise; they come last.
+        conditions = tuple(Condition(c.env, c.learner, c.preset, {**credit_off(c.learner), **c.settings})
+                           for c in conditions)
     protocol = Protocol(conditions=conditions, pacing={str(k): float(v) for k, v in pacing.items()}, **values)
     if protocol.active_learning and any(c.learner == "coach" for c in conditions):
         raise ValueError("[study] active_learning asks with the human model's uncertainty, which COACH does not "
                          "have: drop the coach conditions or active learning")
     return protocol
+
+
+def credit_off(learner: str) -> dict[str, int]:
+    """The settings that turn a learner's credit assignment off (empty for a learner without one)."""
+    import dataclasses
+
+    from gpc.registry import LEARNERS
+
+    names = {f.name for f in dataclasses.fields(LEARNERS[learner].config_type)}
+    return {name: 0 for name in ("credit_delay", "credit_assignment") if name in names}
 
 
 def _conditions(raw_conditions: Any) -> tuple[Condition, ...]:
@@ -232,3 +255,47 @@ def load_protocol(path: str | Path) -> Protocol:
         return parse_protocol(data)
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from None
+
+
+PARTICIPANTS_FILE = "participants.toml"
+"""Where a study's optional facts about its participants are kept: ``OUT/participants.toml``, beside their runs."""
+
+
+@dataclass(frozen=True)
+class Participant(Settings):
+    """What a study may record about a participant, each optional; reported in aggregate only.
+
+    The paper describes its teachers so ("in the age of 20 to 30, of different background", Sec. IV-B).
+
+    Attributes:
+        age: in years.
+        background: e.g. a field of study or work, in a few words.
+    """
+
+    age: int | None = setting(None, OrNone(Integer(1, 120)), "in years")
+    background: str | None = setting(None, OrNone(Text(strip=True)), "a field of study or work, in a few words")
+
+
+def load_participants(out: str | Path) -> dict[str, Participant]:
+    """``OUT/participants.toml``: a table per participant ID with an optional ``age`` and ``background``.
+
+    Returns:
+        participant ID → their facts (empty without the file). A ``ValueError`` in one line names what is wrong.
+    """
+    path = Path(out) / PARTICIPANTS_FILE
+    if not path.is_file():
+        return {}
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML ({exc})") from None
+    out_: dict[str, Participant] = {}
+    for participant, table in data.items():
+        if not PARTICIPANT_ID.match(participant) or not isinstance(table, Mapping):
+            raise ValueError(f"{path}: expected a table [ID] per participant (e.g. [P1] with age = 24 and "
+                             f"background = \"...\"), got {participant!r}")
+        try:
+            out_[participant] = Participant(**read_table(Participant, dict(table), f"[{participant}]"))
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
+    return out_

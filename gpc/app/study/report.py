@@ -1,7 +1,9 @@
 """``gpc study report``: the participants pooled into ``summary.md``, ``runs.csv`` and ``curves.rrd``.
 
 Each participant's recorded runs of a condition are averaged first (the participant is the unit); learners are
-compared over the participants who taught both with an exact paired sign-flip permutation test.
+compared over the participants who taught both with an exact paired sign-flip permutation test. The report says
+whether credit assignment was on, and gives the participants' age and background (``participants.toml``,
+optional) in aggregate only.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from gpc.app.common import plural
-from gpc.app.study.protocol import TLX_SCALES
+from gpc.app.study.protocol import PARTICIPANTS_FILE, TLX_SCALES, load_participants
 from gpc.stats import walking_mean
 
 __all__ = ["load_rows", "paired_test", "report"]
@@ -122,11 +124,53 @@ def _unfinished(out: Path, rows: list[dict]) -> str:
     return ", ".join(parts)
 
 
+def credit_text(rows: Sequence[dict]) -> str:
+    """Which runs had credit assignment: a person's, unless the condition's settings turned it off."""
+    person = [r for r in rows if r.get("teacher") == "person"]
+    if not person:
+        return "Credit assignment: off (only simulated participants, who react without delay)."
+    credited = [r for r in person if _credited(r)]
+    if not credited:
+        return ("Credit assignment: off in every run of a person, as in the paper's study (the protocol's "
+                "`credit = false`).")
+    return (f"Credit assignment: **on** in {len(credited)} of {plural(len(person), 'run')} of a person (each "
+            "correction applied to the state the person reacted to; the protocol's `credit = true` or a condition's "
+            "settings); the paper's study had none.")
+
+
+def _credited(row: dict) -> bool:
+    settings = (row.get("condition") or {}).get("settings") or {}
+    if row.get("learner") == "coach":
+        return settings.get("credit_assignment", 1) != 0 and settings.get("credit_delay", 1) != 0
+    return settings.get("credit_delay", 1) != 0
+
+
+def participants_text(out: Path, participants: Sequence[str]) -> str:
+    """The participants' age and background in aggregate (never per participant), from ``participants.toml``."""
+    facts = load_participants(out)
+    if not facts:
+        return (f"Age and background: not recorded (`{PARTICIPANTS_FILE}` in the study's folder takes them, "
+                "docs/study.md).")
+    known = [facts[p] for p in participants if p in facts]
+    ages = sorted(f.age for f in known if f.age is not None)
+    age = (f"age {ages[0]}–{ages[-1]} (median {float(np.median(ages)):g}; given by {len(ages)} of "
+           f"{len(participants)})" if ages else "age not given")
+    backgrounds: dict[str, int] = {}
+    for f in known:
+        if f.background:
+            key = f.background.strip().lower()
+            backgrounds[key] = backgrounds.get(key, 0) + 1
+    given = sum(backgrounds.values())
+    background = ("background " + ", ".join(f"{name} ({n})" for name, n in sorted(backgrounds.items()))
+                  + f" (given by {given} of {len(participants)})") if backgrounds else "background not given"
+    return f"Participants, in aggregate: {age}; {background}."
+
+
 def report(out: Path, dest: Path | None = None) -> dict[str, Path]:
     """Pool the participants under ``out`` into ``summary.md``, ``runs.csv`` and ``curves.rrd`` (in ``dest``).
 
     Per condition, over participants (each participant's recorded runs averaged first): the return per episode
-    as mean ± sd after the paper's walking mean of 3 (Fig. 9), the final return (that walking mean at the last
+    as mean ± sd after the paper's walking mean of 3 (Fig. 10), the final return (that walking mean at the last
     episode), corrections and time taught; and per environment, each pair of learners compared with
     ``paired_test`` over the participants who taught both.
     """
@@ -164,7 +208,8 @@ def report(out: Path, dest: Path | None = None) -> dict[str, Path]:
              f"{', '.join(sorted({r['teacher'] for r in rows}))}.", "",
              "Every number is over participants (mean ± sample sd), each participant's recorded runs averaged "
              "first. The final return is the walking mean of 3 (the paper's, Sec. V) at the last episode; time "
-             "taught counts steps at the protocol's pace (a pilot's too, though it ran faster).", ""]
+             "taught counts steps at the protocol's pace (a pilot's too, though it ran faster).", "",
+             credit_text(rows), "", participants_text(out, participants), ""]
     unfinished = _unfinished(out, rows)
     if unfinished:
         lines[4:4] = [f"Not finished: {unfinished}; their finished runs are counted.", ""]
