@@ -4,7 +4,7 @@
     gpc reproduce learning-rate --out OUT && python docs/make_curves_figure.py OUT --figure learning-rate
 
 ``returns`` (docs/reproduce-curves.png): return per episode of GPC, GPC-NS and COACH (γ = 5 %, e = 0 and 20 %),
-as Figs. 3, 5 and 6. ``learning-rate`` (docs/reproduce-learning-rate.png): Fig. 4, the normalised learning rate
+as Figs. 5, 7 and 8. ``learning-rate`` (docs/reproduce-learning-rate.png): Fig. 6, the normalised learning rate
 per feedback instance of GPC, GPC-NS and COACH on Pendulum at e = 0 and 20 %.
 """
 

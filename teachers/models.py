@@ -3,7 +3,7 @@
 The paper's oracle (Sec. IV-A) is a perfect observer: it judges the state the agent is in now and errs only by a
 random sign flip. People react late (TAMER's credit assignment, Knox & Stone 2009, models a window of about
 0.2–0.6 s), miss moments, tire, cannot tell a small error from none, lean one way, correct one key at a time and
-press again when a correction seems too small (the paper, Sec. V-D). Each of these is a small frozen object here;
+press again when a correction seems too small (the paper, Sec. V-C). Each of these is a small frozen object here;
 ``ModelledTeacher`` composes any of them on top of an ``OracleTeacher``:
 
     teacher = ModelledTeacher(oracle, [Delay(0.3, sd=0.1), Lapse(0.1)], fps=50, seed=0)

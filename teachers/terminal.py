@@ -12,7 +12,7 @@ listens, and its settings are restored on every way out: ``close()``, the end of
 
 ``QueryCue`` is an observer that shows, on the terminal, when the learner asks for feedback (its
 active-learning query probability c_a·σ_h + γ_c, eq. 9, is high), so a person can answer the learner's
-questions as the paper's simulated teacher does (Sec. IV-B).
+questions as the paper's simulated teacher does (Sec. IV-A.2).
 """
 
 from __future__ import annotations

@@ -22,7 +22,7 @@ __all__ = ["write_curves"]
 # (key, title, what the x axis counts)
 _QUANTITIES = (("return", "return", "episode"), ("normalised_learning_rate", "learning rate (normalised)", "episode"),
                ("feedback_rate", "feedback rate", "episode"), ("corrections", "corrections", "episode"),
-               ("instance_rate", "learning rate per feedback instance (normalised, Fig. 4)", "instance"))
+               ("instance_rate", "learning rate per feedback instance (normalised, Fig. 6)", "instance"))
 # Tableau's ten colours: distinct, and kind to the colour-blind in their first six.
 _COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
            (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
