@@ -99,7 +99,7 @@ def test_reproduce_through_a_ray_head_and_address(tmp_path: Path) -> None:
         assert main([*args, "--out", str(tmp_path / "pool")]) == 0
         pool = ex.load_results(tmp_path / "pool")
         remote = ex.load_results(cluster)
-        assert len(pool) == 6 and set(pool) == set(remote)
+        assert len(pool) == len(ex.plan_presets("learning-rate", 1, 2)) and set(pool) == set(remote)
         assert all(without_timing(pool[k]) == without_timing(remote[k]) for k in pool)
     finally:
         os.killpg(head.pid, signal.SIGTERM)  # `ray start --block` stops the processes it started

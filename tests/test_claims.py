@@ -34,13 +34,15 @@ def test_every_claim_of_sec_v_is_in_the_table_with_its_quote():
     ids = [c.id for c in cl.CLAIMS]
     assert len(ids) == len(set(ids))
     for claim in cl.CLAIMS:
-        assert claim.quote and claim.section.startswith("V-")
-        assert claim.kind in {"superiority", "similarity", "degradation", "convergence", "feedback", "threshold"}
+        assert claim.quote and (claim.section.startswith("V-") or claim.section == "VI")
+        assert claim.kind in cl.KINDS and all(c.kind in cl.KINDS for c in claim.comparisons)
         assert claim.comparisons or claim.cannot
     learners = {cell[2] for c in cl.CLAIMS for cell in c.cells()}
     assert learners == {"gpc", "gpc-ns", "coach"}  # GPC-NS's claims are there
     assert {c.id for c in cl.CLAIMS} >= {"ablation-components", "alr-faster", "pendulum-gpc-ns-same",
-                                         "cartpole-ns-brittle", "lunar-every-error", "pendulum-final-similar"}
+                                         "cartpole-ns-brittle", "lunar-every-error", "pendulum-final-similar",
+                                         "cartpole-coach-takeoff", "al-drastic", "conclusion-every-domain",
+                                         "alr-mean-rate-variances"}
 
 
 def test_a_clear_win_holds_with_its_statistics():
@@ -142,3 +144,59 @@ def test_verdicts_are_plain_data_and_deterministic():
     first = [v.as_json() for v in cl.judge_all(results)]
     assert first == [v.as_json() for v in cl.judge_all(results)]
     assert {d["status"] for d in first} <= {"held", "not held", "not evaluated"}
+
+
+def test_a_reported_number_is_reproduced_only_within_its_tolerance():
+    claim = next(c for c in cl.CLAIMS if c.id == "alr-mean-rate")
+    close = [0.037, 0.039, 0.040, 0.038, 0.0385]
+
+    def results(i_rates, iii_rates):
+        return {cl.case("i"): runs("cartpole", [200] * 5, rates=[[r] * 10 for r in i_rates]),
+                cl.case("iii"): runs("cartpole", [200] * 5, rates=[[r] * 10 for r in iii_rates])}
+
+    held = cl.judge(claim, results(close, [r - 0.001 for r in close]))
+    assert held.status == "held" and held.tests[0]["ratio"] == pytest.approx(np.mean(close) / 0.0386, abs=1e-3)
+    assert "TOST" in held.tests[0]["test"] and held.tests[2]["passed"]  # and below the static r_c = 0.4
+    four_times = cl.judge(claim, results([4 * r for r in close], close))
+    assert four_times.status == "not held" and not four_times.tests[0]["passed"] and four_times.tests[1]["passed"]
+    assert four_times.tests[0]["ratio"] == pytest.approx(4 * np.mean(close) / 0.0386, abs=1e-3)
+    # the σ² reading has its own row: σ_p² + σ_h² over the corrections plus c_r (the rate range's low end)
+    sigma2 = next(c for c in cl.CLAIMS if c.id == "alr-mean-rate-variances")
+    rows = results(close, close)
+    for cell in rows.values():
+        for r, v in zip(cell, (0.02, 0.03, 0.028, 0.027, 0.029), strict=True):
+            r["correction_variance"] = v - r["rate_range"][0]
+    verdict = cl.judge(sigma2, rows)
+    assert verdict.tests[0]["mean_a"] == pytest.approx(0.0268) and verdict.status == "not held"
+
+
+def test_achieving_nothing_is_judged_against_the_untaught_policy_seed_by_seed():
+    claim = next(c for c in cl.CLAIMS if c.id == "lunar-coach-fails")
+    untaught = runs("lunarlander", [-140, -120, -150, -130, -135])
+    for i, r in enumerate(untaught):
+        r["run"]["seed"] = i
+    def coach(gains):
+        out = runs("lunarlander", [u["eval_return"] + g for u, g in zip(untaught, gains, strict=True)])
+        for i, r in enumerate(out):
+            r["run"]["seed"] = i
+        return out
+    nothing = {cl.untaught("lunarlander"): untaught,
+               **{cl.robust("lunarlander", "coach", e): coach([3, -5, 8, 0, 2]) for e in (0.0, 0.1, 0.2)}}
+    verdict = cl.judge(claim, nothing)
+    assert verdict.status == "held" and verdict.tests[0]["difference"] == pytest.approx(1.6)
+    learned = {**nothing, cl.robust("lunarlander", "coach", 0.1): coach([60, 45, 70, 52, 58])}
+    assert cl.judge(claim, learned).status == "not held"  # beyond the ±40 margin: it did learn something
+
+
+def test_coach_takes_off_later_when_its_rate_starts_low():
+    claim = next(c for c in cl.CLAIMS if c.id == "cartpole-coach-takeoff")
+    early = [[50, 120, 200, 200, 200, 200]] * 2 + [[40, 110, 190, 200, 200, 200]] * 2
+    late = [[20, 30, 60, 90, 130, 180]] * 2 + [[20, 40, 50, 80, 120, 170]] * 2
+    rising = [np.linspace(0.2, 1.0, 40) * 0.2 + 0.001 * k for k in range(4)]
+    results = {cl.robust("cartpole", "gpc", 0.0): runs("cartpole", [200] * 4, early),
+               cl.robust("cartpole", "coach", 0.0): runs("cartpole", [200] * 4, late, rates=rising)}
+    verdict = cl.judge(claim, results)
+    assert verdict.status == "held", verdict.tests
+    assert verdict.tests[0]["mean_a"] == pytest.approx(2.0) and verdict.tests[0]["mean_b"] == pytest.approx(5.0)
+    flat = {**results, cl.robust("cartpole", "coach", 0.0): runs("cartpole", [200] * 4, late)}
+    assert cl.judge(claim, flat).status == "not held"  # a rate that does not rise does not explain it

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from gpc.app import experiments as ex
+from gpc.app.experiments.claims import CLAIMS
 from gpc.envs import TASKS
 from gpc.stats import walking_mean
 
@@ -19,9 +20,25 @@ def reproduce(*args, cwd):
 
 def test_plan_covers_the_paper_grid():
     runs = ex.plan("robustness", seeds=5)
-    assert len(runs) == 3 * 3 * 3 * 2 * 5
+    untaught = [r for r in runs if r.case == ex.UNTAUGHT]
+    assert len(runs) == 3 * 3 * 3 * 5 + 3 * 5 and len(untaught) == 3 * 5
+    assert all(r.episodes == 0 for r in untaught)  # the policy every learner starts from, evaluated only
     assert {r.learner for r in runs} == {"gpc", "gpc-ns", "coach"} and {r.error_rate for r in runs} == {0, 0.1, 0.2}
-    assert {r.feedback_rate for r in runs} == {0.05, 0.2}
+    assert {r.feedback_rate for r in runs if r.case != ex.UNTAUGHT} == {0.05}  # the paper's γ
+    ours = ex.plan("robustness", seeds=5, rates=(0.05, 0.2))
+    assert {r.feedback_rate for r in ours if r.case != ex.UNTAUGHT} == {0.05, 0.2}
+    assert len(ours) == 2 * len(runs) - 3 * 5  # the untaught policy once
+    # the reproduction's seeds miss every seed the presets were searched, hand-tuned or checked on
+    assert {r.seed for r in runs} == set(range(ex.FIRST_SEED, ex.FIRST_SEED + 5)) and not ex.overlap(
+        r.seed for r in ex.plan("robustness", seeds=10))
+    assert ex.overlap(range(0, 3)) and ex.overlap([2_000_001])
+    # both presets; a learner whose presets agree (COACH) runs once, as "tuned", and serves both
+    both = ex.plan_presets("robustness", 2, envs=["cartpole"])
+    assert {r.preset for r in both if r.learner == "gpc"} == {"paper", "tuned"}
+    assert {r.preset for r in both if r.learner == "coach"} == {"tuned"} and ex.shared("cartpole", "coach")
+    assert len({r.key for r in both}) == len(both)
+    assert ex.plan_presets("robustness", 2, envs=["cartpole"], presets=("paper",)) == [
+        r for r in both if r.preset == "paper" or ex.shared(r.env, r.learner)]
     lr = ex.plan("learning-rate", seeds=2)
     assert {(r.learner, r.error_rate) for r in lr} == {(g, e) for g in ("gpc", "gpc-ns", "coach") for e in (0.0, 0.2)}
     al = ex.plan("active-learning", seeds=1)
@@ -37,12 +54,17 @@ def test_tiny_reproduce_end_to_end_and_resume(tmp_path):
     run = reproduce(*args, cwd=tmp_path)
     assert run.returncode == 0, run.stderr
     runs = list((out / "runs").glob("*.json"))
-    expected = 18 + 6 + 4  # robustness on cartpole, learning-rate on pendulum, the four ablation cases
+    # robustness on cartpole, learning-rate on pendulum, the ablation's i and ii, under both presets (the shared
+    # learners once), and the ablation's follow-ups iii and iv of each preset's i and ii
+    planned = [r for study in ex.STUDIES for r in ex.plan_presets(study, 1, 2, ["cartpole"])]
+    follow_ups = 2 * 2
+    expected = len(planned) + follow_ups
     assert len(runs) == expected
     with (out / "episodes.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert list(rows[0]) == ex.CSV_FIELDS
-    assert len(rows) == expected * 2
+    untaught = sum(r.case == ex.UNTAUGHT for r in planned)
+    assert untaught == 1 and len(rows) == (expected - untaught) * 2 + untaught
     assert {r["learner"] for r in rows} == {"gpc", "gpc-ns", "coach"}
     assert sum(1 for r in rows if r["eval_return"] != "") == expected
     summary = (out / "summary.md").read_text()
@@ -50,9 +72,14 @@ def test_tiny_reproduce_end_to_end_and_resume(tmp_path):
         assert heading in summary
     assert "AL combined with ALR has superior performance." in summary
     assert "not evaluated" in summary  # one seed: no claim can be tested
-    assert "0 held, 0 not held, 20 not evaluated" in summary  # ... and none is said to hold or fail
+    n = len(CLAIMS)  # ... and none is said to hold or fail, under either preset
+    assert f"Table II: 0 held, 0 not held, {n} not evaluated; tuned: 0 held, 0 not held, {n} not evaluated" in summary
+    assert "nan" not in summary and "out of sample" in summary and f"Training seeds {ex.FIRST_SEED} (" in summary
+    data = json.loads((out / "summary.json").read_text())
+    assert list(data["presets"]) == ["paper", "tuned"] and data["seeds"]["out_of_sample"]
+    assert all(len(data["presets"][p]["claims"]) == n for p in ex.PRESETS)
     # the terminal is spared the claims whose cells the run lacks (the file keeps them)
-    absent = summary.count("(not in this run")
+    absent = sum("(not in this run" in line for line in summary.splitlines())
     assert absent and "(not in this run" not in run.stdout
     assert f"{absent} claims not evaluated: this run has none of their cells (summary.md lists them)." in run.stdout
     assert (out / "summary.json").is_file()
@@ -62,8 +89,8 @@ def test_tiny_reproduce_end_to_end_and_resume(tmp_path):
         path.unlink()
     again = reproduce(*args, cwd=tmp_path)
     assert again.returncode == 0, again.stderr
-    # the first stage has every run but the ablation's two follow-ups; two of those are to do again
-    assert f"{expected - 2} runs, {expected - 2 - 2} already done" in again.stderr
+    # the first stage has every run but the ablation's follow-ups; two of those are to do again
+    assert f"{len(planned)} runs, {len(planned) - 2} already done" in again.stderr
     assert again.stderr.count("final return") == 2
     assert len(list((out / "runs").glob("*.json"))) == expected
 
@@ -84,8 +111,8 @@ def test_the_summary_has_the_claim_table_and_json(tmp_path):
             results[r["key"]] = r
     cells = ex.write_outputs(tmp_path, results)
     text = (tmp_path / "summary.md").read_text()
-    assert "| claim | section | verdict |" in text and "± " in text
-    data = json.loads((tmp_path / "summary.json").read_text())["claims"]
+    assert "| claim | section | tuned | comparison | tuned: p, evidence |" in text and "± " in text
+    data = json.loads((tmp_path / "summary.json").read_text())["presets"]["tuned"]["claims"]
     by_id = {c["id"]: c for c in data}
     # only e = 0 was run: "for every error rate" cannot be judged, and says which cells are missing
     assert by_id["lunar-every-error"]["status"] == "not evaluated"
@@ -93,11 +120,13 @@ def test_the_summary_has_the_claim_table_and_json(tmp_path):
     assert by_id["human-validation"]["status"] == "not evaluated"
     assert [v.status for v in ex.verdicts(cells)] == [c["status"] for c in data]
     line = next(x for x in text.splitlines() if x.startswith("| lunarlander, coach"))
-    assert "| 4 | -89.5 ± 9.0 |" in line  # seeds, mean ± sample sd (ddof = 1; the population sd is 7.8)
+    # seeds, mean ± sample sd (ddof = 1; the population sd is 7.8), the mean's 95 % interval (t with 3 df)
+    assert "| tuned | 4 | -89.5 ± 9.0 [-103.9, -75.1] |" in line
+    assert "nan" not in text
 
 
 def test_the_ablation_matches_the_feedback_of_i_and_ii():
-    runs = ex.plan("active-learning", seeds=2)
+    runs = ex.plan("active-learning", seeds=2, first_seed=0)
     results = {r.key: {"episodes": [{"corrections": 3 + r.seed, "effective_gamma": 0.2},
                                     {"corrections": 1, "effective_gamma": float("nan")}]} for r in runs}
     follow = ex.follow_up(runs, results)
@@ -134,13 +163,20 @@ def test_a_stored_run_made_with_other_settings_runs_again(tmp_path):
     notices = []
     again = ex.run_sweep([run], tmp_path, jobs=1, notice=notices.append)[run.key]
     assert again["eval_return"] == first["eval_return"] and again["settings"] == first["settings"]
-    assert notices == ["1 stored run(s) were made with other settings than the presets give now "
-                       "(1 of cartpole gpc (tuned)): running them again"]
+    assert notices == ["1 stored run(s) were made with other settings than the presets give now, or evaluated "
+                       "otherwise (1 of cartpole gpc (tuned)): running them again"]
+    stored = json.loads(path.read_text())
+    stored["evaluation"]["episodes"] = 5  # as if evaluated on fewer episodes than EVAL_EPISODES
+    path.write_text(json.dumps(stored))
+    ex.run_sweep([run], tmp_path, jobs=1, notice=notices.append)
+    assert len(notices) == 2 and json.loads(path.read_text())["evaluation"]["episodes"] == ex.EVAL_EPISODES
+    stored = json.loads(path.read_text())
     # A run stored before runs kept their settings is taken as it is.
     del stored["settings"]
+    stored["eval_return"] = -1.0
     path.write_text(json.dumps(stored))
     assert ex.run_sweep([run], tmp_path, jobs=1, notice=notices.append)[run.key]["eval_return"] == -1.0
-    assert len(notices) == 1
+    assert len(notices) == 2
 
 
 def test_the_teachers_study_plans_every_model_with_credit_where_there_is_a_delay():
@@ -194,6 +230,8 @@ def test_reproduce_teachers_end_to_end_judges_its_hypotheses(tmp_path):
     assert bad.returncode == 2 and "--teacher-models takes" in bad.stderr and "tired" in bad.stderr
     wrong = reproduce("robustness", "--teacher-models", "oracle", "--out", str(tmp_path / "y"), cwd=tmp_path)
     assert wrong.returncode == 2 and "option of the teachers study" in wrong.stderr
+    rates = reproduce("robustness", "--feedback-rates", "0.05,2", "--out", str(tmp_path / "z"), cwd=tmp_path)
+    assert rates.returncode == 2 and "--feedback-rates takes comma-separated rates in (0, 1]" in rates.stderr
 
 
 def test_the_sample_sd_is_undefined_below_two_values():

@@ -1,7 +1,7 @@
 """``gpc reproduce``: the paper's studies with simulated teachers, and the verdicts on its claims.
 
 ``sweep`` plans the runs and executes them (resumable, on a process pool or Ray), ``report`` turns them into
-tables, ``claims`` judges the paper's Sec. V claims (and the teachers study's hypotheses) with statistics,
+tables, ``claims`` judges the claims of the paper's Sec. V and VI (and the teachers study's hypotheses),
 ``command`` is the command line. The names below are the package's public face, loaded on first use (PEP 562):
 the command's options need only the sweep's names, and the report's statistics (scipy) load when a sweep is
 summarised.
@@ -18,6 +18,7 @@ if TYPE_CHECKING:
         PAPER_MEAN_ALR,
         Cell,
         claim_lines,
+        curve_cells,
         summarize_runs,
         verdicts,
         write_csv,
@@ -31,28 +32,39 @@ if TYPE_CHECKING:
         ENVS,
         ERRORS,
         EVAL_EPISODES,
+        EVAL_SEED,
+        FEEDBACK_RATES,
+        FIRST_SEED,
         LEARNERS,
+        PRESETS,
         REQUIRED,
         STUDIES,
         TEACHER_CASES,
+        TUNING_SEEDS,
+        UNTAUGHT,
         Run,
         SweepError,
         execute,
         follow_up,
         load_result,
         load_results,
+        overlap,
         plan,
+        plan_presets,
         run_settings,
         run_sweep,
+        shared,
         teacher_delay,
         with_preset,
     )
 
-_REPORT = ("CSV_FIELDS", "PAPER_MEAN_ALR", "Cell", "claim_lines", "summarize_runs", "verdicts", "write_csv",
-           "write_json", "write_outputs", "write_summary")
-_SWEEP = ("ALL_STUDIES", "CREDIT", "ENVS", "ERRORS", "EVAL_EPISODES", "LEARNERS", "REQUIRED", "STUDIES",
-          "TEACHER_CASES", "Run", "SweepError", "execute", "follow_up", "load_result", "load_results", "plan",
-          "run_settings", "run_sweep", "teacher_delay", "with_preset")
+_REPORT = ("CSV_FIELDS", "PAPER_MEAN_ALR", "Cell", "claim_lines", "curve_cells", "summarize_runs", "verdicts",
+           "write_csv", "write_json", "write_outputs", "write_summary")
+_SWEEP = ("ALL_STUDIES", "CREDIT", "ENVS", "ERRORS", "EVAL_EPISODES", "EVAL_SEED", "FEEDBACK_RATES", "FIRST_SEED",
+          "LEARNERS",
+          "PRESETS", "REQUIRED", "STUDIES", "TEACHER_CASES", "TUNING_SEEDS", "UNTAUGHT", "Run", "SweepError",
+          "execute", "follow_up", "load_result", "load_results", "overlap", "plan", "plan_presets", "run_settings",
+          "run_sweep", "shared", "teacher_delay", "with_preset")
 _HOMES = {**dict.fromkeys(_REPORT, "report"), **dict.fromkeys(_SWEEP, "sweep")}
 
 __all__ = [
@@ -62,22 +74,32 @@ __all__ = [
     "ENVS",
     "ERRORS",
     "EVAL_EPISODES",
+    "EVAL_SEED",
+    "FEEDBACK_RATES",
+    "FIRST_SEED",
     "LEARNERS",
     "PAPER_MEAN_ALR",
+    "PRESETS",
     "REQUIRED",
     "STUDIES",
     "TEACHER_CASES",
+    "TUNING_SEEDS",
+    "UNTAUGHT",
     "Cell",
     "Run",
     "SweepError",
     "claim_lines",
+    "curve_cells",
     "execute",
     "follow_up",
     "load_result",
     "load_results",
+    "overlap",
     "plan",
+    "plan_presets",
     "run_settings",
     "run_sweep",
+    "shared",
     "summarize_runs",
     "teacher_delay",
     "verdicts",

@@ -16,6 +16,10 @@ The tests, with seeds as the unit of replication (each seed is one independent t
 - convergence: episodes to the task's "solved" return (censored at episodes + 1 when never), a superiority
   test on the negated count (fewer is better).
 - threshold: the mean is above (or below) a fixed value, a one-sample t-test.
+- value (a number the paper reports, e.g. its mean learning rate): the mean lies within ±:data:`VALUE_TOLERANCE`
+  of it (a fraction of the value), TOST with two one-sided one-sample t-tests.
+- no gain (A achieves nothing over a baseline B, e.g. COACH over the untaught policy): the per-seed gain A − B
+  (paired by seed) is below the task's similarity margin, a one-sided one-sample t-test.
 
 Effect sizes are Hedges' g (the mean difference over the pooled sample sd, ddof = 1, bias-corrected; in the
 metric's own direction, so for a count where fewer is better a positive g means A needed more); every
@@ -35,12 +39,18 @@ from scipy import stats
 
 from gpc.envs import TASKS
 
-__all__ = ["ALPHA", "CLAIMS", "MIN_SEEDS", "TEACHER_CLAIMS", "Claim", "Comparison", "Verdict",
-           "judge", "judge_all"]
+__all__ = ["ALPHA", "CLAIMS", "KINDS", "MIN_SEEDS", "PAPER_MEAN_ALR", "TEACHER_CLAIMS", "VALUE_TOLERANCE", "Claim",
+           "Comparison", "Verdict", "judge", "judge_all"]
 
 ALPHA = 0.05
 MIN_SEEDS = 3
 BOOTSTRAP = 2000
+KINDS = ("superiority", "similarity", "degradation", "convergence", "feedback", "threshold", "value", "no-gain")
+VALUE_TOLERANCE = 0.25
+"""How close a mean must come to a number the paper reports to reproduce it: ±25 % of the value. Wide enough for
+another implementation's seeds and rounding; narrow enough to tell the paper's 0.04 from 0.02 or 0.15."""
+PAPER_MEAN_ALR = {"i": 0.0386, "iii": 0.0374}
+"""The paper's mean learning rates of the ablation's ALR cases (Sec. V-B)."""
 
 CellKey = tuple[str, str, str, str, float, float]  # (study, env, learner, case, error rate, feedback rate)
 Results = Mapping[CellKey, Sequence[dict]]
@@ -61,6 +71,11 @@ def rate_cell(learner: str, error: float) -> CellKey:
 def taught(env: str, learner: str, model: str) -> CellKey:
     """The teachers study's cell: ``learner`` on ``env`` under teacher model ``model`` (a case name)."""
     return ("teachers", env, learner, model, 0.0, TASKS[env].teacher_gamma)
+
+
+def untaught(env: str) -> CellKey:
+    """The robustness study's untaught policy on ``env`` (no episode taught: what every learner starts from)."""
+    return ("robustness", env, "coach", "untaught", 0.0, 0.0)
 
 
 def case(name: str) -> CellKey:
@@ -98,6 +113,19 @@ def episodes_to_solved(runs: Sequence[dict]) -> np.ndarray:
     return np.array(out, dtype=np.float64)
 
 
+def episodes_to_takeoff(runs: Sequence[dict]) -> np.ndarray:
+    """Per seed: the first episode (1-based) whose training return reaches half the solved return (the take-off).
+
+    Episodes + 1 where it never does.
+    """
+    out = []
+    for r in runs:
+        returns = np.array([e["return"] for e in r["episodes"]])
+        hit = np.flatnonzero(returns >= TASKS[r["run"]["env"]].solved / 2)
+        out.append(hit[0] + 1 if hit.size else returns.size + 1)
+    return np.array(out, dtype=np.float64)
+
+
 def corrections(runs: Sequence[dict]) -> np.ndarray:
     """Per seed: the total number of corrections."""
     return np.array([sum(e["corrections"] for e in r["episodes"]) for r in runs], dtype=np.float64)
@@ -106,6 +134,20 @@ def corrections(runs: Sequence[dict]) -> np.ndarray:
 def mean_learning_rate(runs: Sequence[dict]) -> np.ndarray:
     """Per seed: the mean learning rate r over all corrections (not normalised)."""
     return np.array([np.mean(r["correction_rates"]) if r["correction_rates"] else np.nan for r in runs])
+
+
+def variance_rate(runs: Sequence[dict]) -> np.ndarray:
+    """Per seed: eq. (8) with the variances in place of the deviations, σ_p² + σ_h² + c_r, over the corrections.
+
+    Our reading of the paper's mean ALR (docs/reproduction.md): what a GP library that returns variances gives.
+    """
+    return np.array([r["correction_variance"] + r["rate_range"][0] if r.get("correction_variance") is not None
+                     else np.nan for r in runs], dtype=np.float64)
+
+
+def rate_rise(runs: Sequence[dict]) -> np.ndarray:
+    """Per seed: how much the normalised learning rate rises from the first to the last fifth of its instances."""
+    return -rate_drop(runs)
 
 
 def rate_drop(runs: Sequence[dict], window: int | None = None) -> np.ndarray:
@@ -137,13 +179,14 @@ class Comparison:
     """One statistical comparison within a claim.
 
     Attributes:
-        kind: "superiority", "similarity", "degradation", "convergence", "feedback" or "threshold".
-        a: the cell that should win (or the only cell, for a threshold).
-        b: the cell it is compared with (unused for a threshold).
+        kind: one of ``KINDS``.
+        a: the cell that should win (or the only cell, for a threshold or a value).
+        b: the cell it is compared with (for no gain: the baseline; unused for a threshold or a value).
         metric: per-seed values of a cell's runs; its name appears in the table.
         a2: for degradation: a's cell at the high error rate (a's drop = metric(a) − metric(a2)).
         b2: for degradation: b's cell at the high error rate.
-        margin: for similarity: the equivalence margin; for a threshold: the value (see ``below``).
+        margin: for similarity and no gain: the margin; for a threshold: the value (see ``below``); for a value:
+            the paper's number.
         below: for a threshold: the mean must lie below ``margin`` rather than above it.
         label: a short name for the evidence column.
     """
@@ -174,6 +217,7 @@ class Claim:
         kind: the comparison the claim implies.
         comparisons: the tests; the claim holds when all of them do.
         cannot: a reason this reproduction can never test the claim (human teachers), or "".
+        note: how the claim is read, where the quote alone does not say (shown beside it), or "".
     """
 
     id: str
@@ -182,6 +226,7 @@ class Claim:
     kind: str
     comparisons: tuple[Comparison, ...] = ()
     cannot: str = ""
+    note: str = ""
 
     def cells(self) -> list[CellKey]:
         """Every cell the claim needs."""
@@ -206,83 +251,115 @@ CLAIMS: tuple[Claim, ...] = (
     Claim("pendulum-steeper",
           "Due to the coarser exploration in the initial learning phase the learning curve is steeper in comparison "
           "to COACH. [...] GPC and GPC-NS [...] outperform COACH mainly in the leading domain.",
-          "V-A, Fig. 3", "convergence",
+          "V-A, Fig. 5", "convergence",
           tuple(Comparison("superiority", robust("pendulum", g, 0.0), robust("pendulum", "coach", 0.0), early_return,
                            label="training return, first third of the episodes") for g in ("gpc", "gpc-ns"))),
-    Claim("pendulum-final-similar", "The final performance is similar.", "V-A, Fig. 3", "similarity",
+    Claim("pendulum-final-similar", "The final performance is similar.", "V-A, Fig. 5", "similarity",
           (Comparison("similarity", robust("pendulum", "gpc", 0.0), robust("pendulum", "coach", 0.0), final_return,
                       margin=TASKS["pendulum"].margin, label="final return"),)),
     Claim("pendulum-gpc-ns-same",
           "GPC and GPC-NS show nearly the same performance [...] The GPC variants show similar convergence and "
-          "robustness properties.", "V-A, Fig. 3", "similarity",
+          "robustness properties.", "V-A, Fig. 5", "similarity",
           _every_error("pendulum", "gpc", "gpc-ns", final_return, "similarity", "final return",
                        margin=TASKS["pendulum"].margin)),
     Claim("lr-decays",
           "For GPC we see a more aggressive learning rate for the initial learning phase, which diminishes upon "
           "convergence. [...] the learning rates of the GPC implementations diminish over time",
-          "V-A, Fig. 4", "degradation",
+          "V-A, Fig. 6", "degradation",
           tuple(Comparison("threshold", rate_cell(g, e), None, rate_drop, margin=0.0,
                            label="fall of the normalised rate (first → last fifth of the feedback instances)")
                 for g in ("gpc", "gpc-ns") for e in (0.0, 0.2))),
     Claim("lr-contrast-coach", "In contrast to existing methods, the learning rates of the GPC implementations "
-          "diminish over time", "V-A, Fig. 4", "degradation",
+          "diminish over time", "V-A, Fig. 6", "degradation",
           tuple(_lr_drop_vs(rate_cell(g, 0.0), rate_cell("coach", 0.0)) for g in ("gpc", "gpc-ns"))),
-    Claim("lr-gradual", "For 20% erroneous feedback this propagation is more gradual", "V-A, Fig. 4",
+    Claim("lr-gradual", "For 20% erroneous feedback this propagation is more gradual", "V-A, Fig. 6",
           "degradation", (Comparison("degradation", rate_cell("gpc", 0.0), rate_cell("gpc", 0.2), rate_drop,
                                      label="fall over the feedback instances both error rates reach"),)),
     Claim("cartpole-steeper", "The steeper initial learning curve [...] also distinguishes GPC from COACH in the "
-          "Cart-Pole environment", "V-A, Fig. 5", "convergence",
+          "Cart-Pole environment", "V-A, Fig. 7", "convergence",
           (Comparison("superiority", robust("cartpole", "gpc", 0.0), robust("cartpole", "coach", 0.0), early_return,
                       label="training return, first third of the episodes"),)),
-    Claim("cartpole-every-error", "For every error rate GPC outperforms COACH.", "V-A, Fig. 5", "superiority",
+    Claim("cartpole-coach-takeoff", "The protracted take-off time for COACH is presumably a result of the human "
+          "feedback supervised learner module [...] that adopts a reduced learning rate for the initial learning "
+          "phase.", "V-A, Fig. 7", "convergence",
+          (Comparison("convergence", robust("cartpole", "gpc", 0.0), robust("cartpole", "coach", 0.0),
+                      episodes_to_takeoff, label="episodes to take-off (a training return of half the solved 195)"),
+           Comparison("threshold", robust("cartpole", "coach", 0.0), None, rate_rise, margin=0.0,
+                      label="rise of COACH's normalised rate (first → last fifth of its feedback instances)")),
+          note="read as: COACH takes off later than GPC, and its rate starts low and rises"),
+    Claim("cartpole-every-error", "For every error rate GPC outperforms COACH.", "V-A, Fig. 7", "superiority",
           _every_error("cartpole", "gpc", "coach", training_return, label="mean training return")),
-    Claim("cartpole-both-ideal", "Both GPC implementations outperform COACH for ideal feedback.", "V-A, Fig. 5",
+    Claim("cartpole-both-ideal", "Both GPC implementations outperform COACH for ideal feedback.", "V-A, Fig. 7",
           "superiority", _every_error("cartpole", "gpc", "coach", training_return, label="mean training return",
                                       errors=(0.0,))
           + _every_error("cartpole", "gpc-ns", "coach", training_return, label="mean training return",
                          errors=(0.0,))),
     Claim("cartpole-gpc-robust", "GPC shows good robustness to erroneous feedback [...] the lacking robustness of "
-          "the COACH implementation", "V-A, Fig. 5; V-C", "degradation",
+          "the COACH implementation", "V-A, Fig. 7; V-C", "degradation",
           (Comparison("degradation", robust("cartpole", "coach", 0.0), robust("cartpole", "gpc", 0.0),
                       training_return, a2=robust("cartpole", "coach", 0.2), b2=robust("cartpole", "gpc", 0.2),
                       label="loss of mean training return e = 0 → 0.2 (COACH's minus GPC's)"),)),
     Claim("cartpole-ns-brittle", "GPC shows good robustness to erroneous feedback, whereas GPC-NS is more brittle.",
-          "V-A, Fig. 5", "degradation",
+          "V-A, Fig. 7", "degradation",
           (Comparison("degradation", robust("cartpole", "gpc-ns", 0.0), robust("cartpole", "gpc", 0.0),
                       training_return, a2=robust("cartpole", "gpc-ns", 0.2), b2=robust("cartpole", "gpc", 0.2),
                       label="loss of mean training return e = 0 → 0.2 (GPC-NS's minus GPC's)"),)),
-    Claim("lunar-every-error", "Both GPC and GPC-NS outperform COACH for every error rate.", "V-A, Fig. 6",
+    Claim("lunar-every-error", "Both GPC and GPC-NS outperform COACH for every error rate.", "V-A, Fig. 8",
           "superiority", _every_error("lunarlander", "gpc", "coach", final_return, label="final return")
           + _every_error("lunarlander", "gpc-ns", "coach", final_return, label="final return")),
-    Claim("lunar-coach-fails", "COACH was unable to achieve any performance", "V-A, Fig. 6", "threshold",
-          tuple(Comparison("threshold", robust("lunarlander", "coach", e), None, final_return,
-                           margin=TASKS["lunarlander"].solved, below=True, label="final return below the solved 200")
-                for e in (0.0, 0.1, 0.2))),
+    Claim("lunar-coach-fails", "COACH was unable to achieve any performance", "V-A, Fig. 8", "no-gain",
+          tuple(Comparison("no-gain", robust("lunarlander", "coach", e), untaught("lunarlander"), final_return,
+                           margin=TASKS["lunarlander"].margin,
+                           label="gain of the final return over the untaught policy below "
+                                 f"±{TASKS['lunarlander'].margin:g}")
+                for e in (0.0, 0.1, 0.2)),
+          note="read as: COACH's final policy does no better than the untaught one (within the task's margin)"),
     Claim("lunar-gpc-good", "Both GPC implementations achieve good performance either for ideal or erroneous "
-          "feedback.", "V-A, Fig. 6", "threshold",
+          "feedback.", "V-A, Fig. 8", "threshold",
           tuple(Comparison("threshold", robust("lunarlander", g, e), None, final_return,
                            margin=TASKS["lunarlander"].solved, label="final return above the solved 200")
                 for g in ("gpc", "gpc-ns") for e in (0.0, 0.1, 0.2))),
-    Claim("ablation-i-best", "AL combined with ALR has superior performance.", "V-B, Fig. 7", "superiority",
+    Claim("ablation-i-best", "AL combined with ALR has superior performance.", "V-B, Fig. 9", "superiority",
           tuple(Comparison("superiority", case("i"), case(o), training_return, label="mean training return")
                 for o in ("ii", "iii", "iv"))),
     Claim("ablation-components", "The individual components (ALR and AL resp.) both prove their significance "
-          "compared to the baseline.", "V-B, Fig. 7", "superiority",
+          "compared to the baseline.", "V-B, Fig. 9", "superiority",
           tuple(Comparison("superiority", case(o), case("iv"), training_return, label="mean training return")
                 for o in ("iii", "ii"))),
-    Claim("alr-faster", "the Adaptive Learning Rate accelerates the convergence [...]", "V-B, Fig. 7",
+    Claim("alr-faster", "the Adaptive Learning Rate accelerates the convergence [...]", "V-B, Fig. 9",
           "convergence",
           (Comparison("convergence", case("i"), case("ii"), episodes_to_solved, label="episodes to 195"),
            Comparison("convergence", case("iii"), case("iv"), episodes_to_solved, label="episodes to 195"))),
-    Claim("alr-less-feedback", "[...] with less feedback.", "V-B, Fig. 7", "feedback",
+    Claim("alr-less-feedback", "[...] with less feedback.", "V-B, Fig. 9", "feedback",
           (Comparison("feedback", case("i"), case("ii"), corrections, label="corrections (AL decides how many)"),)),
     Claim("alr-mean-rate", "The average learning rate for the ALR tests measures 0.0386 for i and 0.0374 for iii, "
-          "which is lower on average [...] to the static rate of r_c = 0.4", "V-B", "threshold",
-          tuple(Comparison("threshold", case(c), None, mean_learning_rate, margin=0.4, below=True,
-                           label="mean learning rate below r_c = 0.4") for c in ("i", "iii"))),
+          "which is lower on average [...] to the static rate of r_c = 0.4", "V-B", "value",
+          tuple(Comparison("value", case(c), None, mean_learning_rate, margin=PAPER_MEAN_ALR[c],
+                           label=f"mean learning rate r = σ_p + σ_h + c_r (eq. (8)) ≈ the paper's {PAPER_MEAN_ALR[c]}")
+                for c in ("i", "iii"))
+          + tuple(Comparison("threshold", case(c), None, mean_learning_rate, margin=0.4, below=True,
+                             label="mean learning rate below r_c = 0.4") for c in ("i", "iii"))),
+    Claim("alr-mean-rate-variances", "The average learning rate for the ALR tests measures 0.0386 for i and 0.0374 "
+          "for iii", "V-B", "value",
+          tuple(Comparison("value", case(c), None, variance_rate, margin=PAPER_MEAN_ALR[c],
+                           label=f"σ_p² + σ_h² + c_r ≈ the paper's {PAPER_MEAN_ALR[c]}") for c in ("i", "iii")),
+          note="eq. (8) read with the variances σ² in place of σ: our reading of the paper's numbers, not its text"),
+    Claim("al-drastic", "We have addressed the potential of AL and demonstrated how eliciting feedback for actions "
+          "with greatest uncertainty yields drastic improvements on convergence.", "VI", "convergence",
+          (Comparison("convergence", case("ii"), case("iv"), episodes_to_solved,
+                      label="episodes to 195, AL (ii) vs the same feedback without it (iv)"),),
+          note="AL alone (ii) against the baseline with as much feedback (iv), both at the constant rate"),
+    Claim("conclusion-every-domain", "Our novel framework outperform COACH on every domain tested by means of faster "
+          "learning and better robustness to erroneous feedback.", "VI", "superiority",
+          tuple(Comparison("superiority", robust(env, "gpc", 0.0), robust(env, "coach", 0.0), early_return,
+                           label="faster learning: training return, first third of the episodes") for env in TASKS)
+          + tuple(Comparison("degradation", robust(env, "coach", 0.0), robust(env, "gpc", 0.0), training_return,
+                             a2=robust(env, "coach", 0.2), b2=robust(env, "gpc", 0.2),
+                             label="better robustness: loss of mean training return e = 0 → 0.2 (COACH's minus "
+                                   "GPC's)") for env in TASKS)),
     Claim("human-validation", "For the Inverted Pendulum and the Cart-Pole environment both COACH and GPC converge "
           "to maximal performance. [...] the difference in return for the Lunar Lander environment",
-          "V-C, Fig. 8", "similarity", cannot="needs human teachers; the oracle studies cannot stand in for them"),
+          "V-C, Fig. 10", "similarity", cannot="needs human teachers; the oracle studies cannot stand in for them"),
 )
 
 
@@ -337,7 +414,7 @@ class Verdict:
     def as_json(self) -> dict[str, Any]:
         """The verdict as plain data (``summary.json``)."""
         return {"id": self.claim.id, "quote": self.claim.quote, "section": self.claim.section,
-                "kind": self.claim.kind, "status": self.status, "reason": self.reason,
+                "kind": self.claim.kind, "note": self.claim.note, "status": self.status, "reason": self.reason,
                 "cells": [list(c) for c in self.claim.cells()], "tests": self.tests}
 
 
@@ -378,10 +455,60 @@ def _fmt(x: float) -> float | None:
     return None if not np.isfinite(x) else round(float(x), 4)
 
 
+def _one_sample(a: np.ndarray, value: float, alternative: str) -> float:
+    """One-sided one-sample t p of mean(a) vs ``value``; a constant sample is decided by its mean alone."""
+    if _constant(a):
+        return 0.0 if (a.mean() < value if alternative == "less" else a.mean() > value) else 1.0
+    return float(stats.ttest_1samp(a, value, alternative=alternative).pvalue)
+
+
+def _value(c: Comparison, results: Results) -> dict[str, Any]:
+    """TOST of the mean against the paper's number, within ±``VALUE_TOLERANCE`` of it."""
+    a = c.metric(results[c.a])
+    a = a[np.isfinite(a)]
+    if a.size < 2:
+        return {"test": "none", "n": [int(a.size)], "p": None, "passed": False, "difference": None,
+                "note": "too few finite values"}
+    tol = VALUE_TOLERANCE * abs(c.margin)
+    p = max(_one_sample(a, c.margin - tol, "greater"), _one_sample(a, c.margin + tol, "less"))
+    low, high, _ = _bootstrap([a], lambda m: m)
+    return {"test": f"TOST (one-sample t), within ±{VALUE_TOLERANCE:.0%} of the value", "n": [int(a.size)],
+            "mean_a": _fmt(a.mean()), "sd_a": _fmt(a.std(ddof=1)), "value": c.margin, "tolerance": _fmt(tol),
+            "difference": _fmt(a.mean() - c.margin), "ratio": _fmt(a.mean() / c.margin) if c.margin else None,
+            "ci95": [_fmt(low), _fmt(high)], "effect_size": None, "p": _fmt(p), "passed": bool(p < ALPHA)}
+
+
+def _no_gain(c: Comparison, results: Results) -> dict[str, Any]:
+    """The gain of a over the baseline b, paired by seed, is below the margin (one-sided one-sample t)."""
+    assert c.b is not None
+    base = {r["run"].get("seed", i): v for i, (r, v) in enumerate(zip(results[c.b], c.metric(results[c.b]),
+                                                                       strict=True))}
+    pairs = [(v, base[r["run"].get("seed", i)]) for i, (r, v) in enumerate(zip(results[c.a],
+                                                                             c.metric(results[c.a]), strict=True))
+             if r["run"].get("seed", i) in base]
+    gain = np.array([x - y for x, y in pairs], dtype=np.float64)
+    gain = gain[np.isfinite(gain)]
+    if gain.size < 2:
+        return {"test": "none", "n": [int(gain.size)], "p": None, "passed": False, "difference": None,
+                "note": "too few seeds in both cells"}
+    p = _one_sample(gain, c.margin, "less")
+    low, high, _ = _bootstrap([gain], lambda m: m)
+    a, b = np.array([x for x, _ in pairs]), np.array([y for _, y in pairs])
+    return {"test": "paired one-sample t, one-sided: gain below the margin", "n": [int(gain.size)],
+            "mean_a": _fmt(a.mean()), "sd_a": _fmt(a.std(ddof=1)), "mean_b": _fmt(b.mean()),
+            "sd_b": _fmt(b.std(ddof=1)),
+            "value": c.margin, "difference": _fmt(gain.mean()), "ci95": [_fmt(low), _fmt(high)],
+            "effect_size": None, "p": _fmt(p), "passed": bool(p < ALPHA)}
+
+
 def _compare(c: Comparison, results: Results) -> dict[str, Any]:
     sign = -1.0 if c.kind == "convergence" else 1.0  # fewer episodes to solved is better
     if c.kind == "feedback":
         sign = -1.0  # fewer corrections
+    if c.kind == "value":
+        return _value(c, results)
+    if c.kind == "no-gain":
+        return _no_gain(c, results)
     if c.kind == "threshold":
         a = c.metric(results[c.a])
         a = a[np.isfinite(a)]
@@ -465,13 +592,18 @@ def _name(cell: CellKey) -> str:
     study, env, learner, label, error, rate = cell
     if study == "teachers":
         return f"{env} {learner} ({label})"
+    if label == "untaught":
+        return f"{env} untaught policy"
     name = f"{env} {learner}" + (f" ({label})" if label else "") + f" e={error:g}"
     return name + (f" γ={rate:g}" if study == "robustness" else "") + ("" if study == "robustness" else f" [{study}]")
 
 
 def _describe(c: Comparison) -> str:
-    if c.kind == "threshold":
+    if c.kind in ("threshold", "value"):
         return f"{_name(c.a)}: {c.label}"
+    if c.kind == "no-gain":
+        assert c.b is not None
+        return f"{c.label}: {_name(c.a)} vs {_name(c.b)}"
     if c.a2 is not None and c.b2 is not None:
         return f"{c.label}: {_name(c.a)}→e={c.a2[4]:g} vs {_name(c.b)}→e={c.b2[4]:g}"
     assert c.b is not None

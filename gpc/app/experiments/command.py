@@ -37,6 +37,9 @@ class ReproduceOptions(OptionGroup):
         f"{name} {task.episodes}" for name, task in TASKS.items()) + ")", type=count)
     envs: str = option(",".join(ex.ENVS), "comma-separated environments for the robustness and teachers studies "
                                           "(default: all three)")
+    feedback_rates: str = option(",".join(f"{g:g}" for g in ex.FEEDBACK_RATES),
+                                 "comma-separated feedback rates γ of the robustness study (default: the paper's "
+                                 "0.05; 0.05,0.2 adds γ = 20 %, which no claim reads)", metavar="RATES")
     teacher_models: str | None = option(None, "with teachers: the teacher models to run, comma-separated, of "
                                               f"{', '.join(ex.TEACHER_CASES)} (default: all)", metavar="NAMES")
     jobs: int | None = option(None, "parallel processes (default: the cores there are)", type=count)
@@ -45,8 +48,14 @@ class ReproduceOptions(OptionGroup):
                           choices=BACKENDS)
     address: str | None = option(None, "with --backend ray: the cluster to join (auto, or ray://HOST:PORT); "
                                        "default: start a local Ray with --jobs CPUs")
-    preset: Path | None = option(None, "a preset file (TOML, as gpc tune writes it): its settings for the envs and "
-                                       "learners it names, on top of its base variant", type=Path, metavar="FILE")
+    preset: str | None = option(None, "judge the claims under paper (Table II's values), tuned (gpc/presets.py) or "
+                                      "a preset FILE (TOML, as gpc tune writes it: its settings for the envs and "
+                                      "learners it names, on top of its base variant); default: the paper's studies "
+                                      "under both paper and tuned, each verdict in its own column, the teachers "
+                                      "study under tuned", metavar="paper|tuned|FILE")
+    first_seed: int = option(ex.FIRST_SEED, f"the first training seed (default {ex.FIRST_SEED}: apart from every seed "
+                                            "the presets were searched, hand-tuned or checked on)", type=int,
+                             metavar="SEED")
     out: Path | None = option(None, "output folder (default recordings/reproduce-<time>/); finished runs there are "
                                     "not rerun", type=Path)
 
@@ -54,6 +63,15 @@ class ReproduceOptions(OptionGroup):
         """At least one seed and episode; known envs; teacher models only for the teachers study."""
         if self.seeds < 1 or (self.episodes is not None and self.episodes < 1):
             raise CLIError("--seeds and --episodes must be at least 1")
+        if self.first_seed < 0:
+            raise CLIError(f"--first-seed must be 0 or more, got {self.first_seed}")
+        try:
+            rates = self.rates()
+        except ValueError:
+            rates = ()
+        if not rates or any(not 0.0 < g <= 1.0 for g in rates):
+            raise CLIError(f"--feedback-rates takes comma-separated rates in (0, 1], e.g. 0.05,0.2; got "
+                           f"{self.feedback_rates!r}")
         envs = self.env_names()
         if not envs or any(e not in ex.ENVS for e in envs):
             raise CLIError(f"--envs takes a comma-separated list of {', '.join(ex.ENVS)}; got {self.envs!r}")
@@ -64,6 +82,16 @@ class ReproduceOptions(OptionGroup):
             if not chosen or any(m not in ex.TEACHER_CASES for m in chosen):
                 raise CLIError(f"--teacher-models takes a comma-separated list of {', '.join(ex.TEACHER_CASES)}; "
                                f"got {self.teacher_models!r}")
+
+    def presets(self) -> tuple[str, ...]:
+        """The built-in presets to run (none when ``--preset`` names a file)."""
+        if self.preset is None:
+            return ("tuned",) if self.study == "teachers" else ex.PRESETS
+        return (self.preset,) if self.preset in ex.PRESETS else ()
+
+    def rates(self) -> tuple[float, ...]:
+        """The feedback rates of ``--feedback-rates``."""
+        return tuple(float(g) for g in self.feedback_rates.split(",") if g.strip())
 
     def env_names(self) -> tuple[str, ...]:
         """The environments of ``--envs``."""
@@ -89,7 +117,10 @@ def planned_runs(options: ReproduceOptions, presets: Any = None) -> list[ex.Run]
     The ablation's follow-ups (cases iii and iv) are not among them: they come from the results of i and ii.
     """
     studies = ex.STUDIES if options.study == "all" else (options.study,)
-    runs = [run for study in studies for run in ex.plan(study, options.seeds, options.episodes, options.env_names())]
+    variants = options.presets() or ((presets.base,) if presets is not None else ("tuned",))
+    runs = [run for study in studies for run in ex.plan_presets(study, options.seeds, options.episodes,
+                                                                options.env_names(), variants, options.first_seed,
+                                                                options.rates())]
     chosen = options.models()
     if chosen is not None:
         runs = [r for r in runs if r.case.removesuffix(ex.CREDIT) in chosen]
@@ -101,22 +132,23 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     options = ReproduceOptions.from_args(args)
     jobs = options.jobs or os.cpu_count() or 1
     backend = make_backend(options.backend, jobs, options.address)  # before any output: a missing Ray is exit 2
-    presets = None
-    if options.preset is not None:
+    presets, labels = None, {}
+    if options.preset is not None and options.preset not in ex.PRESETS:
         try:
             presets = load_preset_file(options.preset)
         except PresetFileError as exc:
-            raise CLIError(str(exc)) from None
+            raise CLIError(f"--preset takes paper, tuned or a preset file: {exc}") from None
+        labels = {presets.base: f"{Path(options.preset).name} (on {presets.base})"}
     out = options.out or Path("recordings") / f"reproduce-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
     runs = planned_runs(options, presets)
     started = time.perf_counter()
     interrupted, results = _sweep(options, runs, presets, out, jobs, backend, started)
     seconds = time.perf_counter() - started
-    cells = ex.write_outputs(out, results, seconds)
+    cells = ex.write_outputs(out, results, seconds, labels)
     from viz.curves import write_curves
 
-    write_curves(out / "curves.rrd", cells)
+    write_curves(out / "curves.rrd", ex.curve_cells(cells, labels))
     print(_for_terminal((out / "summary.md").read_text()))
     print(f"wrote {out / 'episodes.csv'}, {out / 'summary.md'}, {out / 'summary.json'} and {out / 'curves.rrd'} "
           f"({seconds / 60:.1f} min)", file=sys.stderr)

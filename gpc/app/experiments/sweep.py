@@ -1,20 +1,25 @@
 """The paper's studies as sweeps over (env, learner, error rate, seed), run in parallel processes.
 
-- ``robustness``: {pendulum, cartpole, lunarlander} × {gpc, gpc-ns, coach} × e ∈ {0, 0.1, 0.2}, with the
-  paper's static feedback rate γ = 5 % and again with 20 % (Sec. IV-A.1).
+- ``robustness``: {pendulum, cartpole, lunarlander} × {gpc, gpc-ns, coach} × e ∈ {0, 0.1, 0.2}, at the paper's
+  static feedback rate γ = 5 % (Sec. IV-A.1; ``rates`` adds others, e.g. 20 %, which no claim reads), and per
+  task the untaught policy (no episode: every learner starts from action 0), what "unable to achieve any
+  performance" is measured against.
 - ``learning-rate``: the normalised learning rate per feedback instance, GPC, GPC-NS and COACH on Pendulum at
-  0 % and 20 % error (Fig. 4: the rate decaying as learning converges).
-- ``active-learning``: the four cases of Table I on Cart-Pole with 10 % error, γ_c = 0.01, c_r = 0.01:
+  0 % and 20 % error (Fig. 6: the rate decaying as learning converges).
+- ``active-learning``: the four cases of Table I on Cart-Pole with 10 % error, γ_c = 0.01, c_r = 0.01 (Sec. V-B):
   (i) AL + ALR, (ii) AL with a constant rate r_c = 0.4, (iii) ALR and (iv) the constant rate, each without AL
   and with as many corrections per episode as the same seed of (i), resp. (ii), received (see ``follow_up``).
 - ``teachers`` (ours, not the paper's): GPC and COACH with and without credit assignment and GPC-NS, taught by an
   oracle that errs like a person (``teachers.models``), one model at a time and all together ("human"), on the
   three tasks (``TEACHER_CASES``); its hypotheses are judged like the paper's claims (``claims.TEACHER_CLAIMS``).
 
-Every run is ``teachers.session.oracle_session``: one seeded teaching session with the oracle followed by a
-no-feedback evaluation of the final policy, as the learning benchmark's are. Each is stored as JSON under
-``OUT/runs/`` as soon as it finishes, so an interrupted sweep resumes where it stopped; ``report`` turns the
-runs into tables and verdicts.
+Every study runs under each preset asked for ("paper": Table II; "tuned": ``gpc.presets``); a learner whose
+presets are the same under both (COACH, for which the paper gives no values) runs once and serves both
+(``shared``). Every run is ``teachers.session.oracle_session``: one seeded teaching session with the oracle
+followed by a no-feedback evaluation of the final policy on ``EVAL_EPISODES`` episodes. The training seeds
+start at ``FIRST_SEED``, apart from every seed a search or hand-tuning of the presets used (``TUNING_SEEDS``).
+Each is stored as JSON under ``OUT/runs/`` as soon as it finishes, so an interrupted sweep resumes where it
+stopped; ``report`` turns the runs into tables and verdicts.
 """
 
 from __future__ import annotations
@@ -38,9 +43,11 @@ from teachers.oracle import OracleTeacher
 from teachers.session import oracle_session
 from teachers.spec import mean_delay, parse_teacher_model
 
-__all__ = ["ALL_STUDIES", "CREDIT", "ENVS", "ERRORS", "EVAL_EPISODES", "LEARNERS", "REQUIRED", "STUDIES",
-           "TEACHER_CASES", "Run", "SweepError", "execute", "follow_up", "load_result", "load_results", "plan",
-           "run_settings", "run_sweep", "teacher_delay", "with_preset"]
+__all__ = ["ALL_STUDIES", "CREDIT", "ENVS", "ERRORS", "EVAL_EPISODES", "EVAL_SEED", "FEEDBACK_RATES", "FIRST_SEED",
+           "LEARNERS",
+           "PRESETS", "REQUIRED", "STUDIES", "TEACHER_CASES", "TUNING_SEEDS", "UNTAUGHT", "Run", "SweepError",
+           "execute", "follow_up", "load_result", "load_results", "overlap", "plan", "plan_presets", "run_settings",
+           "run_sweep", "shared", "teacher_delay", "with_preset"]
 
 
 class SweepError(RuntimeError):
@@ -49,7 +56,47 @@ class SweepError(RuntimeError):
 ENVS = tuple(TASKS)
 LEARNERS = ("gpc", "gpc-ns", "coach")
 ERRORS = (0.0, 0.1, 0.2)
-EVAL_EPISODES = 5
+FEEDBACK_RATES = (0.05,)
+"""The robustness study's feedback rates γ: the paper's 5 % (Sec. IV-A.1)."""
+PRESETS = ("paper", "tuned")
+"""The presets every claim is judged under: Table II's values ("paper") and ours (``gpc.presets``)."""
+EVAL_EPISODES = 30
+"""No-feedback episodes per final policy: enough that a cell's mean moves less than its 95 % interval between
+two evaluation seeds (benchmarks/eval_noise.py measures it; docs/reproduction.md has the numbers)."""
+EVAL_SEED = 100_000
+"""The evaluation episodes of training seed s start at seed EVAL_SEED + s."""
+FIRST_SEED = 10_000
+"""The reproduction's first training seed: seeds FIRST_SEED, FIRST_SEED + 1, ... are apart from ``TUNING_SEEDS``."""
+TUNING_SEEDS: tuple[tuple[str, int, int], ...] = (
+    ("the gpc tune searches' training seeds (GPC-CS and GPC-NS on Pendulum, GPC-NS on Cart-Pole) and the "
+     "hand-tuning's (GPC-CS on Cart-Pole and Lunar Lander, COACH's grids)", 0, 9),
+    ("the learning benchmark's (benchmarks/learning.py), which chose between two Pendulum candidates", 100, 119),
+    ("Cart-Pole's wrong-feedback measurements (benchmarks/wrong_feedback.py)", 200, 259),
+    ("those that chose Cart-Pole's policy noise, and the noise checks on Pendulum and Lunar Lander", 300, 399),
+    ("Cart-Pole's policy noise, measured", 500, 699),
+    ("the benchmarks' evaluation seeds (1000 + s)", 1_000, 1_699),
+    ("gpc tune's evaluation seeds (2 000 000 + s)", 2_000_000, 2_000_999),
+)
+"""(what, first, last): every seed a search, a hand-tuning or a check of the presets used, as docs/tuning.md and
+the README record them; the reproduction's seeds must miss them all (``overlap``)."""
+UNTAUGHT = "untaught"
+"""The robustness study's case of the policy before any feedback (no episode taught)."""
+
+
+def overlap(seeds: Iterable[int]) -> list[str]:
+    """The ``TUNING_SEEDS`` entries that share a seed with ``seeds`` (empty: the seeds are out of sample)."""
+    chosen = set(seeds)
+    return [what for what, first, last in TUNING_SEEDS if any(first <= s <= last for s in chosen)]
+
+
+def shared(env: str, learner: str) -> bool:
+    """Whether the learner's preset is the same under every variant, so that one run (preset "tuned") serves both.
+
+    COACH always (the paper gives no values for it), and GPC-NS where it has no tuned preset.
+    """
+    from gpc.presets import preset
+
+    return len({repr(preset(env, learner, variant)) for variant in PRESETS}) == 1
 
 
 @dataclass(frozen=True)
@@ -162,37 +209,62 @@ _AL_GAIN = 1.0
 _AL_SETTINGS = {"query_floor": 0.01, "constant_rate": 0.01, "query_gain": _AL_GAIN}
 
 
-def plan(study: str, seeds: int, episodes: int | None = None, envs: Iterable[str] = ENVS) -> list[Run]:
-    """The runs of a study (for ``active-learning``: cases i and ii; iii and iv follow from their results)."""
+def plan(study: str, seeds: int, episodes: int | None = None, envs: Iterable[str] = ENVS, preset: str = "tuned",
+         first_seed: int = FIRST_SEED, rates: Iterable[float] = FEEDBACK_RATES) -> list[Run]:
+    """The runs of a study under one preset, on training seeds ``first_seed`` … ``first_seed + seeds − 1``.
+
+    For ``active-learning``: cases i and ii; iii and iv follow from their results (``follow_up``).
+    """
     envs = tuple(envs)
     runs: list[Run] = []
     if study == "robustness":
         for env in envs:
             for learner in LEARNERS:
                 for error in ERRORS:
-                    for rate in (0.05, 0.2):
-                        runs += [Run(study, env, learner, error, rate, s, episodes or TASKS[env].episodes)
-                                 for s in range(seeds)]
+                    for rate in rates:
+                        runs += [Run(study, env, learner, error, rate, s, episodes or TASKS[env].episodes,
+                                     preset=preset) for s in range(seeds)]
+            # What every learner starts from (action 0 everywhere), evaluated as the taught ones are.
+            runs += [Run(study, env, "coach", 0.0, 0.0, s, 0, case=UNTAUGHT, preset=preset) for s in range(seeds)]
     elif study == "learning-rate":
         for learner in LEARNERS:
             for error in (0.0, 0.2):
-                runs += [Run(study, "pendulum", learner, error, 0.05, s, episodes or TASKS["pendulum"].episodes)
-                         for s in range(seeds)]
+                runs += [Run(study, "pendulum", learner, error, 0.05, s, episodes or TASKS["pendulum"].episodes,
+                             preset=preset) for s in range(seeds)]
     elif study == "active-learning":
-        # Table II's Cart-Pole values, as in the paper's ablation: the tuned preset solves Cart-Pole within an
-        # episode or two in every case, which leaves nothing for the four cases to tell apart.
+        # Table I's cases on Cart-Pole, with Sec. V-B's rates on top of the preset (Table II's, or ours).
         n = episodes or TASKS["cartpole"].episodes
         runs += [Run(study, "cartpole", "gpc", 0.1, 0.0, s, n, case="i", active_learning=True,
-                     overrides=tuple(sorted(_AL_SETTINGS.items())), preset="paper") for s in range(seeds)]
+                     overrides=tuple(sorted(_AL_SETTINGS.items())), preset=preset) for s in range(seeds)]
         runs += [Run(study, "cartpole", "gpc", 0.1, 0.0, s, n, case="ii", active_learning=True,
                      overrides=tuple(sorted({**_AL_SETTINGS, "adaptive_rate": False, "fixed_rate": 0.4}.items())),
-                     preset="paper")
+                     preset=preset)
                  for s in range(seeds)]
     elif study == "teachers":
         for env in envs:
-            runs += _teacher_runs(env, seeds, episodes)
+            runs += [dataclasses.replace(r, preset=preset) for r in _teacher_runs(env, seeds, episodes)]
     else:
         raise ValueError(f"unknown study {study!r}: use one of {', '.join(ALL_STUDIES)} or all")
+    return [dataclasses.replace(r, seed=r.seed + first_seed) for r in runs]
+
+
+def plan_presets(study: str, seeds: int, episodes: int | None = None, envs: Iterable[str] = ENVS,
+                 presets: Iterable[str] = PRESETS, first_seed: int = FIRST_SEED,
+                 rates: Iterable[float] = FEEDBACK_RATES) -> list[Run]:
+    """The runs of a study under each preset; a run that two presets would make alike (``shared``) once.
+
+    A shared learner's runs carry the preset "tuned" whichever presets are asked for, so that a sweep under one
+    preset and a sweep under both find the same stored runs.
+    """
+    runs: list[Run] = []
+    seen: set[str] = set()
+    for chosen in presets:
+        for run in plan(study, seeds, episodes, envs, chosen, first_seed, tuple(rates)):
+            if shared(run.env, run.learner):
+                run = dataclasses.replace(run, preset="tuned")
+            if run.key not in seen:
+                seen.add(run.key)
+                runs.append(run)
     return runs
 
 
@@ -244,7 +316,7 @@ def with_preset(runs: list[Run], presets: Any) -> list[Run]:
 class _Rates(Observer):
     """What a run records about its learning rates and feedback.
 
-    The learning rate of every correction (Fig. 4 is per feedback instance), per episode its mean normalised
+    The learning rate of every correction (Fig. 6 is per feedback instance), per episode its mean normalised
     value and the effective γ, and the ALR of eq. (8) averaged over every step.
     """
 
@@ -312,6 +384,11 @@ def run_settings(run: Run) -> dict:
     return _SETTINGS[cell]
 
 
+def _evaluation(run: Run) -> dict:
+    """How a run's final policy is evaluated now (a stored run evaluated otherwise runs again)."""
+    return {"episodes": EVAL_EPISODES, "seed": EVAL_SEED + run.seed}
+
+
 def _settings_or_none(run: Run) -> dict | None:
     """``run_settings``, or None where the run cannot be set up (it then runs again and reports why)."""
     try:
@@ -330,7 +407,7 @@ def execute(run: Run) -> dict:
 
     result = oracle_session(
         run.env, run.learner, feedback_rate=run.feedback_rate, error_rate=run.error_rate, seed=run.seed,
-        episodes=run.episodes, eval_episodes=EVAL_EPISODES, eval_seed=100_000 + run.seed, variant=run.preset,
+        episodes=run.episodes, eval_episodes=EVAL_EPISODES, eval_seed=EVAL_SEED + run.seed, variant=run.preset,
         overrides=dict(run.overrides), active_learning=run.active_learning, feedback_rates=run.feedback_rates,
         observers=observers, correction_budget=run.correction_budget, teacher_model=run.teacher_model,
     )
@@ -340,6 +417,7 @@ def execute(run: Run) -> dict:
         "run": asdict(run),
         "key": run.key,
         "settings": run_settings(run),
+        "evaluation": {"episodes": EVAL_EPISODES, "seed": EVAL_SEED + run.seed},
         "seconds": result.seconds,
         "eval_return": float(np.mean(result.eval_returns)),
         "eval_returns": result.eval_returns.tolist(),
@@ -399,8 +477,9 @@ def run_sweep(
 ) -> dict[str, dict]:
     """Run what is not done yet in ``out/runs``, ``jobs`` at a time; returns every run's results by key.
 
-    A stored run is done if it is well formed and was made with the settings its preset gives now
-    (``run_settings``; a run stored without them is taken as it is); the others run again.
+    A stored run is done if it is well formed, was made with the settings its preset gives now (``run_settings``)
+    and evaluated as runs are now (``EVAL_EPISODES`` episodes from ``EVAL_SEED`` + seed); a run stored without
+    its settings is taken as it is. The others run again.
 
     Args:
         runs: the runs of the sweep.
@@ -420,7 +499,9 @@ def run_sweep(
         path = store / f"{run.key}.json"
         if path.is_file():
             data = load_result(path, run.key)
-            if data is not None and "settings" in data and data["settings"] != _settings_or_none(run):
+            # "evaluation" came later than "settings": a run stored with settings but without it is evaluated anew
+            if data is not None and "settings" in data and (data["settings"] != _settings_or_none(run)
+                                                            or data.get("evaluation") != _evaluation(run)):
                 cell = f"{run.env} {run.learner} ({run.preset})"
                 stale[cell] = stale.get(cell, 0) + 1
                 data = None
@@ -431,8 +512,8 @@ def run_sweep(
         todo.append(run)
     if stale and notice:
         cells = ", ".join(f"{n} of {cell}" for cell, n in stale.items())
-        notice(f"{sum(stale.values())} stored run(s) were made with other settings than the presets give now "
-               f"({cells}): running them again")
+        notice(f"{sum(stale.values())} stored run(s) were made with other settings than the presets give now, or "
+               f"evaluated otherwise ({cells}): running them again")
     done = len(runs) - len(todo)
     if progress:
         progress(done, len(runs), None)
