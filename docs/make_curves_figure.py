@@ -29,7 +29,7 @@ def main() -> None:
     parser.add_argument("--smooth", type=int, default=3, help="walking-mean window (1: off; the paper's is 3)")
     args = parser.parse_args()
     results = [json.loads(p.read_text()) for p in (args.out / "runs").glob("*.json")]
-    cells = ex.summarize_runs(results)
+    cells = ex.curve_cells(ex.summarize_runs(results))  # each preset's curve named apart
     if args.figure == "returns":
         cells = [c for c in cells if c.study == "robustness" and c.feedback_rate == 0.05 and c.error_rate in (0.0, 0.2)]
         quantity, name = "return", "reproduce-curves.png"

@@ -97,7 +97,17 @@ _PENDULUM_WEIGHTS = (4.416328142447872, 2.6705629313354033, 15.30928510294426)
 #   wrong_feedback.py; the ratio was chosen on seeds 300–399).
 # - Lunar Lander: the rate was barely above the oracle's 5 % dead-zone; c_r 0.1 and c_h 0.05 raise it, and
 #   l_p 0.8 lets each correction cover more of the state space.
-# GPC-NS needs no per-task weights; its tuned presets are Table II's rows.
+# GPC-NS needs no per-task weights. Its tuned presets were searched as GPC-CS's Pendulum one was, from Table II's
+# row, on training seeds 0–9 (evaluation seeds 2 000 000 + s), apart from gpc reproduce's (docs/tuning.md):
+# - Pendulum: ``gpc tune pendulum --learner gpc-ns --from paper --condition 0.2,0,20,-150
+#   --condition 0.05,0.2,30,-300 --seeds 10 --trials 50`` (Table II's row scores -131.8, the best trial -2.2: both
+#   targets nearly met). Its human model is so narrow (l_h 0.009) that σ_h stays near its prior √c_h ≈ 1.9 at
+#   nearly every correction (docs/tuning.md): what adapts in its rate is σ_p alone.
+# - Cart-Pole: ``gpc tune cartpole --learner gpc-ns --from paper --feedback-rate 0.05 --error-rate 0.2 --episodes 10
+#   --seeds 10 --trials 50`` (the learning benchmark's Cart-Pole cell; Table II's row scores 103.8, the best
+#   trial 127.3): wider and rougher than Table II's, with a larger rate (c_h 0.65, c_r 0.08).
+# Both beat Table II's rows on the learning benchmark's seeds 100–109 too (docs/tuning.md).
+# - Lunar Lander: none (Table II's row): a search there costs hours for a handful of trials on this machine.
 GPC_PRESETS: dict[tuple[str, str], GPCConfig] = {
     ("pendulum", "gpc"): PAPER_PRESETS[("pendulum", "gpc")].replace(
         # The search's values in full: rounded to three digits, one of seeds 100–109 of the γ 0.05, e 0.2 cell
@@ -106,11 +116,17 @@ GPC_PRESETS: dict[tuple[str, str], GPCConfig] = {
         policy_lengthscale=0.6895777847253971, policy_nu=0.5, policy_variance=0.0011735667833698408,
         policy_noise=0.0003425736101000544, human_variance=9.227496922887095, human_noise=0.2075130171984554,
         human_lengthscale=0.2659155727670138, constant_rate=0.9251943895662738, threshold=0.0932834388935615),
-    ("pendulum", "gpc-ns"): PAPER_PRESETS[("pendulum", "gpc-ns")],
+    ("pendulum", "gpc-ns"): PAPER_PRESETS[("pendulum", "gpc-ns")].replace(
+        policy_lengthscale=0.9723365824362594, policy_nu=0.5, policy_variance=2.1654417897818607,
+        policy_noise=0.0015166613368832495, human_variance=3.79131977182772, human_noise=0.19471311645155598,
+        human_lengthscale=0.009354673115025065, constant_rate=0.0016293161254211151, threshold=0.13077755830893711),
     ("cartpole", "gpc"): PAPER_PRESETS[("cartpole", "gpc")].replace(
         policy_weights=_CARTPOLE_WEIGHTS, human_weights=(*_CARTPOLE_WEIGHTS, 1.0), policy_lengthscale=0.8,
         policy_nu=0.5, policy_noise=0.1, human_variance=0.2, constant_rate=0.05, threshold=0.25),
-    ("cartpole", "gpc-ns"): PAPER_PRESETS[("cartpole", "gpc-ns")],
+    ("cartpole", "gpc-ns"): PAPER_PRESETS[("cartpole", "gpc-ns")].replace(
+        policy_lengthscale=1.0158714673090847, policy_nu=1.5, policy_variance=0.001458471188561532,
+        policy_noise=0.0071723873524343305, human_variance=0.6513743021521227, human_noise=0.08070776308089096,
+        human_lengthscale=0.07888033745099955, constant_rate=0.08015264356042968, threshold=0.18884765304368045),
     ("lunarlander", "gpc"): PAPER_PRESETS[("lunarlander", "gpc")].replace(
         policy_weights=_LUNAR_WEIGHTS, human_weights=(*_LUNAR_WEIGHTS, 1.0), constant_rate=0.1, human_variance=0.05,
         policy_lengthscale=0.8),
@@ -120,9 +136,10 @@ GPC_PRESETS: dict[tuple[str, str], GPCConfig] = {
 
 # COACH: the grid a careful user would lay out for each task, over the region the reference controller's
 # episodes visit. The rates are shared: narrow RBFs (σ = ½ spacing), β = 0.5, c_c = 0.2; e is the action range
-# (¾ of it on the pendulum). They come from a small oracle sweep (see the README); COACH-gym's σ = 1 spacing,
-# e = 1 and c_c = 0.05 spread each correction so thinly that the pendulum barely learns. The paper gives no
-# values for COACH, so "paper" and "tuned" are the same grids.
+# (¾ of it on the pendulum). They come from a small hand-run oracle sweep when COACH was added (γ = 0.05 and 0.2,
+# no erroneous feedback, training seeds 0–2, each final policy evaluated on 10 episodes from seeds 1000 + s);
+# COACH-gym's σ = 1 spacing, e = 1 and c_c = 0.05 spread each correction so thinly that the pendulum barely
+# learns. The paper gives no values for COACH, so "paper" and "tuned" are the same grids.
 COACH_PRESETS: dict[str, CoachConfig] = {
     # 15 × 15 over angle θ ∈ [-π, π] × angular velocity θ̇ ∈ [-8, 8] (the whole reachable state space).
     "pendulum": CoachConfig(
