@@ -4,7 +4,7 @@
     gpc reproduce learning-rate --out OUT && python docs/make_curves_figure.py OUT --figure learning-rate
 
 ``returns`` (docs/reproduce-curves.png): return per episode of GPC, GPC-NS and COACH (γ = 5 %, e = 0 and 20 %),
-as Figs. 3, 5 and 6. ``learning-rate`` (docs/reproduce-learning-rate.png): Fig. 4, the normalised learning rate
+as Figs. 5, 7 and 8. ``learning-rate`` (docs/reproduce-learning-rate.png): Fig. 6, the normalised learning rate
 per feedback instance of GPC, GPC-NS and COACH on Pendulum at e = 0 and 20 %.
 """
 
@@ -29,7 +29,7 @@ def main() -> None:
     parser.add_argument("--smooth", type=int, default=3, help="walking-mean window (1: off; the paper's is 3)")
     args = parser.parse_args()
     results = [json.loads(p.read_text()) for p in (args.out / "runs").glob("*.json")]
-    cells = ex.summarize_runs(results)
+    cells = ex.curve_cells(ex.summarize_runs(results))  # each preset's curve named apart
     if args.figure == "returns":
         cells = [c for c in cells if c.study == "robustness" and c.feedback_rate == 0.05 and c.error_rate in (0.0, 0.2)]
         quantity, name = "return", "reproduce-curves.png"
