@@ -279,3 +279,20 @@ def test_a_reader_that_goes_away_does_not_cut_the_session_short(tmp_path):
     assert summary["episodes"] == 8 and load_learner(policy).corrections == summary["corrections"]
     verify = subprocess.run([RERUN, "rrd", "verify", str(recording)], capture_output=True, text=True, timeout=60)
     assert verify.returncode == 0, verify.stderr
+
+
+def test_every_command_prints_its_help():
+    """argparse formats help with %: a stray one in an option's help breaks --help of its command alone."""
+    import argparse
+
+    from gpc.app.cli import build_parser
+
+    parser = build_parser()
+    [sub] = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    assert len(sub.choices) >= 10
+    for name, command in sub.choices.items():
+        assert command.format_help(), name
+        for action in command._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for inner in action.choices.values():
+                    assert inner.format_help(), name

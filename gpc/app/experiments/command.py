@@ -43,7 +43,7 @@ class ReproduceOptions(OptionGroup):
                                           "(default: all three)")
     feedback_rates: str = option(",".join(f"{g:g}" for g in ex.FEEDBACK_RATES),
                                  "comma-separated feedback rates γ of the robustness study (default: the paper's "
-                                 "0.05; 0.05,0.2 adds γ = 20 %, which no claim reads)", metavar="RATES")
+                                 "0.05; 0.05,0.2 adds γ = 20 %%, which no claim reads)", metavar="RATES")
     teacher_models: str | None = option(None, "with teachers: the teacher models to run, comma-separated, of "
                                               f"{', '.join(ex.TEACHER_CASES)} (default: all)", metavar="NAMES")
     jobs: int | None = option(None, "parallel processes, at least 1 (default: the cores there are)", type=positive)
