@@ -108,8 +108,18 @@ def readme_table(summary: Mapping[str, Any]) -> list[str]:
             cells.append(f"**{claim['status']}**<br>" + "<br>".join(short_evidence(t) for t in claim["tests"]))
         quote = _short(first["quote"]).replace("|", "/")
         note = f" ({first['note']})" if first.get("note") else ""
-        out.append(f"| “{quote}”{note} | {first['section']} | " + " | ".join(cells) + " |")
+        out.append(f"| “{quote}”{note} | {first['section']}{_tasks(claims)} | " + " | ".join(cells) + " |")
     return out
+
+
+TASK_NAMES = {"pendulum": "Pendulum", "cartpole": "Cart-Pole", "lunarlander": "Lunar Lander"}
+
+
+def _tasks(claims: Sequence[Mapping[str, Any]]) -> str:
+    """The tasks a claim's comparisons are on, for the section column (the short numbers do not name them)."""
+    said = " ".join(t.get("comparison", "") for c in claims for t in c.get("tests", []))
+    found = [name for env, name in TASK_NAMES.items() if env in said]
+    return f" ({', '.join(found)})" if found else ""
 
 
 def readme_section(summary: Mapping[str, Any]) -> str:
