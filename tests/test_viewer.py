@@ -33,11 +33,16 @@ def gpc(*args, **kwargs):
 @pytest.mark.skipif(subprocess.run(["which", "ss"], capture_output=True).returncode != 0, reason="needs ss")
 @pytest.mark.parametrize("inherited", [signal.SIG_DFL, signal.SIG_IGN], ids=["sigint-default", "sigint-ignored"])
 def test_serve_binds_localhost_and_keeps_serving_until_ctrl_c(tmp_path, inherited):
-    """Also when gpc starts with SIGINT ignored, as a script's background job does."""
+    """Also when gpc starts with SIGINT ignored, as a script's background job does; the viewer is held to
+    --memory-limit (one case) or to the default share of this machine's memory."""
+    from viz.memory import default_memory_limit
+
     port, web = free_port(), free_port()
+    limit = ["--memory-limit", "512MiB"] if inherited == signal.SIG_DFL else []
     # PYTHONFAULTHANDLER: should gpc not stop, SIGABRT makes it print every thread's stack for the failure.
     proc = gpc("teach", "pendulum", "--episodes", "1", "--viewer", "serve", "--port", str(port), "--web-port",
-               str(web), "--quiet", "--no-record", cwd=tmp_path, env={**os.environ, "PYTHONFAULTHANDLER": "1"},
+               str(web), "--quiet", "--no-record", *limit, cwd=tmp_path,
+               env={**os.environ, "PYTHONFAULTHANDLER": "1"},
                preexec_fn=lambda: signal.signal(signal.SIGINT, inherited))
     deadline = time.monotonic() + 90
     lines = []
@@ -51,6 +56,11 @@ def test_serve_binds_localhost_and_keeps_serving_until_ctrl_c(tmp_path, inherite
     assert proc.poll() is None  # the session is over, the server is not
     assert listeners(port) == [f"127.0.0.1:{port}"] and listeners(web) == [f"127.0.0.1:{web}"]
     assert urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=5).status == 200
+    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
+    commands = [Path(f"/proc/{c}/cmdline").read_bytes().split(b"\0") for c in children]
+    [viewer] = [c for c in commands if str(port).encode() in c]
+    at = viewer.index(b"--server-memory-limit")
+    assert viewer[at + 1].decode() == ("512MiB" if limit else default_memory_limit())
     proc.send_signal(signal.SIGINT)
     try:
         _, err = proc.communicate(timeout=60)  # reading both pipes: a full one must not be what holds gpc
@@ -61,6 +71,15 @@ def test_serve_binds_localhost_and_keeps_serving_until_ctrl_c(tmp_path, inherite
     assert proc.returncode == 0, err
     time.sleep(0.5)
     assert listeners(port) == [] and listeners(web) == []
+
+
+@pytest.mark.parametrize("command", [("teach", "pendulum"), ("screenshot", "none.rrd")])
+def test_a_memory_limit_that_is_not_one_is_one_line_and_exit_2(tmp_path, command):
+    for value, said in (("lots", "such as 4GiB"), ("10MB", "at least 64MiB"), ("0%", "over 0 %")):
+        proc = gpc(*command, "--memory-limit", value, "--no-record" if command[0] == "teach" else "--at=1",
+                   cwd=tmp_path)
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == 2 and said in err and "--memory-limit" in err and "Traceback" not in err, err
 
 
 def test_a_busy_port_is_one_line_and_exit_2(tmp_path):

@@ -229,6 +229,16 @@ class OptionGroup:
 
 
 _PORT = ranged(int, 1, 65535, "a port number")
+
+
+def _memory_limit(text: str) -> str:
+    """``--memory-limit``: Rerun's size for it (``viz.memory.parse_memory_limit``), or argparse's one line."""
+    from viz.memory import parse_memory_limit
+
+    try:
+        return parse_memory_limit(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 _POSITIVE = Real(0.0, None, low_open=True)
 
 
@@ -419,6 +429,9 @@ class ViewOptions(OptionGroup):
     map_every: int | None = option(None, "draw the maps after every N corrections and at every episode's end "
                                          "(default 5; 1 when the session is paced)", type=count, metavar="N",
                                    constraint=OrNone(Integer(1)), message="{flag} must be at least 1, got {value}")
+    memory_limit: str | None = option(None, "the viewer's memory: a size (4GiB, 512MB) or a share of this machine's "
+                                            "(25%%); at it the viewer drops the oldest data it holds (default 25%% of "
+                                            "the memory this process may use)", type=_memory_limit, metavar="SIZE")
     frame_hz: float | None = option(None, "frames per second of the session's own clock, paced or not (default 5; "
                                           "every frame when a person teaches; 0: every frame)", type=float,
                                     constraint=OrNone(Real(0.0, None)),

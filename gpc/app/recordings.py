@@ -37,6 +37,15 @@ def add_screenshot(sub: Any) -> None:
                         help="the viewer's window size, WIDTHxHEIGHT in pixels (default 1600x1000)")
     parser.add_argument("--at", type=ranged(float, 0.0, 1.0, "a fraction"), default=1.0, metavar="FRACTION",
                         help="where on the step timeline, as a fraction of the session (default 1: its end)")
+    parser.add_argument("--memory-limit", type=_memory_limit, default=None, metavar="SIZE",
+                        help="the headless viewer's memory: a size (4GiB, 512MB) or a share of this machine's "
+                             "(25%%; the default)")
+
+
+def _memory_limit(text: str) -> str:
+    from gpc.app.options import _memory_limit as parse
+
+    return parse(text)
 
 
 def _window_size(text: str) -> str:
@@ -172,7 +181,8 @@ def _capture(args: argparse.Namespace) -> int:
     try:
         with writing(args.out, "the screenshots in"):  # a disk that fills part-way: one line, the PNGs before stay
             saved = capture(args.recording, args.out, SCREENSHOT_VIEWS, window_size=args.size, optional=True,
-                            at=args.at, progress=lambda text: print(f"gpc screenshot: {text}…", file=sys.stderr))
+                            at=args.at, memory_limit=args.memory_limit,
+                            progress=lambda text: print(f"gpc screenshot: {text}…", file=sys.stderr))
     except (RecordingError, ScreenshotError) as exc:
         raise CLIError(str(exc)) from exc
     for name, path in saved.items():

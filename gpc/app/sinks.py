@@ -80,13 +80,15 @@ class ViewerProcess:
         port: the gRPC port the stream goes to (and, for spawn, the native viewer listens on).
         web_port: the web viewer's HTTP port (serve).
         start_timeout: how long to wait for the viewer to listen.
+        memory_limit: the viewer's memory limit (``viz.memory.parse_memory_limit``; None: ``default_memory_limit``).
     """
 
     def __init__(self, mode: str, bind: str = "127.0.0.1", port: int = 9876, web_port: int = 9090,
-                 start_timeout: float = 20.0) -> None:
+                 start_timeout: float = 20.0, memory_limit: str | None = None) -> None:
         if mode not in ("spawn", "serve"):
             raise ValueError(f"viewer mode must be spawn or serve, got {mode!r}")
         self.mode, self.bind, self.port, self.web_port = mode, bind, int(port), int(web_port)
+        self.memory_limit = memory_limit
         self.start_timeout = float(start_timeout)
         self._process: subprocess.Popen | None = None
 
@@ -116,7 +118,12 @@ class ViewerProcess:
             if not _port_free(host, port):
                 raise ViewerError(f"port {port} on {host} is in use (another viewer or session?): pick a free "
                                   f"one with {flag} PORT")
-        command = [rerun_executable(), "--port", str(self.port), "--bind", self.bind]
+        from viz.memory import viewer_memory_flags
+
+        # Rerun's viewer keeps all it receives until its limit (by default 75 % of the machine's memory, which a
+        # long Lunar Lander session with the learner and its worker beside it would not leave them).
+        command = [rerun_executable(), "--port", str(self.port), "--bind", self.bind,
+                   *viewer_memory_flags(self.mode, self.memory_limit)]
         if self.mode == "serve":
             command += ["--serve-web", "--web-viewer-port", str(self.web_port)]
         else:

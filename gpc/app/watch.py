@@ -40,7 +40,8 @@ def open_viewer(view: ViewOptions, default: str, stack: contextlib.ExitStack) ->
     if mode == "none":
         return mode, None
     try:
-        process = ViewerProcess(mode, bind=view.bind, port=view.port, web_port=view.web_port).start()
+        process = ViewerProcess(mode, bind=view.bind, port=view.port, web_port=view.web_port,
+                                memory_limit=view.memory_limit).start()
     except ViewerError as exc:
         if view.viewer is not None:  # asked for: the user must hear it failed
             raise CLIError(str(exc)) from exc

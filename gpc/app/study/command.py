@@ -36,7 +36,7 @@ def add_study(sub: Any) -> None:
                                          "simulated participant, to pilot the study",
                               "keys": "a key map instead of the default",
                               "pad_map": "a gamepad's map instead of the default"})
-    ViewOptions.add_to(r, only=("viewer", "map_size"), help={
+    ViewOptions.add_to(r, only=("viewer", "map_size", "memory_limit"), help={
         "viewer": "the dashboard of the recorded runs (default: spawn with a display and a person, else none)"})
     o = actions.add_parser("report", help="pool the participants into summary.md, runs.csv and curves.rrd")
     o.add_argument("dir", type=Path, metavar="DIR",
