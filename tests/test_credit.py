@@ -238,15 +238,33 @@ def test_the_learner_finds_a_fixed_delay_within_two_steps_after_thirty_correctio
     assert found and abs(found[0] - 50 * seconds) <= 2
 
 
-def test_the_cli_teaches_on_a_budget_of_steps_with_the_delay_found_by_the_learner(capsys):
+def test_the_cli_teaches_on_a_budget_of_steps_with_the_delay_found_by_the_learner(capsys, tmp_path):
+    """The estimate is in the JSON, and over the session in the recording: the dashboard's credit delay plot
+    and `gpc inspect`'s credit line (steps back, and seconds at the session's clock)."""
     from gpc.app.cli import main
+    from viz.inspect import read_blueprint, read_session, summarize
 
+    path = tmp_path / "c.rrd"
     code = main(["teach", "lunarlander", "--feedback-rate", "0.2", "--teacher-model", "delay=0.3",
-                 "--credit-delay", "auto", "--total-steps", "700", "--no-record", "--json", "--quiet"])
+                 "--credit-delay", "auto", "--total-steps", "700", "--save", str(path), "--viewer", "none",
+                 "--json", "--quiet"])
     out = json.loads(capsys.readouterr().out)
     assert code == 0 and out["steps"] == 700 and out["budget_spent"] and out["credit"] == "auto"
     estimate = out["credit_delay_estimate"]
     assert abs(estimate["steps"] - 15) <= 2 and estimate["seconds"] == pytest.approx(estimate["steps"] / 50)
+    summary = summarize(path)
+    credit = summary["credit_delay"]
+    corrected = read_session(path).split()[1]
+    assert len(credit) == int(corrected.sum()) > 0  # one per corrected step (out["corrections"] counts dimensions)
+    assert [step for step, _ in credit] == sorted(step for step, _ in credit)
+    lead = summary["session"]["settings"]["credit_lead"]
+    assert credit[-1][1] == round(estimate["steps"]) + lead  # the last correction went as far back as estimated
+    titles = {fields.get("ViewBlueprint:display_name") for fields in read_blueprint(path).values()}
+    assert "credit delay" in titles
+    assert main(["inspect", str(path)]) == 0
+    line = " ".join(capsys.readouterr().out.split())
+    assert f"credit steps back (found by the learner): {credit[0][1]:g} (" in line
+    assert f"at correction {len(credit)}; seconds: without the lead of {lead} steps, at 50 steps/s" in line
 
 
 @pytest.mark.parametrize("argv, says", [

@@ -107,10 +107,12 @@ def map_view(kind: str, j: int, name: str, size: int = 64, held: str = "") -> rr
 
 
 def make_blueprint(spec: object, action_dim: int, is_gp: bool = True, with_keys: bool = False,
-                   map_size: int = 64, scene_size: tuple[float, float] | None = None) -> rrb.Blueprint:
+                   map_size: int = 64, scene_size: tuple[float, float] | None = None,
+                   credit: bool = False) -> rrb.Blueprint:
     """The frame and the explanation beside the maps (a tab per action dimension), the curves below both.
 
     ``scene_size`` is the size of the env's vector drawing (``viz.frames.Scene``), None for image frames.
+    ``credit``: the learner assigns credit (a person's late corrections): a plot of how far back each went.
     """
     names = action_names(spec, action_dim)
     kinds = MAP_KINDS if is_gp else ("policy",)
@@ -153,6 +155,8 @@ def make_blueprint(spec: object, action_dim: int, is_gp: bool = True, with_keys:
                                plot_legend=legend(False, "RightBottom")),
             rrb.TimeSeriesView(origin="curves/query_probability", name="query prob.", axis_x=whole,
                                plot_legend=legend(several, "RightBottom")),
+            *([rrb.TimeSeriesView(origin="curves/credit_delay", name="credit delay", axis_x=whole,
+                                  plot_legend=legend(False, "RightBottom"))] if credit else []),
         ),
     )
     left = rrb.Vertical(
@@ -251,6 +255,18 @@ show; a map that would be one colour on that range is drawn on the range it hold
 
 **Curves**: *return* and *corrections* per episode, *r / r_max* (the learning rate of each correction divided by
 its largest possible value), the *dictionary* size, and the active-learning *query prob.* c_a·σ_h + γ_c, one
-colour per action dimension. Episodes are numbered from 1, as in the terminal.
+colour per action dimension.{_credit_text(cfg)} Episodes are numbered from 1, as in the terminal.
 Timelines: *step* (global), *episode*, *wall* (seconds).
 """
+
+
+def _credit_text(cfg: object) -> str:
+    """The *credit delay* curve's sentence, for a learner that assigns credit (nothing otherwise)."""
+    auto = bool(getattr(cfg, "credit_auto", False))
+    if not (auto or getattr(cfg, "credit_delay", 0)):
+        return ""
+    lead = int(getattr(cfg, "credit_lead", 0))
+    how = ("the teacher's reaction delay as the learner estimates it from the session (it is told nothing)"
+           if auto else f"the delay it was given ({cfg.credit_delay} steps)")
+    return (f" *credit delay*: how many steps back each correction went, a person reacting late: {how}"
+            + (f", plus {lead} steps of lead" if lead else "") + ".")

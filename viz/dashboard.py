@@ -119,6 +119,7 @@ class RerunDashboard(Observer):
         self._episodes: list[tuple[int, int, float, float, np.ndarray, float]] = []
         self._last_step = 0
         self._corrections: list[tuple[int, int, float, np.ndarray]] = []
+        self._credit: list[tuple[int, int, float, float]] = []
         self._events: list[list[tuple[int, int, float, str]]] = []  # per action dimension
         self._bar_texts: dict[tuple[str, int], list[str]] = {}  # the colour bars' labels as last logged
         self._marks_dirty = False
@@ -295,6 +296,9 @@ class RerunDashboard(Observer):
                      static=True)
         self.rec.log("curves/dictionary_size", rr.SeriesLines(names=["points"]), static=True)
         self.rec.log("curves/query_probability", rr.SeriesLines(names=names, colors=colors), static=True)
+        if getattr(info.learner, "remembers_acts", False):
+            self.rec.log("curves/credit_delay", rr.SeriesPoints(names=["steps back"], colors=[(142, 68, 173)],
+                                                                marker_sizes=[2]), static=True)
         self.log_axes()
         self.log_scales()
         self.log_slice()
@@ -486,6 +490,10 @@ class RerunDashboard(Observer):
         rates = np.asarray(update.rate, dtype=np.float64)
         normalised = rates / r_max if r_max > 0 else rates
         self._corrections.append((event.step, event.episode, wall, normalised))
+        if math.isfinite(update.credit_delay):
+            # How far back this correction went: the teacher's delay as the learner has it (found by itself
+            # with credit_auto, so the plot is its estimate over the session), plus the preset's lead.
+            self._credit.append((event.step, event.episode, wall, float(update.credit_delay)))
 
     def log_feedback(self) -> None:
         """Send the queued corrections (text lines and learning rates) and this episode's marks on the maps."""
@@ -502,6 +510,11 @@ class RerunDashboard(Observer):
         self._corrections = []
         self.rec.send_columns("curves/learning_rate", indexes=_time_columns(steps, episodes, wall),
                               columns=rr.Scalars.columns(scalars=np.array(rates)))
+        if self._credit:
+            steps, episodes, wall, delays = zip(*self._credit, strict=True)
+            self._credit = []
+            self.rec.send_columns("curves/credit_delay", indexes=_time_columns(steps, episodes, wall),
+                                  columns=rr.Scalars.columns(scalars=np.array(delays, dtype=np.float64)))
 
     def log_marks(self) -> None:
         """This episode's corrections as green (+1) and red (−1) marks over the maps, if new ones came."""

@@ -222,6 +222,7 @@ def summarize(path: str | Path) -> dict:
     returns: dict[int, float] = {}
     corrections: dict[int, float] = {}
     dictionary: list[tuple[int, float]] = []
+    credit: list[tuple[int, float]] = []
     feedback_events = 0
     reader, footerless, compat = _reader(path)
     try:
@@ -268,6 +269,8 @@ def summarize(path: str | Path) -> dict:
             corrections.update(zip(batch.column("episode").to_pylist(), (sum(v) for v in values), strict=True))
         elif entity == "/curves/dictionary_size":
             dictionary.extend(zip(batch.column("step").to_pylist(), (v[0] for v in values), strict=True))
+        elif entity == "/curves/credit_delay" and "step" in names:
+            credit.extend(zip(batch.column("step").to_pylist(), (v[0] for v in values), strict=True))
     timelines.discard("log_time")
     episodes = sorted(returns)
     scalar_series = sorted(e for e, a in archetypes.items() if "Scalars" in a)
@@ -280,6 +283,8 @@ def summarize(path: str | Path) -> dict:
         "corrections": int(sum(corrections.values())),
         "feedback_events": feedback_events,
         "dictionary_size": int(max(dictionary)[1]) if dictionary else 0,
+        # [step, steps back] of every correction a learner with credit assignment applied (none without).
+        "credit_delay": [[int(t), float(v)] for t, v in sorted(credit)],
         "timelines": sorted(timelines),
         "has_blueprint": has_blueprint,
         "entities": {e: {"archetypes": sorted(archetypes[e]), "rows": rows[e]} for e in sorted(rows)},

@@ -409,7 +409,8 @@ def _work(pipe: tuple[Any, Any], spec: Any, learner: Any, episodes: int, seed: i
     steps_env = scene is None
     blueprint = make_blueprint(spec, learner.action_low.size, is_gp=learner.has_gp_maps,
                                with_keys=bool(options.keys_text), map_size=options.map_size,
-                               scene_size=None if scene is None else scene.size)
+                               scene_size=None if scene is None else scene.size,
+                               credit=bool(getattr(learner, "remembers_acts", False)))
     rec = open_stream(Sinks(options.save, options.viewer, options.grpc_url), blueprint)
     dashboard = RerunDashboard(spec, rec, map_size=options.map_size, map_every=options.map_every,
                                frame_every=options.frame_every, teacher_label=options.teacher_label,

@@ -121,6 +121,9 @@ def _print_summary(summary: dict) -> None:
             print(f"  returns      first {returns[0]:.1f}, last {returns[-1]:.1f}, best {returns.max():.1f}")
         print(f"  corrections  {summary['corrections']} ({summary['feedback_events']} feedback events)")
         print(f"  dictionary   {summary['dictionary_size']} points at the end")
+        if summary.get("credit_delay"):
+            print(textwrap.fill(describe_credit(summary["credit_delay"], session), 116,
+                                initial_indent="  credit       ", subsequent_indent=" " * 15))
         print(f"  replay       {'yes: `gpc replay` rebuilds the policy' if summary.get('session_log') else 'no'}")
     blueprint = "yes" if summary["has_blueprint"] else "no"
     print(f"  timelines    {', '.join(summary['timelines']) or 'none'}; blueprint: {blueprint}")
@@ -128,6 +131,28 @@ def _print_summary(summary: dict) -> None:
     width = max((len(e) for e in summary["entities"]), default=0)
     for entity, info in summary["entities"].items():
         print(f"    {entity:{width}s} {info['rows']:7d} rows  {', '.join(info['archetypes']) or 'values'}")
+
+
+def describe_credit(delays: list, session: dict) -> str:
+    """How far back the corrections went over the session: at the first, a quarter, half, three quarters, the last.
+
+    With ``credit_auto`` that is the learner's estimate of the teacher's delay (plus the preset's lead) as it grew.
+    """
+    values = np.array([v for _, v in delays], dtype=np.float64)
+    n = values.size
+    marks = sorted({0, n // 4, n // 2, (3 * n) // 4, n - 1})
+    fps = session.get("steps_per_second")
+    lead = int((session.get("settings") or {}).get("credit_lead") or 0)
+
+    def at(i: int) -> str:
+        text = f"{values[i]:g}"
+        if fps:
+            text += f" ({max(values[i] - lead, 0.0) / float(fps):.2f} s)"
+        return f"{text} at correction {i + 1}"
+
+    how = "found by the learner" if (session.get("settings") or {}).get("credit_auto") else "as given"
+    seconds = f"; seconds: without the lead of {lead} steps, at {float(fps):g} steps/s" if fps else ""
+    return f"steps back ({how}): " + ", ".join(at(i) for i in marks) + seconds
 
 
 def _setting(value: object) -> str:

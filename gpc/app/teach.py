@@ -293,11 +293,13 @@ def _open(options: TeachOptions, stack: contextlib.ExitStack) -> _Session:
     if claimed:
         files.callback(_unclaim, recording)
     _lock_outputs(files, o.output, o.session, o.learner.policy_in, learner, recording, env, claimed)
-    teacher = teaching.build(env, spec, o.session.seed, session_clock(o.teacher.teacher, o.session.fps, spec.name, env))
+    clock = session_clock(o.teacher.teacher, o.session.fps, spec.name, env)
+    teacher = teaching.build(env, spec, o.session.seed, clock)
     stack.callback(teacher.close)
     session = _Session(spec, env, learner, teaching, teacher, fps,
                        Checkpoints(learner, o.output.policy_out, seconds=o.output.checkpoint_seconds), files,
-                       _session_settings(o, spec, learner, teaching, teacher), recording)
+                       {**_session_settings(o, spec, learner, teaching, teacher), "steps_per_second": clock},
+                       recording)
     session.observers = [session.checkpoints] + ([] if o.session.quiet else [ProgressBar()])
     _watch(session, o, stack)
     return session
