@@ -283,8 +283,9 @@ class RerunDashboard(Observer):
         self.rec.log("about", rr.TextDocument(explanation(self.spec, info, self.teacher_label, blind=self.blind),
                                               media_type=rr.MediaType.MARKDOWN), static=True)
         if self.keys_text:
-            text = (f"# Your keys\n\n```\n{self.keys_text}\n```\n\n"
-                    "Hold a key to keep correcting; the maps change at once.")
+            # A person's keys or gamepad controls (gpc.app.registry.describe_controls).
+            text = (f"# Your controls\n\n```\n{self.keys_text}\n```\n\n"
+                    "Hold a control down to keep correcting; the maps change at once.")
             self.rec.log("keys", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
         k = info.learner.action_low.size
         names = self._action_names(k)

@@ -285,8 +285,9 @@ class SessionOptions(OptionGroup):
                 "for the environment's own limit)")
     fps: float | None = option(
         None, "pace the session at this many steps per second (default: a person's pace on the task when a "
-              "person teaches, keyboard, terminal or mixed, see `gpc envs`; unpaced, as fast as it computes, for "
-              "the oracle alone); lower it to give yourself more time", type=float, constraint=OrNone(_POSITIVE),
+              "person teaches (keyboard, terminal, gamepad or mixed), see `gpc envs`; unpaced, as fast as it "
+              "computes, for the oracle alone); lower it to give yourself more time", type=float,
+        constraint=OrNone(_POSITIVE),
         message="{flag} must be a positive number of steps per second, got {value}")
     eval_episodes: int = option(0, "after teaching, evaluate the policy without feedback on this many episodes "
                                    "(default 0: none)", type=count)
@@ -373,8 +374,8 @@ class TeacherOptions(OptionGroup):
             f"delay=0.3,jitter=0.1,lapse=0.1), or 'human' for {HUMAN} (see docs/teachers.md)", type=_models,
         metavar="SPEC")
     credit: str | None = option(None, "credit assignment: apply a correction to the state the teacher reacted to, "
-                                      "--credit-delay earlier (default: on when a person teaches, keyboard, "
-                                      "terminal or mixed, off for the oracle, as in the paper's studies)",
+                                      "--credit-delay earlier (default: on when a person teaches: keyboard, "
+                                      "terminal, gamepad or mixed; off for the oracle, as in the paper's studies)",
                                 choices=("on", "off"))
     credit_delay: float | str | None = option(
         None, "the reaction delay credit assignment assumes, in seconds, or auto: the learner estimates it from the "
