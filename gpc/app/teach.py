@@ -431,7 +431,21 @@ def recording_problem(recording: Path | None, history: History, counted: bool = 
         return ""
     from viz.inspect import verify_recording
 
-    return verify_recording(recording, sum(e.steps for e in history.episodes) if counted else None)
+    problem = verify_recording(recording, sum(e.steps for e in history.episodes) if counted else None)
+    if problem:
+        # Rerun's file writer says only that it stopped ("shut down prematurely"); a full disk is the usual cause.
+        try:
+            stats = os.statvfs(recording.parent)
+            free = stats.f_bavail * stats.f_frsize
+        except OSError:
+            free = None
+        if free is not None and free < RECORDING_FULL_BYTES:
+            problem += f" (the disk it is on is full: {free // 1024} KiB free; free some space or choose another disk)"
+    return problem
+
+
+RECORDING_FULL_BYTES = 1 << 20
+"""Free bytes below which a recording that stopped short is put down to a full disk."""
 
 
 def _report(session: _Session, outcome: _Outcome, options: TeachOptions) -> None:
