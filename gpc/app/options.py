@@ -229,6 +229,16 @@ class OptionGroup:
 
 
 _PORT = ranged(int, 1, 65535, "a port number")
+
+
+def _memory_limit(text: str) -> str:
+    """``--memory-limit``: Rerun's size for it (``viz.memory.parse_memory_limit``), or argparse's one line."""
+    from viz.memory import parse_memory_limit
+
+    try:
+        return parse_memory_limit(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 _POSITIVE = Real(0.0, None, low_open=True)
 
 
@@ -275,8 +285,9 @@ class SessionOptions(OptionGroup):
                 "for the environment's own limit)")
     fps: float | None = option(
         None, "pace the session at this many steps per second (default: a person's pace on the task when a "
-              "person teaches, keyboard, terminal or mixed, see `gpc envs`; unpaced, as fast as it computes, for "
-              "the oracle alone); lower it to give yourself more time", type=float, constraint=OrNone(_POSITIVE),
+              "person teaches (keyboard, terminal, gamepad or mixed), see `gpc envs`; unpaced, as fast as it "
+              "computes, for the oracle alone); lower it to give yourself more time", type=float,
+        constraint=OrNone(_POSITIVE),
         message="{flag} must be a positive number of steps per second, got {value}")
     eval_episodes: int = option(0, "after teaching, evaluate the policy without feedback on this many episodes "
                                    "(default 0: none)", type=count)
@@ -363,8 +374,8 @@ class TeacherOptions(OptionGroup):
             f"delay=0.3,jitter=0.1,lapse=0.1), or 'human' for {HUMAN} (see docs/teachers.md)", type=_models,
         metavar="SPEC")
     credit: str | None = option(None, "credit assignment: apply a correction to the state the teacher reacted to, "
-                                      "--credit-delay earlier (default: on when a person teaches, keyboard, "
-                                      "terminal or mixed, off for the oracle, as in the paper's studies)",
+                                      "--credit-delay earlier (default: on when a person teaches: keyboard, "
+                                      "terminal, gamepad or mixed; off for the oracle, as in the paper's studies)",
                                 choices=("on", "off"))
     credit_delay: float | str | None = option(
         None, "the reaction delay credit assignment assumes, in seconds, or auto: the learner estimates it from the "
@@ -419,6 +430,9 @@ class ViewOptions(OptionGroup):
     map_every: int | None = option(None, "draw the maps after every N corrections and at every episode's end "
                                          "(default 5; 1 when the session is paced)", type=count, metavar="N",
                                    constraint=OrNone(Integer(1)), message="{flag} must be at least 1, got {value}")
+    memory_limit: str | None = option(None, "the viewer's memory: a size (4GiB, 512MB) or a share of this machine's "
+                                            "(25%%); at it the viewer drops the oldest data it holds (default 25%% of "
+                                            "the memory this process may use)", type=_memory_limit, metavar="SIZE")
     frame_hz: float | None = option(None, "frames per second of the session's own clock, paced or not (default 5; "
                                           "every frame when a person teaches; 0: every frame)", type=float,
                                     constraint=OrNone(Real(0.0, None)),

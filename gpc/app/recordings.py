@@ -37,6 +37,15 @@ def add_screenshot(sub: Any) -> None:
                         help="the viewer's window size, WIDTHxHEIGHT in pixels (default 1600x1000)")
     parser.add_argument("--at", type=ranged(float, 0.0, 1.0, "a fraction"), default=1.0, metavar="FRACTION",
                         help="where on the step timeline, as a fraction of the session (default 1: its end)")
+    parser.add_argument("--memory-limit", type=_memory_limit, default=None, metavar="SIZE",
+                        help="the headless viewer's memory: a size (4GiB, 512MB) or a share of this machine's "
+                             "(25%%; the default)")
+
+
+def _memory_limit(text: str) -> str:
+    from gpc.app.options import _memory_limit as parse
+
+    return parse(text)
 
 
 def _window_size(text: str) -> str:
@@ -112,6 +121,9 @@ def _print_summary(summary: dict) -> None:
             print(f"  returns      first {returns[0]:.1f}, last {returns[-1]:.1f}, best {returns.max():.1f}")
         print(f"  corrections  {summary['corrections']} ({summary['feedback_events']} feedback events)")
         print(f"  dictionary   {summary['dictionary_size']} points at the end")
+        if summary.get("credit_delay"):
+            print(textwrap.fill(describe_credit(summary["credit_delay"], session), 116,
+                                initial_indent="  credit       ", subsequent_indent=" " * 15))
         print(f"  replay       {'yes: `gpc replay` rebuilds the policy' if summary.get('session_log') else 'no'}")
     blueprint = "yes" if summary["has_blueprint"] else "no"
     print(f"  timelines    {', '.join(summary['timelines']) or 'none'}; blueprint: {blueprint}")
@@ -119,6 +131,28 @@ def _print_summary(summary: dict) -> None:
     width = max((len(e) for e in summary["entities"]), default=0)
     for entity, info in summary["entities"].items():
         print(f"    {entity:{width}s} {info['rows']:7d} rows  {', '.join(info['archetypes']) or 'values'}")
+
+
+def describe_credit(delays: list, session: dict) -> str:
+    """How far back the corrections went over the session: at the first, a quarter, half, three quarters, the last.
+
+    With ``credit_auto`` that is the learner's estimate of the teacher's delay (plus the preset's lead) as it grew.
+    """
+    values = np.array([v for _, v in delays], dtype=np.float64)
+    n = values.size
+    marks = sorted({0, n // 4, n // 2, (3 * n) // 4, n - 1})
+    fps = session.get("steps_per_second")
+    lead = int((session.get("settings") or {}).get("credit_lead") or 0)
+
+    def at(i: int) -> str:
+        text = f"{values[i]:g}"
+        if fps:
+            text += f" ({max(values[i] - lead, 0.0) / float(fps):.2f} s)"
+        return f"{text} at correction {i + 1}"
+
+    how = "found by the learner" if (session.get("settings") or {}).get("credit_auto") else "as given"
+    seconds = f"; seconds: without the lead of {lead} steps, at {float(fps):g} steps/s" if fps else ""
+    return f"steps back ({how}): " + ", ".join(at(i) for i in marks) + seconds
 
 
 def _setting(value: object) -> str:
@@ -172,7 +206,8 @@ def _capture(args: argparse.Namespace) -> int:
     try:
         with writing(args.out, "the screenshots in"):  # a disk that fills part-way: one line, the PNGs before stay
             saved = capture(args.recording, args.out, SCREENSHOT_VIEWS, window_size=args.size, optional=True,
-                            at=args.at, progress=lambda text: print(f"gpc screenshot: {text}…", file=sys.stderr))
+                            at=args.at, memory_limit=args.memory_limit,
+                            progress=lambda text: print(f"gpc screenshot: {text}…", file=sys.stderr))
     except (RecordingError, ScreenshotError) as exc:
         raise CLIError(str(exc)) from exc
     for name, path in saved.items():
