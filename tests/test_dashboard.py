@@ -444,18 +444,33 @@ def test_sigterm_to_screenshot_leaves_no_viewer_behind(tmp_path):
         pytest.skip("no Vulkan driver (mesa-vulkan-drivers) for the headless viewer")
     path, _, _ = record(tmp_path, episodes=1, rate=0.3)
 
-    def viewers() -> set[str]:
-        found = subprocess.run(["pgrep", "-f", "rerun_cli/rerun --headless"], capture_output=True, text=True)
-        return set(found.stdout.split())
+    def below(pid: int) -> set[str]:
+        """The processes under ``pid`` (the viewer runs under rerun's Python wrapper)."""
+        found, frontier = set(), {str(pid)}
+        while frontier:
+            children = set()
+            for p in frontier:
+                for task in Path(f"/proc/{p}/task").glob("*/children"):
+                    try:
+                        children |= set(task.read_text().split())
+                    except OSError:
+                        pass
+            frontier = children - found
+            found |= children
+        return found
 
-    before = viewers()
+    def viewers(parent: int | None = None) -> set[str]:
+        """Headless viewers running (under ``parent`` only: other tests may run theirs at the same time)."""
+        found = subprocess.run(["pgrep", "-f", "rerun_cli/rerun --headless"], capture_output=True, text=True)
+        return set(found.stdout.split()) & (below(parent) if parent else set(found.stdout.split()))
+
     proc = subprocess.Popen([sys.executable, "-m", "gpc", "screenshot", str(path), "--out", str(tmp_path / "s")],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
     started = set()
     while time.monotonic() < deadline and not started:
         time.sleep(0.2)
-        started = viewers() - before
+        started = viewers(proc.pid)
     assert started, "the headless viewer did not start"
     proc.send_signal(signal.SIGTERM)
     err = proc.communicate(timeout=60)[1]
