@@ -16,7 +16,7 @@ $(STAMP): $(BIN)/python pyproject.toml
 
 test: $(STAMP)
 	$(BIN)/ruff check gpc viz teachers tests benchmarks docs
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadgroup
 
 demo: $(STAMP)
 	$(BIN)/gpc teach pendulum --episodes 20 --feedback-rate 0.2 --eval-episodes 5 --policy-out recordings/demo-pendulum.npz --overwrite

@@ -436,6 +436,7 @@ def test_a_mixed_session_records_whose_corrections_they_were(tmp_path):
 
 
 def test_sigterm_to_screenshot_leaves_no_viewer_behind(tmp_path):
+    import contextlib
     import shutil
     import signal
     import time
@@ -451,10 +452,8 @@ def test_sigterm_to_screenshot_leaves_no_viewer_behind(tmp_path):
             children = set()
             for p in frontier:
                 for task in Path(f"/proc/{p}/task").glob("*/children"):
-                    try:
+                    with contextlib.suppress(OSError):
                         children |= set(task.read_text().split())
-                    except OSError:
-                        pass
             frontier = children - found
             found |= children
         return found
