@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from gpc.app.common import CLIError, count, plural, probability, ranged, setting_pair
-from gpc.app.registry import PERSON_CREDIT_DELAY, TEACHERS, person_kind
+from gpc.app.registry import TEACHERS, person_kind
 from gpc.registry import learner_names
 from gpc.settings import Constraint, Integer, Real, SettingError
 from teachers.spec import HUMAN, MODEL_KEYS, parse_teacher_model
@@ -379,8 +379,9 @@ class TeacherOptions(OptionGroup):
                                 choices=("on", "off"))
     credit_delay: float | str | None = option(
         None, "the reaction delay credit assignment assumes, in seconds, or auto: the learner estimates it from the "
-              "session, from how soon the corrections of each episode begin (default: the --teacher-model delay, "
-              f"else {PERSON_CREDIT_DELAY} for a person); implies --credit on unless --credit off",
+              "session, from how soon the corrections of each episode begin (default: auto; 0.3 for COACH, which "
+              "cannot estimate it; a --teacher-model delay is never told to the learner); implies --credit on "
+              "unless --credit off",
         type=_seconds_or_auto, metavar="SECONDS|auto")
 
     def check(self) -> None:

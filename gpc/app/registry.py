@@ -26,13 +26,22 @@ from gpc.settings import SettingError
 if TYPE_CHECKING:
     from gpc.app.options import TeacherOptions
 
-__all__ = ["PERSON_CREDIT_DELAY", "TEACHERS", "TeacherContext", "TeacherKind", "Teaching", "credit_overrides",
-           "credit_seconds", "describe_controls", "describe_teacher", "pad_info", "person_kind", "person_map",
-           "session_clock", "session_pace"]
+__all__ = ["FIXED_CREDIT_DELAY", "PERSON_CREDIT_DELAY", "TEACHERS", "TeacherContext", "TeacherKind", "Teaching",
+           "credit_overrides", "credit_seconds", "describe_controls", "describe_teacher", "pad_info", "person_kind",
+           "person_map", "session_clock", "session_pace"]
 
-PERSON_CREDIT_DELAY: float | str = 0.3
-"""The reaction delay (s) credit assignment assumes when neither ``--credit-delay`` nor a teacher model gives one
-("auto": the learner estimates it)."""
+PERSON_CREDIT_DELAY: float | str = "auto"
+"""The reaction delay credit assignment assumes when ``--credit-delay`` does not give one: "auto", the learner
+estimates it (``gpc.credit``). Nobody tells a learner a person's delay, and a simulated teacher's (a
+``--teacher-model`` delay) is not told either. On Lunar Lander (dev seeds 1000-1009, γ 0.2, 50 episodes, 30
+evaluation episodes) against the fixed FIXED_CREDIT_DELAY: a teacher at 0.5 ± 0.1 s 180.3 ± 59.2 against
+−3.2 ± 12.2, at 0.2 ± 0.05 s 242.6 ± 17.2 against 219.8 ± 25.5, at exactly 0.3 s 235.7 ± 30.5 against
+248.8 ± 22.1 (the fixed delay is right there), the human-like teacher over 9000 steps 132.7 ± 56.5 against
+132.0 ± 54.0."""
+
+FIXED_CREDIT_DELAY = 0.3
+"""The delay (s) assumed for a learner that cannot estimate one (COACH), when ``--credit-delay`` gives none: the
+middle of the 0.2–0.6 s in which TAMER (Knox & Stone 2009) credits a person's feedback."""
 
 AUTO_MAX_DELAY = 1.5
 """With ``--credit-delay auto``, the longest delay (s) the learner's estimate considers."""
@@ -219,19 +228,16 @@ def credit_seconds(options: TeacherOptions) -> float | str | None:
     """The reaction delay (s) credit assignment assumes, "auto" where the learner estimates it, or None when off.
 
     Credit is on with ``--credit on``, with ``--credit-delay``, or for a kind that credits by default (a
-    person). The delay is ``--credit-delay``, else the teacher models' mean delay, else
-    ``PERSON_CREDIT_DELAY``.
+    person). The delay is ``--credit-delay``, else ``PERSON_CREDIT_DELAY`` ("auto"): never the teacher model's
+    delay, which only the simulated teacher knows.
     """
-    from teachers.spec import mean_delay
-
     on = options.credit == "on" if options.credit is not None else (
         options.credit_delay is not None or TEACHERS[options.teacher].credit)
     if not on:
         return None
     if options.credit_delay is not None:
         return options.credit_delay
-    delay = mean_delay(list(options.teacher_model))
-    return PERSON_CREDIT_DELAY if delay is None else delay
+    return PERSON_CREDIT_DELAY
 
 
 def credit_overrides(options: TeacherOptions, config_type: type, clock: float) -> dict[str, Any]:
@@ -247,10 +253,12 @@ def credit_overrides(options: TeacherOptions, config_type: type, clock: float) -
     names = {f.name for f in dataclasses.fields(config_type)}
     if "credit_delay" not in names:
         raise CLIError(f"--credit: the {config_type.__name__} learner has no credit assignment")
-    if seconds == "auto":
-        if "credit_auto" not in names:
+    if seconds == "auto" and "credit_auto" not in names:
+        if options.credit_delay is not None:  # asked for: say it cannot be
             raise CLIError(f"--credit-delay auto: the {config_type.__name__} learner cannot estimate the teacher's "
                            "delay; give it in seconds (--credit-delay 0.3)")
+        seconds = FIXED_CREDIT_DELAY  # the default, for a learner that cannot estimate it
+    if seconds == "auto":
         return {"credit_auto": True, "credit_max_delay": max(1, math.ceil(AUTO_MAX_DELAY * clock))}
     steps = int(round(seconds * clock))
     most = getattr(next(f for f in dataclasses.fields(config_type) if f.name == "credit_delay").metadata.get(

@@ -42,6 +42,7 @@ from gpc.app.outputs import (
 )
 from gpc.app.progress import ProgressBar, summary_table
 from gpc.app.registry import (
+    FIXED_CREDIT_DELAY,
     Teaching,
     credit_overrides,
     credit_seconds,
@@ -552,6 +553,8 @@ def _session_settings(options: TeachOptions, spec: Any, learner: Any, teaching: 
     elif credit_delay is not None:
         out["credit_delay_steps"] = int(credit_delay)
         seconds = credit_seconds(options.teacher) if policy_in is None else None
+        if seconds == "auto":  # the default, for a learner that cannot estimate it (credit_overrides)
+            seconds = FIXED_CREDIT_DELAY
         if credit_delay and seconds is not None:
             out["credit_delay_seconds"] = seconds
     return out

@@ -36,7 +36,7 @@ import numpy as np
 
 from gpc.app.backends import Backend, LocalBackend
 from gpc.app.outputs import write_file
-from gpc.app.registry import AUTO_MAX_DELAY
+from gpc.app.registry import AUTO_MAX_DELAY, FIXED_CREDIT_DELAY
 from gpc.envs import TASKS
 from gpc.loop import EpisodeRecord, Observer, SessionInfo, StepEvent
 from gpc.registry import make_learner
@@ -191,7 +191,8 @@ def _teacher_runs(env: str, seeds: int, episodes: int | None, total_steps: int =
 
     Every model × {gpc, gpc-ns, coach}, and credit-assigned GPC and COACH under every model with a delay: GPC
     estimates the delay itself (``credit_auto``: nobody tells a learner a person's delay), COACH, which cannot,
-    is given the model's mean delay in steps at the env's frame rate. ``onedim`` only where there is more than
+    gets the fixed delay a person's session assumes for it (``FIXED_CREDIT_DELAY``, 0.3 s) in steps at the env's
+    frame rate: neither is told the model's delay. ``onedim`` only where there is more than
     one action dimension. With ``total_steps`` every run has that budget of steps instead of episodes.
     """
     n = episodes or TASKS[env].episodes
@@ -207,9 +208,10 @@ def _teacher_runs(env: str, seeds: int, episodes: int | None, total_steps: int =
                          total_steps=total_steps) for s in range(seeds)]
         delay = teacher_delay(spec)
         if delay > 0:
-            steps = int(round(delay * fps))
             # COACH's own credit assigner (Celemin & Ruiz-del-Solar 2019), as --credit sets it: a window of one
-            # step at the same delay.
+            # step at the delay a person's session assumes for it (it cannot estimate one; nor is it told the
+            # model's).
+            steps = int(round(FIXED_CREDIT_DELAY * fps))
             for learner, credit in (("gpc", auto), ("coach", (("credit_assignment", 1), ("credit_delay", steps)))):
                 runs += [Run("teachers", env, learner, 0.0, gamma, s, n, case=name + CREDIT, teacher_model=spec,
                              overrides=credit, total_steps=total_steps) for s in range(seeds)]
