@@ -157,16 +157,22 @@ def test_one_pace_per_task_for_a_person_in_teach_and_study(pendulum):
 
 
 def test_credit_follows_the_kind_and_its_delay(pendulum):
+    """A person's learner estimates the delay; a learner that cannot assumes 0.3 s; a teacher model's delay is
+    never what the learner is told."""
     from gpc.agent import GPCConfig
+    from gpc.coach import CoachConfig
 
     assert credit_seconds(TeacherOptions()) is None and credit_overrides(TeacherOptions(), GPCConfig, 30) == {}
-    assert credit_seconds(TeacherOptions(teacher="keyboard")) == 0.3
+    assert credit_seconds(TeacherOptions(teacher="keyboard")) == "auto"
     person = TeacherOptions(teacher="mixed")
-    assert credit_overrides(person, GPCConfig, session_clock("mixed", None, "pendulum", pendulum)) == {
-        "credit_delay": 6}  # 0.3 s at a person's 20 steps/s on Pendulum
+    clock = session_clock("mixed", None, "pendulum", pendulum)
+    assert credit_overrides(person, GPCConfig, clock) == {"credit_auto": True, "credit_max_delay": 30}  # 1.5 s at 20
+    assert credit_overrides(person, CoachConfig, clock) == {"credit_delay": 6, "credit_assignment": 1}  # 0.3 s
     assert credit_seconds(TeacherOptions(teacher="keyboard", credit="off")) is None
     modelled = TeacherOptions(teacher_model=tuple(gpc.app.options.parse_teacher_model("delay=0.4")), credit="on")
-    assert credit_seconds(modelled) == 0.4
+    assert credit_seconds(modelled) == "auto"
+    told = TeacherOptions(teacher_model=modelled.teacher_model, credit_delay=0.4)
+    assert credit_seconds(told) == 0.4 and credit_overrides(told, GPCConfig, 50) == {"credit_delay": 20}
 
 
 def test_a_keyboard_without_a_display_falls_back_to_the_terminal_and_says_so(monkeypatch):
@@ -192,7 +198,7 @@ def test_the_first_line_says_how_the_teacher_behaves_as_inspect_does(capsys, tmp
     monkeypatch.chdir(tmp_path)
     argv = ["teach", "pendulum", "--episodes", "1", "--max-steps", "3", "--no-record", "--viewer", "none",
             "--feedback-schedule", "exp:0.1", "--delta", "0.1", "--active-learning", "--teacher-model", "delay=0.3",
-            "--credit", "on", "--json"]
+            "--credit-delay", "0.3", "--json"]
     assert main(argv) == 0
     captured = capsys.readouterr()
     first = next(line for line in captured.err.splitlines() if line.startswith("teaching "))
@@ -315,7 +321,8 @@ def test_every_per_task_constant_is_read_from_the_task_table():
     assert set(TASKS) == set(ENVS) == set(ex.ENVS)
     # The disagreements were kept as each command had them: 20 Cart-Pole episodes in the paper's studies, 10 in
     # gpc tune (the learning benchmark's cell).
-    assert {r.episodes for r in ex.plan("robustness", 1, envs=("cartpole",))} == {TASKS["cartpole"].episodes} == {20}
+    assert {r.episodes for r in ex.plan("robustness", 1, envs=("cartpole",)) if r.case != ex.UNTAUGHT} == \
+        {TASKS["cartpole"].episodes} == {20}
     assert task_of(TuneOptions(env="cartpole")).episodes == TASKS["cartpole"].tune_episodes == 10
     similar = next(c for c in claims.CLAIMS if c.id == "pendulum-final-similar").comparisons[0]
     assert similar.margin == TASKS["pendulum"].margin

@@ -29,7 +29,8 @@ def reproduction(tmp_path_factory):
     from gpc.app.experiments.report import Cell
 
     rng = np.random.default_rng(0)
-    cells = [Cell("robustness", env, learner, "", e, g, runs(rng, 3, 20, low, low + (high - low) * skill * (1 - e)))
+    cells = [Cell("robustness", env, learner, "", e, g,
+                  results=runs(rng, 3, 20, low, low + (high - low) * skill * (1 - e)))
              for env, (low, high) in {"pendulum": (-1100, -200), "cartpole": (60, 200),
                                       "lunarlander": (-130, 200)}.items()
              for learner, skill in (("gpc", 1.0), ("gpc-ns", 0.7), ("coach", 0.4))
