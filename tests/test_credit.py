@@ -134,8 +134,10 @@ def test_the_cli_builds_a_delayed_teacher_and_a_credit_assigned_learner(env):
 
     args = options("--teacher-model", "delay=0.2,lapse=0.1", "--credit", "on")
     learner, teacher = session_learner(args, env, spec), session_teacher(args, env, spec)
-    assert learner.config.credit_delay == 6  # 0.2 s at the env's 30 frames per second
+    assert learner.config.credit_auto and learner.config.credit_delay == 0  # not told the model's 0.2 s
     assert isinstance(teacher, ModelledTeacher) and len(teacher.models) == 2
+    told = options("--teacher-model", "delay=0.2", "--credit-delay", "0.2")
+    assert session_learner(told, env, spec).config.credit_delay == 6  # 0.2 s at the env's 30 frames per second
     plain = options()
     assert session_learner(plain, env, spec).config.credit_delay == 0
     assert not isinstance(session_teacher(plain, env, spec), ModelledTeacher)

@@ -187,9 +187,12 @@ def test_the_cli_options_parse_and_set_the_credit_delay_in_steps():
         return credit_overrides(teacher, config, session_clock(teacher.teacher, args.fps, "", Env()))
 
     args = parser.parse_args(["--teacher-model", "delay=0.3", "--credit", "on"])
-    assert overrides(args, GPCConfig) == {"credit_delay": 15}
+    auto = {"credit_auto": True, "credit_max_delay": 75}  # estimated, up to 1.5 s at 50 steps/s
+    assert overrides(args, GPCConfig) == auto  # the model's delay is not told
+    assert overrides(args, CoachConfig) == {"credit_delay": 15, "credit_assignment": 1}  # 0.3 s, assumed
     assert overrides(parser.parse_args([]), GPCConfig) == {}  # the oracle: off
-    assert overrides(parser.parse_args(["--teacher", "keyboard"]), GPCConfig) == {"credit_delay": 15}
+    assert overrides(parser.parse_args(["--teacher", "keyboard"]), GPCConfig) == auto
+    assert overrides(parser.parse_args(["--credit-delay", "0.3"]), GPCConfig) == {"credit_delay": 15}
     args = parser.parse_args(["--credit-delay", "0.2", "--fps", "20"])
     assert overrides(args, CoachConfig) == {"credit_delay": 4, "credit_assignment": 1}
     with pytest.raises(SystemExit):
