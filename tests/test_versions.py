@@ -66,23 +66,45 @@ def test_gpc_inspect_says_the_recording_is_from_another_version_and_what_it_did(
     assert FIXTURE.read_bytes() == before and not list(FIXTURES.glob("*.backup.rrd"))  # the file is left alone
 
 
-def test_gpc_replay_rebuilds_the_0_41_sessions_policy_to_rounding(tmp_path):
-    """The fixture was recorded by a build whose kernels reassociated sums (fast-math ``reassoc``, dropped since for
-    exact replay after a fresh compile): its replay differs from the session in the last bits only, and says so."""
+def test_gpc_replay_rebuilds_the_0_41_sessions_policy_to_the_last_bit(tmp_path):
     run = run_gpc("replay", str(FIXTURE), "--policy-out", "p.npz", "--json", cwd=tmp_path)
     assert run.returncode == 0 and "Traceback" not in run.stderr, run.stderr
     assert "made with Rerun 0.41.0" in run.stderr and "acted otherwise" not in run.stderr
     result = json.loads(run.stdout.splitlines()[0])
-    assert result["action_max_difference"] <= 1e-12 and result["corrections"] == EXPECTED["corrections"] == 68
-    assert result["action_mismatches"] == 0 or "rounding, not a lost step" in run.stderr
+    assert result["action_mismatches"] == 0 and result["corrections"] == EXPECTED["corrections"] == 68
     learner = load_learner(tmp_path / "p.npz")
     assert learner.corrections == EXPECTED["corrections"]
     assert learner.dictionary_size() == EXPECTED["dictionary_size"]
     for state, action, policy_std, human_std in zip(EXPECTED["states"], EXPECTED["action"], EXPECTED["policy_std"],
                                                     EXPECTED["human_std"], strict=True):
         acted = learner.act(np.array([float.fromhex(v) for v in state]))
-        for got, want in ((acted.action, action), (acted.policy_std, policy_std), (acted.human_std, human_std)):
-            np.testing.assert_allclose(got, [float.fromhex(v) for v in want], rtol=1e-10, atol=1e-12)
+        assert [float(v).hex() for v in acted.action] == action
+        assert [float(v).hex() for v in acted.policy_std] == policy_std
+        assert [float(v).hex() for v in acted.human_std] == human_std
+
+
+def test_a_recording_of_a_build_that_rounded_otherwise_replays_to_rounding_and_says_so(tmp_path, monkeypatch,
+                                                                                          capsys):
+    """A build whose kernels summed in another order (fast-math reassociation, before 0.1.0's kernels dropped
+    it) recorded actions that differ from a replay's in the last bits: that is rounding, not a lost step."""
+    from gpc.app import replay
+    from gpc.app.cli import main
+
+    real = replay.replay_log
+
+    def rounded(log, learner, check_actions=True, observe=None):
+        rows = log.rows.reshape(-1, 2 + 3 + 2).copy()  # Pendulum: episode, corrected, 3 states, action, h
+        step = int(np.flatnonzero(rows[:, 1] == 0)[0])  # a step without a correction: only its action is off
+        rows[step, 5] = np.nextafter(rows[step, 5], np.inf)  # by one ulp
+        log.rows = rows
+        return real(log, learner, check_actions, observe)
+
+    monkeypatch.setattr(replay, "replay_log", rounded)
+    assert main(["replay", str(FIXTURE), "--policy-out", str(tmp_path / "p.npz"), "--json"]) == 0
+    out, err = capsys.readouterr()
+    result = json.loads(out.splitlines()[0])
+    assert result["action_mismatches"] >= 1 and 0 < result["action_max_difference"] < 1e-12
+    assert "rounding, not a lost step" in err and "acted otherwise" not in err
 
 
 def test_an_older_recording_that_cannot_be_migrated_is_one_line(tmp_path, monkeypatch):
