@@ -219,12 +219,24 @@ def test_the_papers_protocol_has_no_credit_assignment_unless_asked():
     assert example.envs == ["pendulum", "cartpole", "lunarlander"] and not example.credit  # the paper's three tasks
     assert "as fast as possible" in example.instructions and example.instructions == DEFAULT_INSTRUCTIONS.strip()
     off = {c.learner: dict(c.settings) for c in example.conditions if c.env == "cartpole"}
-    assert off == {"gpc": {"credit_delay": 0}, "coach": {"credit_delay": 0, "credit_assignment": 0}}
+    assert off == {"gpc": {"credit_delay": 0, "credit_auto": False},
+                   "coach": {"credit_delay": 0, "credit_assignment": 0}}
+    import gpc
+    from gpc.agent import GPCConfig
+    from gpc.app.options import TeacherOptions
+    from gpc.app.registry import credit_overrides
+
+    env = gpc.make_env("cartpole")
+    person = credit_overrides(TeacherOptions(teacher="keyboard"), GPCConfig, 12.0)  # the delay found by itself
+    assert person["credit_auto"] and gpc.make_learner("gpc", env, **person).remembers_acts
+    assert not gpc.make_learner("gpc", env, **{**person, **off["gpc"]}).remembers_acts  # the protocol's off wins
+    env.close()
     on = protocol(3, credit=True)
     assert all(not c.settings for c in on.conditions)  # the session's default for a person then applies
     mine = parse_protocol({"study": {"name": "t"}, "condition": [{"env": "pendulum", "learner": "gpc",
                                                                    "settings": {"credit_delay": 4}}]})
-    assert dict(mine.conditions[0].settings) == {"credit_delay": 4}  # a condition's own settings win
+    # a condition's own settings win: the delay it gives, not the learner's estimate
+    assert dict(mine.conditions[0].settings) == {"credit_delay": 4, "credit_auto": False}
 
 
 def test_the_report_says_whether_credit_was_on_and_gives_ages_only_in_aggregate(tmp_path):
@@ -247,7 +259,7 @@ def test_the_report_says_whether_credit_was_on_and_gives_ages_only_in_aggregate(
             folder.mkdir(parents=True, exist_ok=True)
             (folder / "run.json").write_text(json.dumps(r))
 
-    write([row(p, "gpc", {"credit_delay": 0}) for p in ("P1", "P2", "P3")]
+    write([row(p, "gpc", {"credit_delay": 0, "credit_auto": False}) for p in ("P1", "P2", "P3")]
           + [row(p, "coach", {"credit_delay": 0, "credit_assignment": 0}) for p in ("P1", "P2", "P3")])
     (tmp_path / "participants.toml").write_text('[P1]\nage = 31\nbackground = "Design"\n[P2]\nage = 22\n'
                                                 'background = "design"\n[P3]\nbackground = "biology"\n')

@@ -206,14 +206,18 @@ def _pacing(pacing: Mapping[str, Any], conditions: tuple[Condition, ...]) -> dic
     return out
 
 
-def credit_off(learner: str) -> dict[str, int]:
-    """The settings that turn a learner's credit assignment off (empty for a learner without one)."""
+def credit_off(learner: str) -> dict[str, int | bool]:
+    """The settings that turn a learner's credit assignment off (empty for a learner without one).
+
+    No delay, no window, and no estimate of its own (``credit_auto``, a person's default).
+    """
     import dataclasses
 
     from gpc.registry import LEARNERS
 
     names = {f.name for f in dataclasses.fields(LEARNERS[learner].config_type)}
-    return {name: 0 for name in ("credit_delay", "credit_assignment") if name in names}
+    off: dict[str, int | bool] = {"credit_delay": 0, "credit_assignment": 0, "credit_auto": False}
+    return {name: value for name, value in off.items() if name in names}
 
 
 def _conditions(raw_conditions: Any) -> tuple[Condition, ...]:

@@ -148,7 +148,10 @@ def _credited(row: dict) -> bool:
     settings = (row.get("condition") or {}).get("settings") or {}
     if row.get("learner") == "coach":
         return settings.get("credit_assignment", 1) != 0 and settings.get("credit_delay", 1) != 0
-    return settings.get("credit_delay", 1) != 0
+    if "credit_delay" not in settings and "credit_auto" not in settings:
+        return True  # the session's default for a person
+    # GPC credits at a delay it is given or at its own estimate (a person's default since credit_auto).
+    return settings.get("credit_delay", 0) != 0 or bool(settings.get("credit_auto", False))
 
 
 def participants_text(out: Path, participants: Sequence[str]) -> str:
