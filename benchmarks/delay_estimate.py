@@ -38,7 +38,9 @@ def run(job: tuple) -> dict:
 
     env = make_env(env_name)
     fps = float(env.metadata["render_fps"])
-    learner = make_learner("gpc", env, credit_auto=True, credit_max_delay=int(np.ceil(1.5 * fps)))
+    from gpc.app.registry import auto_credit
+
+    learner = make_learner("gpc", env, **auto_credit(fps))
     teacher = ModelledTeacher(OracleTeacher.for_env(env_name, env, feedback_rate=rate, seed=seed), [Delay(mean, sd)],
                               fps=fps, seed=seed)
     seen: dict[int, float | None] = {}

@@ -51,7 +51,6 @@ DELAY_EVAL_EPISODES = 30
 def run_delayed(args: tuple) -> dict:
     """Teach one seed of one delay cell with a modelled teacher, with or without credit assignment; evaluate."""
     env_name, rate, budget, spec, credit, seed, variant, overrides = args
-    import math
     import time
 
     from gpc.envs import make_env
@@ -65,7 +64,9 @@ def run_delayed(args: tuple) -> dict:
         fps = float(env.metadata["render_fps"])
         settings = dict(overrides)
         if credit:
-            settings.update(credit_auto=True, credit_max_delay=math.ceil(1.5 * fps))
+            from gpc.app.registry import auto_credit
+
+            settings.update(auto_credit(fps))  # as gpc teach gives it: 0.3 s assumed until the estimate has 5 episodes
         learner = make_learner("gpc", env, variant=variant, **settings)
         oracle = OracleTeacher.for_env(env_name, env, feedback_rate=rate, seed=seed)
         teacher = ModelledTeacher(oracle, parse_teacher_model(spec), fps=fps, seed=seed)

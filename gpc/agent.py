@@ -80,7 +80,10 @@ class GPCConfig(Settings):
                                 "the paper's setting, unless credit_auto)")
     credit_auto: bool = setting(False, Boolean(), "credit assignment at a delay the learner estimates from the "
                                 "session (the step of each episode's first correction, gpc.credit); credit_delay "
-                                "is then not used")
+                                "is then the delay assumed until the estimate rests on credit_auto_episodes "
+                                "episodes")
+    credit_auto_episodes: int = setting(5, Integer(1, 1000), "with credit_auto, how many episodes' first "
+                                        "corrections the estimate must rest on before it replaces credit_delay")
     credit_max_delay: int = setting(60, Integer(1, 1000), "with credit_auto, the largest delay (steps) the "
                                     "estimate considers")
     credit_lead: int = setting(0, Integer(0, 100), "with credit assignment, apply a correction this many steps "
@@ -128,7 +131,7 @@ class GPC(BoundedLearner):
                                            max_size=config.max_human_points) for j in range(k))
         self.name = "gpc-ns" if config.scaling == "normalized" else "gpc"
         # The states act() was called with and the actions it gave, newest last (credit assignment only).
-        reach = config.credit_max_delay if config.credit_auto else config.credit_delay
+        reach = max(config.credit_max_delay, config.credit_delay) if config.credit_auto else config.credit_delay
         self._trace: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=reach + config.credit_lead + 1)
         self.delays = DelayEstimator(config.credit_max_delay) if config.credit_auto else None
 
@@ -155,7 +158,12 @@ class GPC(BoundedLearner):
         cfg = self.config
         if cfg.credit_auto:
             found = self.delays.estimate()
-            return 0 if found is None else int(round(found.steps)) + cfg.credit_lead
+            # One episode's first correction comes at the delay plus the time the teacher took to decide: the
+            # fit of a few puts the delay too late (on Pendulum 13-14 steps for a 6-step delay after the first
+            # episode, which taught a policy that never recovered), so the assumed delay holds until it has more.
+            if found is None or found.episodes < cfg.credit_auto_episodes:
+                return cfg.credit_delay + cfg.credit_lead if cfg.credit_delay else 0
+            return int(round(found.steps)) + cfg.credit_lead
         return cfg.credit_delay + cfg.credit_lead if cfg.credit_delay else 0
 
     @property

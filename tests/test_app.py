@@ -166,7 +166,9 @@ def test_credit_follows_the_kind_and_its_delay(pendulum):
     assert credit_seconds(TeacherOptions(teacher="keyboard")) == "auto"
     person = TeacherOptions(teacher="mixed")
     clock = session_clock("mixed", None, "pendulum", pendulum)
-    assert credit_overrides(person, GPCConfig, clock) == {"credit_auto": True, "credit_max_delay": 30}  # 1.5 s at 20
+    # estimated up to 1.5 s at 20 steps/s, 0.3 s assumed until the estimate rests on a few episodes
+    assert credit_overrides(person, GPCConfig, clock) == {"credit_auto": True, "credit_max_delay": 30,
+                                                          "credit_delay": 6}
     assert credit_overrides(person, CoachConfig, clock) == {"credit_delay": 6, "credit_assignment": 1}  # 0.3 s
     assert credit_seconds(TeacherOptions(teacher="keyboard", credit="off")) is None
     modelled = TeacherOptions(teacher_model=tuple(gpc.app.options.parse_teacher_model("delay=0.4")), credit="on")

@@ -134,7 +134,8 @@ def test_the_cli_builds_a_delayed_teacher_and_a_credit_assigned_learner(env):
 
     args = options("--teacher-model", "delay=0.2,lapse=0.1", "--credit", "on")
     learner, teacher = session_learner(args, env, spec), session_teacher(args, env, spec)
-    assert learner.config.credit_auto and learner.config.credit_delay == 0  # not told the model's 0.2 s
+    # estimated, with 0.3 s (9 steps at 30 per second) assumed until then: not the model's 0.2 s
+    assert learner.config.credit_auto and learner.config.credit_delay == 9
     assert isinstance(teacher, ModelledTeacher) and len(teacher.models) == 2
     told = options("--teacher-model", "delay=0.2", "--credit-delay", "0.2")
     assert session_learner(told, env, spec).config.credit_delay == 6  # 0.2 s at the env's 30 frames per second
@@ -198,19 +199,22 @@ def test_the_delay_estimate_leaves_out_keys_pressed_before_the_episode_was_seen(
 
 
 def test_a_learner_finds_the_delay_itself_and_credits_there(env):
-    learner = _learner(env, credit_auto=True, credit_max_delay=20, credit_lead=1, credit_action="then")
+    """Until the estimate rests on credit_auto_episodes episodes the assumed credit_delay holds, then the estimate."""
+    learner = _learner(env, credit_auto=True, credit_max_delay=20, credit_delay=4, credit_auto_episodes=2,
+                       credit_lead=1, credit_action="then")
     assert learner.delay_estimate is None and learner.remembers_acts
     states = _states(30, 7)
-    for episode in range(3):
+    for episode in range(4):
         learner.new_episode()
         for t, s in enumerate(states):
             a = learner.act(s).action
             if t in (8, 12 + episode):  # each episode's first correction 8 steps in, and a later one
                 update = learner.correct(s, a, np.array([1]))
-                assert update.credit_delay == learner.delay_estimate.steps + 1 == 9
+                back = 4 + 1 if learner.delay_estimate.episodes < 2 else learner.delay_estimate.steps + 1
+                assert update.credit_delay == back == (5 if episode == 0 else 9)
                 entry = learner.policies[0].inputs.reshape(-1, 3)[update.index[0]]
-                np.testing.assert_array_equal(entry, states[max(0, t - 9)])
-    assert learner.delay_estimate.steps == 8
+                np.testing.assert_array_equal(entry, states[max(0, t - int(back))])
+    assert learner.delay_estimate.steps == 8 and learner.delay_estimate.episodes == 4
     plain = _learner(env)
     plain.act(states[0])
     assert np.isnan(plain.correct(states[0], plain.act(states[0]).action, np.array([1])).credit_delay)
@@ -223,7 +227,7 @@ def test_the_learner_finds_a_fixed_delay_within_two_steps_after_thirty_correctio
     from teachers import Delay, ModelledTeacher, OracleTeacher
 
     env = gpc.make_env("lunarlander")
-    learner = gpc.make_learner("gpc", env, credit_auto=True, credit_max_delay=75)
+    learner = gpc.make_learner("gpc", env, credit_auto=True, credit_max_delay=75, credit_auto_episodes=1)
     found = []
 
     class Thirty(Observer):

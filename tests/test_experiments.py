@@ -200,10 +200,11 @@ def test_the_teachers_study_plans_every_model_with_credit_where_there_is_a_delay
         made = gpc.make_env(env)
         assert TASKS[env].frame_rate == made.metadata["render_fps"]
         made.close()
-        # GPC finds the delay itself (nobody tells it a person's); COACH, which cannot, is told the mean
         credit = next(r for r in runs if r.env == env and r.case == "delay+credit" and r.learner == "gpc")
         longest = math.ceil(1.5 * TASKS[env].frame_rate)
-        assert dict(credit.overrides) == {"credit_auto": True, "credit_max_delay": longest}
+        # GPC estimates the delay (0.3 s assumed until it knows), COACH assumes 0.3 s: neither is told the model's
+        assert dict(credit.overrides) == {"credit_auto": True, "credit_max_delay": longest,
+                                          "credit_delay": round(0.3 * TASKS[env].frame_rate)}
         coach = next(r for r in runs if r.env == env and r.case == "delay+credit" and r.learner == "coach")
         assert dict(coach.overrides) == {"credit_delay": round(0.3 * TASKS[env].frame_rate), "credit_assignment": 1}
         assert credit.teacher_model == "delay=0.3" and credit.feedback_rate == TASKS[env].teacher_gamma

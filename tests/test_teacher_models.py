@@ -187,7 +187,7 @@ def test_the_cli_options_parse_and_set_the_credit_delay_in_steps():
         return credit_overrides(teacher, config, session_clock(teacher.teacher, args.fps, "", Env()))
 
     args = parser.parse_args(["--teacher-model", "delay=0.3", "--credit", "on"])
-    auto = {"credit_auto": True, "credit_max_delay": 75}  # estimated, up to 1.5 s at 50 steps/s
+    auto = {"credit_auto": True, "credit_max_delay": 75, "credit_delay": 15}  # up to 1.5 s; 0.3 s until it knows
     assert overrides(args, GPCConfig) == auto  # the model's delay is not told
     assert overrides(args, CoachConfig) == {"credit_delay": 15, "credit_assignment": 1}  # 0.3 s, assumed
     assert overrides(parser.parse_args([]), GPCConfig) == {}  # the oracle: off

@@ -27,8 +27,8 @@ if TYPE_CHECKING:
     from gpc.app.options import TeacherOptions
 
 __all__ = ["FIXED_CREDIT_DELAY", "PERSON_CREDIT_DELAY", "TEACHERS", "TeacherContext", "TeacherKind", "Teaching",
-           "credit_overrides", "credit_seconds", "describe_controls", "describe_teacher", "pad_info", "person_kind",
-           "person_map", "session_clock", "session_pace"]
+           "auto_credit", "credit_overrides", "credit_seconds", "describe_controls", "describe_teacher", "pad_info",
+           "person_kind", "person_map", "session_clock", "session_pace"]
 
 PERSON_CREDIT_DELAY: float | str = "auto"
 """The reaction delay credit assignment assumes when ``--credit-delay`` does not give one: "auto", the learner
@@ -240,6 +240,12 @@ def credit_seconds(options: TeacherOptions) -> float | str | None:
     return PERSON_CREDIT_DELAY
 
 
+def auto_credit(clock: float) -> dict[str, Any]:
+    """GPC's settings for a delay it estimates itself, at a session clock of ``clock`` steps per second."""
+    return {"credit_auto": True, "credit_max_delay": max(1, math.ceil(AUTO_MAX_DELAY * clock)),
+            "credit_delay": int(round(FIXED_CREDIT_DELAY * clock))}
+
+
 def credit_overrides(options: TeacherOptions, config_type: type, clock: float) -> dict[str, Any]:
     """The learner settings that ``--credit`` and ``--credit-delay`` ask for (empty when credit is off).
 
@@ -259,7 +265,9 @@ def credit_overrides(options: TeacherOptions, config_type: type, clock: float) -
                            "delay; give it in seconds (--credit-delay 0.3)")
         seconds = FIXED_CREDIT_DELAY  # the default, for a learner that cannot estimate it
     if seconds == "auto":
-        return {"credit_auto": True, "credit_max_delay": max(1, math.ceil(AUTO_MAX_DELAY * clock))}
+        # FIXED_CREDIT_DELAY is assumed until the estimate rests on a few episodes (GPCConfig.credit_auto_episodes):
+        # the same for every teacher, not the teacher's own.
+        return auto_credit(clock)
     steps = int(round(seconds * clock))
     most = getattr(next(f for f in dataclasses.fields(config_type) if f.name == "credit_delay").metadata.get(
         "constraint"), "high", None)

@@ -36,7 +36,7 @@ import numpy as np
 
 from gpc.app.backends import Backend, LocalBackend
 from gpc.app.outputs import write_file
-from gpc.app.registry import AUTO_MAX_DELAY, FIXED_CREDIT_DELAY
+from gpc.app.registry import FIXED_CREDIT_DELAY, auto_credit
 from gpc.envs import TASKS
 from gpc.loop import EpisodeRecord, Observer, SessionInfo, StepEvent
 from gpc.registry import make_learner
@@ -198,7 +198,7 @@ def _teacher_runs(env: str, seeds: int, episodes: int | None, total_steps: int =
     n = episodes or TASKS[env].episodes
     gamma = TASKS[env].teacher_gamma
     fps = TASKS[env].frame_rate
-    auto = (("credit_auto", True), ("credit_max_delay", int(np.ceil(AUTO_MAX_DELAY * fps))))
+    auto = tuple(sorted(auto_credit(fps).items()))
     runs = []
     for name, spec in TEACHER_CASES.items():
         if name == "onedim" and env != "lunarlander":
