@@ -21,7 +21,7 @@ from gpc.app.experiments import TEACHER_CASES
 
 TASKS = ("pendulum", "cartpole", "lunarlander")
 COLUMNS = (("gpc", ""), ("gpc", "+credit"), ("gpc-ns", ""), ("coach", ""), ("coach", "+credit"))
-HEADS = ("GPC", "GPC, credit assigned", "GPC-NS", "COACH", "COACH, credit assigned")
+HEADS = ("GPC", "GPC, delay found by itself", "GPC-NS", "COACH", "COACH, credit at 0.3 s")
 
 
 def returns_table(folder: Path) -> list[str]:
