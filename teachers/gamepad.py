@@ -41,7 +41,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from gpc.protocols import Action, Feedback
-from teachers.keyboard import EpisodeStart, KeyMap, PersonTeacher, default_keymap, feedback_from_keys
+from teachers.keyboard import EpisodeStart, KeyMap, PersonTeacher, default_keymap, feedback_from_keys, parse_binding
 
 __all__ = [
     "CONTROLLER_CONTROLS",
@@ -205,17 +205,9 @@ def parse_padmap(mapping: Mapping[str, object], action_dim: int, meanings: Mappi
         kind = _kind(key)
         if kind is None:
             raise ValueError(f"unknown control {raw_key!r}: use {_VOCABULARY}")
-        if (not isinstance(value, (list, tuple)) or len(value) != 2
-                or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)):
-            raise ValueError(f"control {raw_key!r}: expected [dimension, sign] with two integers, got {value!r}")
-        dim, sign = value
-        if not 0 <= dim < action_dim:
-            raise ValueError(f"control {raw_key!r}: dimension {dim} does not exist (the action has {action_dim})")
-        if sign not in (-1, 1):
-            raise ValueError(f"control {raw_key!r}: the sign must be +1 (more) or -1 (less), got {sign}")
         if key in bindings:
             raise ValueError(f"control {raw_key!r} is bound twice")
-        bindings[key] = (dim, sign)
+        bindings[key] = parse_binding(f"control {raw_key!r}", value, action_dim)
         kinds[key] = kind
     if not bindings:
         raise ValueError(f"a pad map must bind at least one control to [dimension, sign], got {dict(mapping)!r}")

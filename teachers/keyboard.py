@@ -142,6 +142,19 @@ class KeyMap:
     meanings: Mapping[str, str]
 
 
+
+def parse_binding(what: str, value: object, action_dim: int) -> tuple[int, int]:
+    """One ``[dimension, sign]`` of a key or pad map, checked: ``what`` names the control in the message."""
+    if (not isinstance(value, (list, tuple)) or len(value) != 2
+            or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)):
+        raise ValueError(f"{what}: expected [dimension, sign] with two integers, got {value!r}")
+    dim, sign = value
+    if not 0 <= dim < action_dim:
+        raise ValueError(f"{what}: dimension {dim} does not exist (the action has {action_dim})")
+    if sign not in (-1, 1):
+        raise ValueError(f"{what}: the sign must be +1 (more) or -1 (less), got {sign}")
+    return dim, sign
+
 def parse_keymap(mapping: Mapping[str, object], action_dim: int, meanings: Mapping[str, str] | None = None) -> KeyMap:
     """Validate a user's key map: ``{"left": [0, -1], "right": [0, 1], ...}``.
 
@@ -159,17 +172,9 @@ def parse_keymap(mapping: Mapping[str, object], action_dim: int, meanings: Mappi
             raise ValueError(
                 f"unknown key {raw_key!r}: use a single character or one of {', '.join(sorted(_SPECIAL))}"
             )
-        if (not isinstance(value, (list, tuple)) or len(value) != 2
-                or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)):
-            raise ValueError(f"key {raw_key!r}: expected [dimension, sign] with two integers, got {value!r}")
-        dim, sign = value
-        if not 0 <= dim < action_dim:
-            raise ValueError(f"key {raw_key!r}: dimension {dim} does not exist (the action has {action_dim})")
-        if sign not in (-1, 1):
-            raise ValueError(f"key {raw_key!r}: the sign must be +1 (more) or -1 (less), got {sign}")
         if key in bindings:
             raise ValueError(f"key {raw_key!r} is bound twice")
-        bindings[key] = (dim, sign)
+        bindings[key] = parse_binding(f"key {raw_key!r}", value, action_dim)
     words = dict(meanings or {})
     for key, (dim, sign) in bindings.items():
         words.setdefault(key, f"{'more' if sign > 0 else 'less'} of action {dim}")
