@@ -28,7 +28,7 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 
 import gpc.app  # noqa: F401  (one BLAS thread, before numpy loads)
-from gpc.app.common import EXIT_INTERRUPTED, EXIT_USAGE, CLIError  # noqa: E402
+from gpc.app.common import EXIT_INTERRUPTED, EXIT_USAGE, CLIError, short_value  # noqa: E402
 from gpc.app.evaluate import add_evaluate, cmd_evaluate  # noqa: E402
 from gpc.app.teach import add_teach, cmd_teach  # noqa: E402
 from gpc.envs import ENVS, make_env, person_pace  # noqa: E402
@@ -93,7 +93,7 @@ def cmd_envs(args: argparse.Namespace) -> int:
         print(json.dumps(rows, indent=2))
         return 0
     for r in rows:
-        p = {key: _short(value) for key, value in r["preset_gpc"].items()}
+        p = {key: short_value(value) for key, value in r["preset_gpc"].items()}
         print(f"{r['name']:12s} {r['gym_id']}: {r['description']}")
         print(f"{'':12s} {r['states']} states, {r['actions']} action(s); reference controller: {r['reference']}")
         print(f"{'':12s} gpc preset: c_p={p['policy_variance']} l_p={p['policy_lengthscale']} ν={p['policy_nu']} "
@@ -103,15 +103,6 @@ def cmd_envs(args: argparse.Namespace) -> int:
     print("Any other gymnasium id with a Box action space works too, taught by a person (--teacher keyboard or "
           "terminal; the oracle needs a reference controller), best with --learner gpc-ns (it needs no weights).")
     return 0
-
-
-def _short(value: Any) -> str:
-    """A preset's value at four significant digits (the searched presets keep theirs in full), lists as [a, b]."""
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(_short(v) for v in value) + "]"
-    return str(value)
 
 
 # Commands that need Rerun's readers or the studies load them only when they run: (module, function).

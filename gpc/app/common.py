@@ -37,6 +37,7 @@ __all__ = [
     "has_display",
     "learner_for",
     "plural",
+    "short_value",
     "positive",
     "preset_learner",
     "probability",
@@ -276,3 +277,12 @@ def plural(n: int, word: str, many: str | None = None) -> str:
 def has_display() -> bool:
     """Whether an X or Wayland display is there."""
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def short_value(value: object) -> str:
+    """A setting's value for a person to read: floats to 4 significant digits, lists as [a, b]."""
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(short_value(v) for v in value) + "]"
+    return str(value)

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from gpc.app.common import EXIT_USAGE, CLIError, ranged
+from gpc.app.common import EXIT_USAGE, CLIError, ranged, short_value
 from gpc.app.outputs import Outputs, writing
 from gpc.app.registry import describe_teacher
 from viz.inspect import RecordingError, describe_curves, describe_rerun, summarize
@@ -111,7 +111,7 @@ def _print_summary(summary: dict) -> None:
         if isinstance(pad, dict):
             print(f"  pad          {pad.get('name')!r} ({pad.get('api')}, GUID {pad.get('guid')})")
         if session.get("settings"):
-            text = ", ".join(f"{k}={_setting(v)}" for k, v in session["settings"].items())
+            text = ", ".join(f"{k}={short_value(v)}" for k, v in session["settings"].items())
             print(textwrap.fill(text, 116, initial_indent="  settings     ", subsequent_indent=" " * 15))
         if session.get("gpc_version"):
             print(f"  made with    gpc {session['gpc_version']}")
@@ -153,15 +153,6 @@ def describe_credit(delays: list, session: dict) -> str:
     how = "found by the learner" if (session.get("settings") or {}).get("credit_auto") else "as given"
     seconds = f"; seconds: without the lead of {lead} steps, at {float(fps):g} steps/s" if fps else ""
     return f"steps back ({how}): " + ", ".join(at(i) for i in marks) + seconds
-
-
-def _setting(value: object) -> str:
-    """A setting's value, short: floats to 4 significant digits, lists as [a, b]."""
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(_setting(v) for v in value) + "]"
-    return str(value)
 
 
 def describe_session(session: dict) -> str:
