@@ -156,13 +156,11 @@ class GPC(BoundedLearner):
     def credit_steps(self) -> int:
         """How many steps back the next correction goes (0 without credit assignment)."""
         cfg = self.config
-        if cfg.credit_auto:
-            found = self.delays.estimate()
-            # One episode's first correction comes at the delay plus the time the teacher took to decide: the
-            # fit of a few puts the delay too late (on Pendulum 13-14 steps for a 6-step delay after the first
-            # episode, which taught a policy that never recovered), so the assumed delay holds until it has more.
-            if found is None or found.episodes < cfg.credit_auto_episodes:
-                return cfg.credit_delay + cfg.credit_lead if cfg.credit_delay else 0
+        found = self.delays.estimate() if cfg.credit_auto else None
+        # One episode's first correction comes at the delay plus the time the teacher took to decide: the fit of
+        # a few puts the delay too late (on Pendulum 13-14 steps for a 6-step delay after the first episode, which
+        # taught a policy that never recovered), so the assumed credit_delay holds until the estimate has more.
+        if found is not None and found.episodes >= cfg.credit_auto_episodes:
             return int(round(found.steps)) + cfg.credit_lead
         return cfg.credit_delay + cfg.credit_lead if cfg.credit_delay else 0
 
