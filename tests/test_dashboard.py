@@ -223,7 +223,7 @@ def screenshots_of(path, out, views=None):
 
 
 def test_the_headless_viewer_shows_every_tab_and_every_view_with_its_title(tmp_path):
-    """Every page of every tab (both engines' maps; your keys, what you see, the slice) and every view, each
+    """Every page of every tab (both engines' maps; your controls, what you see, the slice) and every view, each
     named after what it shows, its title bar included, no text cut at the right edge, every map with its bar."""
     from PIL import Image
 

@@ -162,7 +162,7 @@ def make_blueprint(spec: object, action_dim: int, is_gp: bool = True, with_keys:
     left = rrb.Vertical(
         _environment_view(scene_size),
         rrb.Tabs(
-            *([rrb.TextDocumentView(origin="keys", name="your keys")] if with_keys else []),
+            *([rrb.TextDocumentView(origin="keys", name="your controls")] if with_keys else []),
             rrb.TextDocumentView(origin="about", name="what you see"),
             *([rrb.TextDocumentView(origin="maps/slice", name="slice")] if _off_slice(spec) else []),
         ),

@@ -152,7 +152,7 @@ def capture(
 
     ``dashboard.png`` is the layout as it opens; every other page of a tab container gets
     ``dashboard-<page>.png`` (a learner with several action dimensions: a tab of maps each; Lunar Lander's
-    *slice*; a person's *your keys*). Each view is saved once, as ``<its title>.png``, title bar included.
+    *slice*; a person's *your controls*). Each view is saved once, as ``<its title>.png``, title bar included.
 
     Args:
         recording: the ``.rrd`` file (one of an older Rerun is read through a migrated copy).
